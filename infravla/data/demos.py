@@ -1,0 +1,159 @@
+"""Supervisor demonstrations: A* plan, pure pursuit at 30 Hz, frames recorded at 3 Hz (paper §IV-A)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from infravla import floorplan as fp
+from infravla.sim.robot import collides, unicycle_step
+from infravla.supervisor.planner import Plan, plan as make_plan, route_aisles
+from infravla.supervisor.pursuit import PurePursuit
+from infravla.tasks.goals import goal_distance, is_success
+from infravla.tasks.scenario import Scenario
+
+HORIZON = 8  # H waypoints per label (paper)
+
+
+@dataclass
+class Demonstration:
+    scenario: Scenario
+    plan: Plan
+    poses: np.ndarray  # (T, 3) x, y, yaw at 3 Hz
+    commands: np.ndarray  # (T, 2) mean (v, w) over the interval after each frame (0 for the last)
+    trace: np.ndarray  # (S, 3) every 30 Hz pose, for clearance and drawing
+    success: bool
+    collision: bool
+    onboard: np.ndarray | None = None  # (T, H, W, 3) uint8
+    cctv: np.ndarray | None = None  # (T, N, H, W, 3) uint8
+    info: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.poses)
+
+    @property
+    def min_clearance(self) -> float:
+        """Closest distance from the robot's centre to any obstacle or wall (> robot radius: no contact)."""
+        return float(self.scenario.obstacles().distance(self.trace[:, 0], self.trace[:, 1]).min())
+
+    @property
+    def shelf_clearance(self) -> float:
+        """The paper's clearance: closest distance from the robot's centre to a shelf."""
+        return float(self.scenario.obstacles().shelf_distance(self.trace[:, 0], self.trace[:, 1]).min())
+
+    @property
+    def path_length(self) -> float:
+        return float(np.linalg.norm(np.diff(self.trace[:, :2], axis=0), axis=1).sum())
+
+    @property
+    def aisles(self) -> list[str]:
+        return route_aisles(self.trace[:, :2])
+
+    def waypoints(self, horizon: int = HORIZON) -> np.ndarray:
+        return waypoint_labels(self.poses, horizon)
+
+    def summary(self) -> dict:
+        return {
+            "scenario": self.scenario.name,
+            "task": self.scenario.task,
+            "success": self.success,
+            "collision": self.collision,
+            "steps": self.steps,
+            "duration_s": round((self.steps - 1) / fp.DECISION_HZ, 3),
+            "path_length_m": round(self.path_length, 3),
+            "planned_length_m": round(self.plan.length, 3),
+            "min_clearance_m": round(self.min_clearance, 3),
+            "shelf_clearance_m": round(self.shelf_clearance, 3),
+            "final_goal_distance_m": round(float(goal_distance(self.scenario, *self.poses[-1, :2])), 3),
+            "aisles": self.aisles,
+            "planned_aisles": route_aisles(self.plan.path),
+        }
+
+
+def to_robot_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World poses (..., 3) expressed in the frame of ``pose`` as (x, y, cos, sin): x forward, y left."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = points[..., 0] - pose[0], points[..., 1] - pose[1]
+    dyaw = points[..., 2] - pose[2]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.cos(dyaw), np.sin(dyaw)], -1)
+
+
+def waypoint_labels(poses: np.ndarray, horizon: int = HORIZON) -> np.ndarray:
+    """(T, H, 4): the poses of the next H recorded frames in each frame's robot frame.
+
+    Past the end the robot stands still, so the last pose repeats.
+    """
+    T = len(poses)
+    idx = np.minimum(np.arange(T)[:, None] + np.arange(1, horizon + 1)[None, :], T - 1)
+    return np.stack([to_robot_frame(poses[t], poses[idx[t]]) for t in range(T)]).astype(np.float32)
+
+
+def run_supervisor(
+    scenario: Scenario,
+    world=None,
+    plan: Plan | None = None,
+    max_seconds: float | None = None,
+) -> Demonstration:
+    """Drive the supervisor through ``scenario``; with a ``world`` (Warehouse), record the images."""
+    plan = plan or make_plan(scenario)
+    obstacles = scenario.obstacles()
+    pp = PurePursuit(plan.path)
+    max_seconds = max_seconds or (30.0 + 3.0 * plan.length / fp.ROBOT_MAX_SPEED)
+    dt = 1.0 / fp.CONTROL_HZ
+    x, y, yaw = scenario.start.x, scenario.start.y, scenario.start.yaw
+    if world is not None:
+        world.load(scenario)
+    poses, commands, trace, onboard, cctv = [], [], [(x, y, yaw)], [], []
+    collision = False
+    finished = False
+    t_max = int(max_seconds * fp.DECISION_HZ)
+    for _ in range(t_max):
+        poses.append((x, y, yaw))
+        if world is not None:
+            world.set_robot_pose(x, y, yaw)
+            onboard.append(world.render_onboard())
+            cctv.append(world.render_cctv())
+        if finished:
+            commands.append((0.0, 0.0))
+            break
+        vs = ws = 0.0
+        for _ in range(fp.SUBSTEPS):
+            if pp.done(x, y):
+                finished = True
+                break
+            v, w = pp.command(x, y, yaw)
+            nx, ny, nyaw = unicycle_step(x, y, yaw, v, w, dt)
+            if collides(obstacles, nx, ny):
+                collision = True
+                break
+            x, y, yaw = nx, ny, nyaw
+            vs += v
+            ws += w
+            trace.append((x, y, yaw))
+        commands.append((vs / fp.SUBSTEPS, ws / fp.SUBSTEPS))
+        if collision:
+            poses.append((x, y, yaw))
+            commands.append((0.0, 0.0))
+            if world is not None:
+                world.set_robot_pose(x, y, yaw)
+                onboard.append(world.render_onboard())
+                cctv.append(world.render_cctv())
+            break
+        if finished and len(poses) and poses[-1] == (x, y, yaw):
+            # Stopped exactly on a frame boundary: that frame is already the last.
+            break
+    poses_a = np.array(poses, dtype=np.float64)
+    success = (not collision) and finished and is_success(scenario, x, y)
+    return Demonstration(
+        scenario=scenario,
+        plan=plan,
+        poses=poses_a,
+        commands=np.array(commands[: len(poses)], dtype=np.float32),
+        trace=np.array(trace, dtype=np.float64),
+        success=bool(success),
+        collision=collision,
+        onboard=np.stack(onboard) if onboard else None,
+        cctv=np.stack(cctv) if cctv else None,
+    )

@@ -1,0 +1,136 @@
+"""2D footprints of everything that stands on the floor, and exact distances to them.
+
+The pybullet bodies are built inside these footprints, the planner's distance field and the
+collision checks are computed from them analytically, so "what the camera shows", "what the
+planner avoids" and "what counts as a collision" are one geometry.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from infravla import floorplan as fp
+
+# Object kinds of the semantic task: distinct in shape *and* colour (paper §IV-B).
+# Each: footprint (box half-extents or disc radius), height, RGBA colour, display name.
+OBJECT_KINDS = ("barrel", "forklift", "box", "traffic_cone")
+OBJECT_NAMES = {"barrel": "barrel", "forklift": "forklift", "box": "box", "traffic_cone": "traffic cone"}
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    shape: str  # "disc" or "box"
+    half_extents: tuple[float, float]  # (radius, radius) for a disc
+    height: float
+    rgba: tuple[float, float, float, float]
+
+
+OBJECT_SPECS: dict[str, ObjectSpec] = {
+    "barrel": ObjectSpec("disc", (0.4, 0.4), 1.1, (0.10, 0.30, 0.85, 1.0)),  # blue drum
+    "forklift": ObjectSpec("box", (1.2, 0.6), 2.2, (0.95, 0.80, 0.05, 1.0)),  # yellow, with mast
+    "box": ObjectSpec("box", (0.5, 0.5), 1.0, (0.60, 0.40, 0.20, 1.0)),  # brown carton
+    "traffic_cone": ObjectSpec("disc", (0.4, 0.4), 1.2, (1.00, 0.40, 0.00, 1.0)),  # orange cone
+}
+
+# A blocker seals an aisle: a barrier that spans the aisle's width, with a forklift parked in
+# front of it on the side the robot comes from (paper: "forklifts block aisles completely").
+BLOCKER_BARRIER_THICKNESS = 0.3
+BLOCKER_BARRIER_HEIGHT = 1.3
+BLOCKER_BARRIER_RGBA = (0.85, 0.10, 0.10, 1.0)
+BLOCKER_FORKLIFT_GAP = 0.2  # between the barrier and the forklift's rear
+
+
+@dataclass(frozen=True)
+class Shape:
+    """An oriented box (kind "box", half extents hx, hy) or a disc (kind "disc", radius hx)."""
+
+    kind: str
+    cx: float
+    cy: float
+    hx: float
+    hy: float
+    yaw: float = 0.0
+    label: str = ""  # e.g. "shelf:WN", "object:barrel", "blocker:EN"
+
+    def distance(self, x, y):
+        """Exact Euclidean distance from points to the shape (0 inside), vectorised."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        dx, dy = x - self.cx, y - self.cy
+        if self.kind == "disc":
+            return np.maximum(np.hypot(dx, dy) - self.hx, 0.0)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        qx = np.maximum(np.abs(lx) - self.hx, 0.0)
+        qy = np.maximum(np.abs(ly) - self.hy, 0.0)
+        return np.hypot(qx, qy)
+
+    def corners(self) -> np.ndarray:
+        """(4, 2) corners of a box (or of a disc's bounding square), counter-clockwise."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        local = np.array([[-self.hx, -self.hy], [self.hx, -self.hy], [self.hx, self.hy], [-self.hx, self.hy]])
+        rot = np.array([[c, -s], [s, c]])
+        return local @ rot.T + [self.cx, self.cy]
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        if self.kind == "disc":
+            return (self.cx - self.hx, self.cy - self.hx, self.cx + self.hx, self.cy + self.hx)
+        cs = self.corners()
+        return (cs[:, 0].min(), cs[:, 1].min(), cs[:, 0].max(), cs[:, 1].max())
+
+
+def rect_shape(r: fp.Rect, label: str) -> Shape:
+    (cx, cy), (w, h) = r.center, r.size
+    return Shape("box", cx, cy, w / 2, h / 2, 0.0, label)
+
+
+def object_shape(kind: str, x: float, y: float, yaw: float = 0.0) -> Shape:
+    spec = OBJECT_SPECS[kind]
+    return Shape(spec.shape, x, y, spec.half_extents[0], spec.half_extents[1], yaw, f"object:{kind}")
+
+
+def blocker_shapes(aisle: str, x: float) -> list[Shape]:
+    """The barrier across ``aisle`` at ``x`` and the forklift parked west of it (travel is west→east)."""
+    r = fp.AISLES[aisle]
+    barrier = Shape("box", x, r.center[1], BLOCKER_BARRIER_THICKNESS / 2, fp.AISLE_WIDTH / 2, 0.0, f"blocker:{aisle}")
+    fk = OBJECT_SPECS["forklift"]
+    fx = x - BLOCKER_BARRIER_THICKNESS / 2 - BLOCKER_FORKLIFT_GAP - fk.half_extents[0]
+    forklift = Shape("box", fx, r.center[1], fk.half_extents[0], fk.half_extents[1], 0.0, f"blocker:{aisle}")
+    return [barrier, forklift]
+
+
+def blocker_extent(x: float) -> tuple[float, float]:
+    """The x interval a blocker placed at ``x`` occupies (forklift front to barrier back)."""
+    fk = OBJECT_SPECS["forklift"]
+    x0 = x - BLOCKER_BARRIER_THICKNESS / 2 - BLOCKER_FORKLIFT_GAP - 2 * fk.half_extents[0]
+    return x0, x + BLOCKER_BARRIER_THICKNESS / 2
+
+
+SHELF_SHAPES: tuple[Shape, ...] = tuple(rect_shape(r, f"shelf:{n}") for n, r in fp.SHELVES.items())
+
+
+def wall_distance(x, y):
+    """Distance from points inside the hall to its outer walls."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    return np.minimum.reduce([x - fp.X_MIN, fp.X_MAX - x, y - fp.Y_MIN, fp.Y_MAX - y])
+
+
+@dataclass
+class Obstacles:
+    """Every static obstacle of one scenario (shelves, objects, blockers) plus the walls."""
+
+    shapes: list[Shape] = field(default_factory=lambda: list(SHELF_SHAPES))
+
+    def distance(self, x, y, labels: str | None = None):
+        """Distance to the nearest obstacle; ``labels`` restricts to shapes whose label starts with it."""
+        d = wall_distance(x, y) if labels is None else np.full(np.shape(x), np.inf)
+        for sh in self.shapes:
+            if labels is None or sh.label.startswith(labels):
+                d = np.minimum(d, sh.distance(x, y))
+        return d
+
+    def shelf_distance(self, x, y):
+        return self.distance(x, y, labels="shelf:")

@@ -1,0 +1,206 @@
+"""The semantic and spatial scenario generators, the fixed test sets and the OOD splits (paper §IV-B/C).
+
+Every draw comes from a ``numpy.random.Generator`` seeded from (seed, index) through
+``SeedSequence``, so scene *i* of seed *s* is the same whichever worker draws it and in whatever order.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from infravla import floorplan as fp
+from infravla import geometry as geo
+from infravla.tasks.scenario import Blocker, PlacedObject, Pose2D, Scenario, default_instruction
+
+# --- semantic -------------------------------------------------------------------------------
+# Held out by the semantic OOD split (paper: "the forklift in the top-left aisle"; top = north, left = west).
+OOD_SEMANTIC_FORKLIFT_AISLE = "WN"
+LATERAL_JITTER = 0.8  # m: objects stand within this of the aisle's centre line
+END_MARGIN = 0.3  # m: an object's footprint stays this far inside its half of the aisle
+
+# Paper Table III: two unseen synonyms per training noun.
+SYNONYMS: dict[str, tuple[str, str]] = {
+    "forklift": ("lift truck", "vehicle"),
+    "barrel": ("canister", "oil drum"),
+    "box": ("package", "crate"),
+    "traffic_cone": ("safety cone", "witch's hat"),
+}
+
+
+def rng_for(seed: int, index: int, stream: int = 0) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(stream), int(index)]))
+
+
+def _place_object(rng: np.random.Generator, kind: str, aisle: str) -> PlacedObject:
+    spec = geo.OBJECT_SPECS[kind]
+    lo, hi = fp.aisle_outer_half(aisle)
+    # A forklift stands along the aisle; other objects at any yaw: keep the footprint's x extent inside.
+    if kind == "forklift":
+        yaw = float(rng.choice([0.0, math.pi]))
+    elif spec.shape == "box":
+        yaw = float(rng.uniform(-math.pi, math.pi))
+    else:
+        yaw = 0.0
+    sh = geo.object_shape(kind, 0.0, 0.0, yaw)
+    x0, y0, x1, y1 = sh.bounds()
+    x = float(rng.uniform(lo - x0 + END_MARGIN, hi - x1 - END_MARGIN))
+    cy = fp.AISLES[aisle].center[1]
+    y = float(cy + rng.uniform(-LATERAL_JITTER, LATERAL_JITTER))
+    return PlacedObject(kind, round(x, 3), round(y, 3), round(yaw, 4))
+
+
+def semantic_assignments(ood: str = "all") -> list[tuple[str, ...]]:
+    """Object-to-aisle assignments as tuples of object kinds in AISLE_NAMES order.
+
+    ``ood``: "all" (24), "train" (18: forklift never in the held-out aisle), "held_out" (6).
+    """
+    perms = list(itertools.permutations(geo.OBJECT_KINDS))
+    k = fp.AISLE_NAMES.index(OOD_SEMANTIC_FORKLIFT_AISLE)
+    if ood == "train":
+        return [a for a in perms if a[k] != "forklift"]
+    if ood == "held_out":
+        return [a for a in perms if a[k] == "forklift"]
+    return perms
+
+
+def semantic_scene(rng: np.random.Generator, ood: str = "all") -> tuple[PlacedObject, ...]:
+    """One scene: a random assignment of the four objects to the four aisles, each in the outer half."""
+    assignments = semantic_assignments(ood)
+    kinds = assignments[int(rng.integers(len(assignments)))]
+    return tuple(_place_object(rng, kind, aisle) for kind, aisle in zip(kinds, fp.AISLE_NAMES))
+
+
+def semantic_scenarios(objects, name: str, seed: int | None = None, instructions: dict | None = None) -> list[Scenario]:
+    """The scene's four scenarios, one per target (the counterfactual set)."""
+    start = Pose2D(*fp.SEMANTIC_START)
+    out = []
+    for o in objects:
+        instr = (instructions or {}).get(o.kind, default_instruction(o.kind))
+        out.append(Scenario("semantic", start, tuple(objects), (), o.kind, instr, None, f"{name}-{o.kind}", seed))
+    return out
+
+
+def sample_semantic(seed: int, index: int = 0, ood: str = "all") -> list[Scenario]:
+    rng = rng_for(seed, index, stream=1)
+    return semantic_scenarios(semantic_scene(rng, ood), f"semantic-s{seed}-{index:05d}", seed)
+
+
+# --- spatial --------------------------------------------------------------------------------
+# The nine blocking patterns: none, one of four aisles, one aisle in each row.
+PATTERNS: tuple[tuple[str, ...], ...] = (
+    (),
+    ("WN",), ("WS",), ("EN",), ("ES",),
+    ("WN", "EN"), ("WN", "ES"), ("WS", "EN"), ("WS", "ES"),
+)
+# Held out by the spatial OOD split: one single-aisle pattern, one with an aisle blocked in each row.
+OOD_SPATIAL_PATTERNS: tuple[tuple[str, ...], ...] = (("EN",), ("WS", "ES"))
+START_MARGIN = 1.0  # m from the end area's walls and from its boundary with the aisles
+START_YAW_JITTER = math.radians(30)
+
+
+def blocker_x_range(aisle: str) -> tuple[float, float]:
+    """Where a blocker's barrier may stand so that the whole blocker lies in the aisle's far third."""
+    lo, hi = fp.aisle_far_third(aisle)
+    x0, x1 = geo.blocker_extent(0.0)
+    return lo - x0, hi - x1
+
+
+def _end_area_pose(rng: np.random.Generator, area: str, yaw_center: float) -> Pose2D:
+    r = fp.OPEN_AREAS[area]
+    x = rng.uniform(r.x0 + START_MARGIN, r.x1 - START_MARGIN)
+    y = rng.uniform(r.y0 + START_MARGIN, r.y1 - START_MARGIN)
+    yaw = yaw_center + rng.uniform(-START_YAW_JITTER, START_YAW_JITTER)
+    return Pose2D(round(float(x), 3), round(float(y), 3), round(float(yaw), 4))
+
+
+def spatial_blockers(pattern: tuple[str, ...], xs: dict[str, float]) -> tuple[Blocker, ...]:
+    return tuple(Blocker(a, xs[a]) for a in pattern)
+
+
+def spatial_scene(rng: np.random.Generator):
+    """Start (west end area, facing roughly east), goal (east end area) and a blocker x per aisle."""
+    start = _end_area_pose(rng, "west", 0.0)
+    goal = _end_area_pose(rng, "east", 0.0)
+    xs = {a: round(float(rng.uniform(*blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
+    return start, goal, xs
+
+
+def spatial_scenario(start: Pose2D, goal: Pose2D, pattern, xs, name: str, seed: int | None = None) -> Scenario:
+    return Scenario("spatial", start, (), spatial_blockers(tuple(pattern), xs), None, None, goal, name, seed)
+
+
+def pattern_name(pattern) -> str:
+    return "+".join(pattern) if pattern else "none"
+
+
+# --- fixed test sets ------------------------------------------------------------------------
+TEST_SEED = 20_260_421  # disjoint from any training seed stream (stream 7)
+N_SEMANTIC_TEST_SCENES = 13  # x 4 instructions (paper: 13 scenes, 50 rollouts after discarding 2)
+N_SEMANTIC_OOD_SCENES = 34  # forklift in the held-out aisle (paper: 34 forklift + 103 other rollouts)
+SPATIAL_TEST_STARTS_Y = (-4.0, 0.0, 4.0)
+SPATIAL_TEST_GOALS_Y = (-4.0, 0.0, 4.0)
+
+
+def semantic_testset(split: str = "test") -> list[Scenario]:
+    """``test``: 13 scenes x 4; ``ood``: 34 held-out scenes x 4; ``synonyms``: 8 words x 12 (3 per aisle)."""
+    if split == "test":
+        out = []
+        for i in range(N_SEMANTIC_TEST_SCENES):
+            objs = semantic_scene(rng_for(TEST_SEED, i, stream=7))
+            out += semantic_scenarios(objs, f"semantic-test-{i:03d}", TEST_SEED)
+        return out
+    if split == "ood":
+        out = []
+        for i in range(N_SEMANTIC_OOD_SCENES):
+            objs = semantic_scene(rng_for(TEST_SEED, i, stream=8), ood="held_out")
+            out += semantic_scenarios(objs, f"semantic-ood-{i:03d}", TEST_SEED)
+        return out
+    if split == "synonyms":
+        out = []
+        j = 0
+        for kind, words in SYNONYMS.items():
+            for w, word in enumerate(words):
+                for aisle_i, aisle in enumerate(fp.AISLE_NAMES):
+                    for rep in range(3):
+                        rng = rng_for(TEST_SEED, j, stream=9)
+                        j += 1
+                        # Draw assignments until the named object stands in this aisle (3 per aisle).
+                        while True:
+                            objs = semantic_scene(rng)
+                            if fp.aisle_at(*next((o.x, o.y) for o in objs if o.kind == kind)) == aisle:
+                                break
+                        slug = word.replace(" ", "_").replace("'", "")
+                        sc = semantic_scenarios(objs, f"semantic-syn-{slug}-{aisle}-{rep}", TEST_SEED,
+                                                {kind: f"move toward the {word}"})
+                        out.append(next(s for s in sc if s.target == kind))
+        return out
+    raise ValueError(f"unknown semantic split {split!r} (test, ood, synonyms)")
+
+
+def spatial_testset(split: str = "test") -> list[Scenario]:
+    """``test``: the 72 systematic scenarios (8 blocking patterns x 3 starts x 3 goals);
+    ``ood``: the 18 of them whose pattern the OOD split holds out of training."""
+    if split not in ("test", "ood"):
+        raise ValueError(f"unknown spatial split {split!r} (test, ood)")
+    west, east = fp.OPEN_AREAS["west"], fp.OPEN_AREAS["east"]
+    sx, gx = west.center[0], east.center[0]
+    xs = {a: round(float(np.mean(blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
+    out = []
+    for pattern in PATTERNS[1:]:
+        if split == "ood" and pattern not in OOD_SPATIAL_PATTERNS:
+            continue
+        for si, sy in enumerate(SPATIAL_TEST_STARTS_Y):
+            for gi, gy in enumerate(SPATIAL_TEST_GOALS_Y):
+                name = f"spatial-{split}-{pattern_name(pattern)}-s{si}-g{gi}"
+                out.append(spatial_scenario(Pose2D(sx, sy, 0.0), Pose2D(gx, gy, 0.0), pattern, xs, name, TEST_SEED))
+    return out
+
+
+def testset(task: str, split: str = "test") -> list[Scenario]:
+    if task == "semantic":
+        return semantic_testset(split)
+    if task == "spatial":
+        return spatial_testset(split)
+    raise ValueError(f"unknown task {task!r}")

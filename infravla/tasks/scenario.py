@@ -1,0 +1,343 @@
+"""The scenario: the unit the CLI, the workbench, datasets and tests exchange.
+
+A scenario is a small JSON document (schema ``infravla.scenario/1``)::
+
+    {
+      "schema": "infravla.scenario/1",
+      "task": "semantic" | "spatial",
+      "name": "semantic-test-000-box",          # optional, free text
+      "seed": 123,                               # optional, where the generator drew it from
+      "start": {"x": 0.0, "y": 0.0, "yaw": 0.0}, # metres / radians, world frame
+      "objects": [{"kind": "box", "x": 14.2, "y": 3.1, "yaw": 0.3}, ...],
+      "blockers": [{"aisle": "EN", "x": 17.5}, ...],
+      "target": "box",                           # semantic: which object to reach
+      "instruction": "move toward the box",      # semantic: the language goal
+      "goal": {"x": 22.0, "y": -3.0, "yaw": 0.0} # spatial: the 2D goal pose
+    }
+
+World frame: origin at the hall's centre, x east, y north, yaw counter-clockwise from +x.
+``objects`` kinds: barrel, forklift, box, traffic_cone (each at most once). A blocker seals the
+aisle it names (WN, WS, EN, ES) at ``x``, the centre of its barrier; its forklift stands west of it.
+
+``Scenario.from_dict`` rejects an invalid document with a ``ScenarioError`` that names the field
+and the reason. Whether the goal can be reached is the supervisor's question
+(``infravla.supervisor.check_reachable``), since it needs the planner's grid.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from infravla import floorplan as fp
+from infravla import geometry as geo
+
+SCHEMA = "infravla.scenario/1"
+TASKS = ("semantic", "spatial")
+_TOP_FIELDS = {"schema", "task", "name", "seed", "start", "objects", "blockers", "target", "instruction", "goal"}
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario; ``field`` is a path such as ``objects[2].x``."""
+
+    def __init__(self, field: str, reason: str):
+        self.field = field
+        self.reason = reason
+        super().__init__(f"invalid scenario: {field}: {reason}")
+
+
+@dataclass(frozen=True)
+class Pose2D:
+    x: float
+    y: float
+    yaw: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"x": self.x, "y": self.y, "yaw": self.yaw}
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.yaw], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class PlacedObject:
+    kind: str
+    x: float
+    y: float
+    yaw: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "x": self.x, "y": self.y, "yaw": self.yaw}
+
+    def shape(self) -> geo.Shape:
+        return geo.object_shape(self.kind, self.x, self.y, self.yaw)
+
+
+@dataclass(frozen=True)
+class Blocker:
+    aisle: str
+    x: float
+
+    def to_dict(self) -> dict:
+        return {"aisle": self.aisle, "x": self.x}
+
+    def shapes(self) -> list[geo.Shape]:
+        return geo.blocker_shapes(self.aisle, self.x)
+
+
+def default_instruction(kind: str) -> str:
+    return f"move toward the {geo.OBJECT_NAMES[kind]}"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    task: str
+    start: Pose2D
+    objects: tuple[PlacedObject, ...] = ()
+    blockers: tuple[Blocker, ...] = ()
+    target: str | None = None
+    instruction: str | None = None
+    goal: Pose2D | None = None
+    name: str | None = None
+    seed: int | None = None
+
+    # --- derived geometry -----------------------------------------------------------------
+    def obstacles(self) -> geo.Obstacles:
+        shapes = list(geo.SHELF_SHAPES)
+        shapes += [o.shape() for o in self.objects]
+        for b in self.blockers:
+            shapes += b.shapes()
+        return geo.Obstacles(shapes)
+
+    def target_object(self) -> PlacedObject:
+        if self.task != "semantic" or self.target is None:
+            raise ValueError("only a semantic scenario has a target object")
+        return next(o for o in self.objects if o.kind == self.target)
+
+    @property
+    def blocked_aisles(self) -> tuple[str, ...]:
+        return tuple(sorted(b.aisle for b in self.blockers))
+
+    # --- (de)serialisation --------------------------------------------------------------
+    def to_dict(self) -> dict:
+        d = {
+            "schema": SCHEMA,
+            "task": self.task,
+            "name": self.name,
+            "seed": self.seed,
+            "start": self.start.to_dict(),
+            "objects": [o.to_dict() for o in self.objects],
+            "blockers": [b.to_dict() for b in self.blockers],
+        }
+        if self.task == "semantic":
+            d["target"] = self.target
+            d["instruction"] = self.instruction
+        else:
+            d["goal"] = self.goal.to_dict() if self.goal else None
+        return d
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+    @classmethod
+    def from_dict(cls, doc) -> "Scenario":
+        return _parse(doc)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Scenario":
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ScenarioError("<document>", f"not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+        return _parse(doc)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Scenario":
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise ScenarioError("<file>", f"cannot read {p}: {e.strerror}") from None
+        return cls.from_json(text)
+
+
+# --- validation -----------------------------------------------------------------------------
+def _number(doc: dict, key: str, where: str, default=None) -> float:
+    if key not in doc:
+        if default is not None:
+            return default
+        raise ScenarioError(f"{where}.{key}" if where else key, "is required")
+    v = doc[key]
+    path = f"{where}.{key}" if where else key
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ScenarioError(path, f"must be a number, got {type(v).__name__} {v!r}")
+    if not math.isfinite(v):
+        raise ScenarioError(path, f"must be finite, got {v!r}")
+    return float(v)
+
+
+def _check_keys(doc: dict, allowed: set[str], where: str) -> None:
+    extra = sorted(set(doc) - allowed)
+    if extra:
+        raise ScenarioError(f"{where}.{extra[0]}" if where else extra[0], f"unknown field (allowed: {', '.join(sorted(allowed))})")
+
+
+def _pose(doc, where: str) -> Pose2D:
+    if not isinstance(doc, dict):
+        raise ScenarioError(where, f"must be an object with x, y, yaw, got {type(doc).__name__}")
+    _check_keys(doc, {"x", "y", "yaw"}, where)
+    return Pose2D(_number(doc, "x", where), _number(doc, "y", where), _number(doc, "yaw", where, default=0.0))
+
+
+def _check_robot_pose(p: Pose2D, obstacles: geo.Obstacles, where: str) -> None:
+    if not fp.FLOOR.contains(p.x, p.y, margin=fp.ROBOT_RADIUS):
+        raise ScenarioError(
+            where,
+            f"({p.x:.2f}, {p.y:.2f}) is off the floor: the robot (radius {fp.ROBOT_RADIUS} m) must fit inside "
+            f"x in [{fp.X_MIN}, {fp.X_MAX}], y in [{fp.Y_MIN}, {fp.Y_MAX}]",
+        )
+    d = float(obstacles.distance(p.x, p.y))
+    if d < fp.ROBOT_RADIUS:
+        near = min(obstacles.shapes, key=lambda s: float(s.distance(p.x, p.y)))
+        raise ScenarioError(
+            where,
+            f"({p.x:.2f}, {p.y:.2f}) is inside an obstacle: {d:.2f} m from {near.label or 'a wall'}, "
+            f"less than the robot radius {fp.ROBOT_RADIUS} m",
+        )
+
+
+def _boundary_points(sh: geo.Shape, n: int = 24) -> np.ndarray:
+    if sh.kind == "disc":
+        a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        return np.stack([sh.cx + sh.hx * np.cos(a), sh.cy + sh.hx * np.sin(a)], 1)
+    cs = sh.corners()
+    t = np.linspace(0, 1, n // 4, endpoint=False)[:, None]
+    return np.concatenate([cs[i] + t * (cs[(i + 1) % 4] - cs[i]) for i in range(4)] + [[[sh.cx, sh.cy]]])
+
+
+def _overlaps(a: geo.Shape, b: geo.Shape) -> bool:
+    pa, pb = _boundary_points(a), _boundary_points(b)
+    return bool((b.distance(pa[:, 0], pa[:, 1]) <= 0).any() or (a.distance(pb[:, 0], pb[:, 1]) <= 0).any())
+
+
+def _inside_floor(sh: geo.Shape) -> bool:
+    x0, y0, x1, y1 = sh.bounds()
+    return x0 >= fp.X_MIN and x1 <= fp.X_MAX and y0 >= fp.Y_MIN and y1 <= fp.Y_MAX
+
+
+def _parse(doc) -> Scenario:
+    if not isinstance(doc, dict):
+        raise ScenarioError("<document>", f"must be a JSON object, got {type(doc).__name__}")
+    _check_keys(doc, _TOP_FIELDS, "")
+    schema = doc.get("schema", SCHEMA)
+    if schema != SCHEMA:
+        raise ScenarioError("schema", f"unsupported schema {schema!r} (this version reads {SCHEMA!r})")
+    task = doc.get("task")
+    if task not in TASKS:
+        raise ScenarioError("task", f"must be one of {', '.join(TASKS)}, got {task!r}")
+    name = doc.get("name")
+    if name is not None and not isinstance(name, str):
+        raise ScenarioError("name", f"must be a string, got {type(name).__name__}")
+    seed = doc.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise ScenarioError("seed", f"must be an integer, got {seed!r}")
+    if "start" not in doc:
+        raise ScenarioError("start", "is required")
+    start = _pose(doc["start"], "start")
+
+    # objects
+    raw_objects = doc.get("objects", [])
+    if not isinstance(raw_objects, list):
+        raise ScenarioError("objects", f"must be a list, got {type(raw_objects).__name__}")
+    objects: list[PlacedObject] = []
+    for i, o in enumerate(raw_objects):
+        where = f"objects[{i}]"
+        if not isinstance(o, dict):
+            raise ScenarioError(where, f"must be an object, got {type(o).__name__}")
+        _check_keys(o, {"kind", "x", "y", "yaw"}, where)
+        kind = o.get("kind")
+        if kind not in geo.OBJECT_KINDS:
+            raise ScenarioError(f"{where}.kind", f"unknown object {kind!r} (known: {', '.join(geo.OBJECT_KINDS)})")
+        if any(p.kind == kind for p in objects):
+            raise ScenarioError(f"{where}.kind", f"{kind!r} appears twice; each object kind may appear once")
+        obj = PlacedObject(kind, _number(o, "x", where), _number(o, "y", where), _number(o, "yaw", where, default=0.0))
+        sh = obj.shape()
+        if not _inside_floor(sh):
+            raise ScenarioError(where, f"{kind} at ({obj.x:.2f}, {obj.y:.2f}) is off the floor")
+        for shelf in geo.SHELF_SHAPES:
+            if _overlaps(sh, shelf):
+                raise ScenarioError(where, f"{kind} at ({obj.x:.2f}, {obj.y:.2f}) is inside shelf {shelf.label.split(':')[1]}")
+        objects.append(obj)
+
+    # blockers
+    raw_blockers = doc.get("blockers", [])
+    if not isinstance(raw_blockers, list):
+        raise ScenarioError("blockers", f"must be a list, got {type(raw_blockers).__name__}")
+    blockers: list[Blocker] = []
+    for i, b in enumerate(raw_blockers):
+        where = f"blockers[{i}]"
+        if not isinstance(b, dict):
+            raise ScenarioError(where, f"must be an object, got {type(b).__name__}")
+        _check_keys(b, {"aisle", "x"}, where)
+        aisle = b.get("aisle")
+        if aisle not in fp.AISLE_NAMES:
+            raise ScenarioError(f"{where}.aisle", f"unknown aisle {aisle!r} (known: {', '.join(fp.AISLE_NAMES)})")
+        if any(p.aisle == aisle for p in blockers):
+            raise ScenarioError(f"{where}.aisle", f"aisle {aisle} is blocked twice")
+        x = _number(b, "x", where)
+        x0, x1 = geo.blocker_extent(x)
+        r = fp.AISLES[aisle]
+        if x0 < r.x0 or x1 > r.x1:
+            lo = r.x0 + (x - x0)
+            hi = r.x1 - (x1 - x)
+            raise ScenarioError(f"{where}.x", f"blocker at x={x:.2f} does not fit in aisle {aisle}: x must lie in [{lo:.2f}, {hi:.2f}]")
+        blockers.append(Blocker(aisle, x))
+
+    shapes = [(f"objects[{i}]", o.shape()) for i, o in enumerate(objects)]
+    shapes += [(f"blockers[{i}]", s) for i, b in enumerate(blockers) for s in b.shapes()]
+    for i in range(len(shapes)):
+        for j in range(i + 1, len(shapes)):
+            (wa, a), (wb, b) = shapes[i], shapes[j]
+            if wa != wb and _overlaps(a, b):
+                raise ScenarioError(wb, f"overlaps {wa}")
+
+    target = instruction = goal = None
+    if task == "semantic":
+        if doc.get("goal") is not None:
+            raise ScenarioError("goal", "a semantic scenario names a target object, not a goal pose")
+        by_aisle: dict[str, str] = {}
+        for i, o in enumerate(objects):
+            a = fp.aisle_at(o.x, o.y)
+            if a is not None:
+                if a in by_aisle:
+                    raise ScenarioError(f"objects[{i}]", f"{o.kind} and {by_aisle[a]} are both in aisle {a}; the semantic task has one object per aisle")
+                by_aisle[a] = o.kind
+        target = doc.get("target")
+        if target is None:
+            raise ScenarioError("target", "is required for the semantic task")
+        if target not in geo.OBJECT_KINDS:
+            raise ScenarioError("target", f"unknown object {target!r} (known: {', '.join(geo.OBJECT_KINDS)})")
+        if not any(o.kind == target for o in objects):
+            raise ScenarioError("target", f"{target!r} is not among the scenario's objects")
+        instruction = doc.get("instruction")
+        if instruction is None:
+            instruction = default_instruction(target)
+        if not isinstance(instruction, str) or not instruction.strip():
+            raise ScenarioError("instruction", "must be a non-empty string")
+    else:
+        for key in ("target", "instruction"):
+            if doc.get(key) is not None:
+                raise ScenarioError(key, "a spatial scenario has a goal pose, not a target object or instruction")
+        if doc.get("goal") is None:
+            raise ScenarioError("goal", "is required for the spatial task")
+        goal = _pose(doc["goal"], "goal")
+
+    sc = Scenario(task, start, tuple(objects), tuple(blockers), target, instruction, goal, name, seed)
+    obstacles = sc.obstacles()
+    _check_robot_pose(start, obstacles, "start")
+    if goal is not None:
+        _check_robot_pose(goal, obstacles, "goal")
+    return sc
