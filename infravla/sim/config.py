@@ -18,7 +18,7 @@ class SimConfig:
     cctv_aim_fraction: float = 0.4  # where along its aisle a corner camera looks (0 near, 1 far)
     onboard_size: int = 64
     onboard_fov_deg: float = 90.0
-    onboard_far_m: float = 30.0
+    onboard_far_m: float = 10.0  # the paper places blockers where the on-board camera does not see them early
 
     def to_dict(self) -> dict:
         return asdict(self)

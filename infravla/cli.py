@@ -1,0 +1,222 @@
+"""The ``infravla`` command line. Exit codes: 0 ok, 2 bad input (with a message naming what is wrong)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+class CLIError(Exception):
+    pass
+
+
+def _load_scenario(path: str):
+    from infravla.supervisor.planner import check_reachable
+    from infravla.tasks.scenario import Scenario
+
+    sc = Scenario.load(path)
+    check_reachable(sc)
+    return sc
+
+
+def cmd_scenario_sample(a) -> int:
+    from infravla.tasks import generators as gen
+
+    if a.task == "semantic":
+        scs = gen.sample_semantic(a.seed, a.index)
+        sc = next((s for s in scs if s.target == a.target), None) if a.target else scs[a.seed % len(scs)]
+        if sc is None:
+            raise CLIError(f"--target {a.target!r} is not an object kind")
+    else:
+        from infravla.data.datagen import DatagenConfig, scene_scenarios
+
+        sc = scene_scenarios(DatagenConfig("spatial", a.index + 1, seed=a.seed), a.index)[0][0]
+    print(sc.to_json())
+    return 0
+
+
+def cmd_scenario_validate(a) -> int:
+    sc = _load_scenario(a.file)
+    print(f"ok: {a.file} is a valid {sc.task} scenario")
+    return 0
+
+
+def cmd_scenario_testset(a) -> int:
+    from infravla.tasks import generators as gen
+
+    try:
+        scs = gen.testset(a.task, a.split)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for sc in scs:
+        (out / f"{sc.name}.json").write_text(sc.to_json() + "\n")
+    print(f"wrote {len(scs)} {a.task} {a.split} scenarios to {out}")
+    return 0
+
+
+def cmd_render(a) -> int:
+    from infravla.viz.plan import render_scenario
+
+    sc = _load_scenario(a.file)
+    for p in render_scenario(sc, a.out):
+        print(p)
+    return 0
+
+
+def cmd_demo(a) -> int:
+    from infravla.data.demos import run_supervisor
+
+    sc = _load_scenario(a.file)
+    world = None
+    if a.plot:
+        from infravla.sim.world import Warehouse
+
+        world = Warehouse()
+    d = run_supervisor(sc, world)
+    s = d.summary()
+    if a.plot:
+        from infravla.viz.plan import plan_view, save_png
+
+        save_png(a.plot, plan_view(sc, astar_path=d.plan.path, executed=d.trace))
+        s["plot"] = a.plot
+    if a.json:
+        print(json.dumps(s, indent=2))
+    else:
+        for k, v in s.items():
+            print(f"{k:>22}: {v}")
+    return 0 if d.success else 1
+
+
+def cmd_datagen(a) -> int:
+    from infravla.data.datagen import DatagenConfig, generate
+    from infravla.sim.config import SimConfig
+
+    overrides = {}
+    for item in a.set or []:
+        key, _, value = item.partition("=")
+        if not key.startswith("sim.") or not value:
+            raise CLIError(f"--set {item!r}: expected sim.FIELD=VALUE, e.g. sim.cctv_size=96")
+        field = key[4:]
+        if field not in SimConfig.__dataclass_fields__:
+            raise CLIError(f"--set {item!r}: SimConfig has no field {field!r} "
+                           f"(fields: {', '.join(SimConfig.__dataclass_fields__)})")
+        typ = type(getattr(SimConfig(), field))
+        try:
+            overrides[field] = typ(value)
+        except ValueError:
+            raise CLIError(f"--set {item!r}: {value!r} is not a {typ.__name__}") from None
+    if a.scenes < 1:
+        raise CLIError("--scenes must be at least 1")
+    cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, SimConfig(**overrides))
+    s = generate(cfg, a.out, workers=a.workers, progress=not a.quiet)
+    print(json.dumps(s) if a.json else f"generated {s['generated_scenes']} scenes ({s['trajectories']} trajectories, "
+          f"{s['frames']} frames); {s['skipped_scenes']} were already there")
+    if s["failures"]:
+        print(f"warning: {len(s['failures'])} demonstrations failed: {s['failures'][:5]}", file=sys.stderr)
+    return 0
+
+
+def cmd_dataset_stats(a) -> int:
+    from infravla.data.store import Dataset
+
+    st = Dataset(a.dir).stats()
+    if a.json:
+        print(json.dumps(st, indent=2))
+    else:
+        for k, v in st.items():
+            print(f"{k:>24}: {v}")
+    return 0
+
+
+def cmd_bench(a) -> int:
+    from infravla.bench import BENCHES
+
+    if a.name not in BENCHES:
+        raise CLIError(f"unknown benchmark {a.name!r} (known: {', '.join(BENCHES)})")
+    kwargs = {"workers": a.workers} if a.name == "datagen" else {}
+    r = BENCHES[a.name](**kwargs)
+    if a.json:
+        print(json.dumps(r, indent=2))
+    else:
+        for k, v in r.items():
+            print(f"{k:>36}: {v}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="infravla", description="InfraVLA Workbench command line")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    sc = sub.add_parser("scenario", help="sample, validate and list scenarios").add_subparsers(dest="sub", required=True)
+    s = sc.add_parser("sample", help="print a sampled scenario as JSON")
+    s.add_argument("--task", choices=("semantic", "spatial"), required=True)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--index", type=int, default=0, help="scene index within the seed's stream")
+    s.add_argument("--target", help="semantic: which object to reach (default: chosen by the seed)")
+    s.set_defaults(fn=cmd_scenario_sample)
+    s = sc.add_parser("validate", help="exit 0 if FILE is a valid, reachable scenario, else 2 with the reason")
+    s.add_argument("file")
+    s.set_defaults(fn=cmd_scenario_validate)
+    s = sc.add_parser("testset", help="write the fixed test scenarios, one JSON file each")
+    s.add_argument("--task", choices=("semantic", "spatial"), required=True)
+    s.add_argument("--split", default="test", help="test | ood (both tasks) | synonyms (semantic)")
+    s.add_argument("--out", required=True)
+    s.set_defaults(fn=cmd_scenario_testset)
+
+    s = sub.add_parser("render", help="write the ceiling, on-board and plan views of a scenario as PNGs")
+    s.add_argument("file")
+    s.add_argument("--out", required=True)
+    s.set_defaults(fn=cmd_render)
+
+    s = sub.add_parser("demo", help="run the A* supervisor on one scenario")
+    s.add_argument("file")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--plot", help="also write a plan view with the executed path to this PNG")
+    s.set_defaults(fn=cmd_demo)
+
+    s = sub.add_parser("datagen", help="generate (or resume) a counterfactual demonstration dataset")
+    s.add_argument("--task", choices=("semantic", "spatial"), required=True)
+    s.add_argument("--scenes", type=int, required=True, help="semantic: 4 trajectories each; spatial: 2 (a pair)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=2)
+    s.add_argument("--out", required=True)
+    s.add_argument("--holdout-ood", action="store_true", help="leave out the OOD split's configurations")
+    s.add_argument("--set", action="append", metavar="sim.FIELD=VALUE", help="override a camera setting")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(fn=cmd_datagen)
+
+    ds = sub.add_parser("dataset", help="inspect a dataset").add_subparsers(dest="sub", required=True)
+    s = ds.add_parser("stats", help="counts, snippet share, supervisor success, content hash")
+    s.add_argument("dir")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(fn=cmd_dataset_stats)
+
+    s = sub.add_parser("bench", help="run a benchmark: sim | datagen")
+    s.add_argument("name")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--workers", type=int, default=2, help="datagen: worker processes")
+    s.set_defaults(fn=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from infravla.data.store import DatasetError
+    from infravla.tasks.scenario import ScenarioError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except (ScenarioError, DatasetError, CLIError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

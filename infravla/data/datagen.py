@@ -1,0 +1,176 @@
+"""Counterfactual demonstration data: scenes -> supervisor demonstrations -> pairs and snippets.
+
+A semantic scene yields four demonstrations (one per object; all six pairs are counterfactual),
+a spatial scene one counterfactual pair (same start and goal, two blocking patterns whose A* routes
+differ). Scene *i* depends only on (seed, i), so generation runs in any number of worker processes,
+in any order, and resumes after a kill with the same bytes as an uninterrupted run.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import multiprocessing as mp
+import shutil
+import signal
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from infravla.data import store
+from infravla.data.demos import HORIZON, run_supervisor
+from infravla.data.snippets import SNIPPET_RULES, snippet_masks
+from infravla.sim.config import SimConfig
+from infravla.supervisor.planner import plan, route_aisles
+from infravla.tasks import generators as gen
+
+# Paper Table I sizes: semantic 552 + 48 trajectories = 150 scenes x 4; spatial 481 + 46 ~ 264 pairs.
+PAPER_SCENES = {"semantic": 150, "spatial": 264}
+VAL_FRACTION = 0.08  # 48 / 600 (paper)
+
+
+@dataclass(frozen=True)
+class DatagenConfig:
+    task: str
+    scenes: int
+    seed: int = 0
+    holdout_ood: bool = False  # leave the OOD split's configurations out (paper Tables IV, VII)
+    sim: SimConfig = SimConfig()
+
+    @property
+    def val_scenes(self) -> int:
+        return int(round(self.scenes * VAL_FRACTION)) if self.scenes >= 4 else 0
+
+    def split_of(self, index: int) -> str:
+        return "val" if index >= self.scenes - self.val_scenes else "train"
+
+    def to_meta(self) -> dict:
+        return {
+            "format": store.FORMAT,
+            "task": self.task,
+            "scenes": self.scenes,
+            "seed": self.seed,
+            "holdout_ood": self.holdout_ood,
+            "val_scenes": self.val_scenes,
+            "sim": self.sim.to_dict(),
+            "horizon": HORIZON,
+            "snippet_rule": SNIPPET_RULES[self.task].to_dict(),
+        }
+
+
+def scene_scenarios(cfg: DatagenConfig, index: int):
+    """The scenarios of scene ``index`` and its counterfactual pairs (with the plans already made)."""
+    if cfg.task == "semantic":
+        ood = "train" if cfg.holdout_ood else "all"
+        scs = gen.sample_semantic(cfg.seed, index, ood=ood)
+        return scs, [None] * len(scs), list(itertools.combinations(range(len(scs)), 2))
+    rng = gen.rng_for(cfg.seed, index, stream=2)
+    start, goal, xs = gen.spatial_scene(rng)
+    patterns = [p for p in gen.PATTERNS if not (cfg.holdout_ood and p in gen.OOD_SPATIAL_PATTERNS)]
+    order = [patterns[int(i)] for i in rng.permutation(len(patterns))]
+    name = f"spatial-s{cfg.seed}-{index:05d}"
+    first = gen.spatial_scenario(start, goal, order[0], xs, f"{name}-{gen.pattern_name(order[0])}", cfg.seed)
+    first_plan = plan(first)
+    first_route = route_aisles(first_plan.path)
+    for pattern in order[1:]:
+        other = gen.spatial_scenario(start, goal, pattern, xs, f"{name}-{gen.pattern_name(pattern)}", cfg.seed)
+        other_plan = plan(other)
+        if route_aisles(other_plan.path) != first_route:
+            return [first, other], [first_plan, other_plan], [(0, 1)]
+    raise RuntimeError(f"spatial scene {index}: no blocking pattern changes the A* route {first_route}")
+
+
+_WORLD = None
+
+
+def _world(sim: SimConfig):
+    global _WORLD
+    if _WORLD is None or _WORLD.config != sim:
+        from infravla.sim.world import Warehouse
+
+        _WORLD = Warehouse(sim)
+    return _WORLD
+
+
+def generate_scene(cfg: DatagenConfig, index: int, root: Path) -> dict:
+    """Generate and write scene ``index``; returns its summary."""
+    scenarios, plans, pairs = scene_scenarios(cfg, index)
+    world = _world(cfg.sim)
+    demos = [run_supervisor(sc, world, plan=pl) for sc, pl in zip(scenarios, plans)]
+    masks, splits = snippet_masks([d.poses for d in demos], pairs, SNIPPET_RULES[cfg.task])
+    store.write_scene(root, index, cfg.split_of(index), cfg.task, demos, pairs, splits, masks)
+    return {
+        "index": index,
+        "trajectories": len(demos),
+        "frames": sum(d.steps for d in demos),
+        "failures": [d.scenario.name for d in demos if not d.success],
+    }
+
+
+def _worker_init():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and cleans up
+
+
+def _work(args):
+    cfg, index, root = args
+    return generate_scene(cfg, index, Path(root))
+
+
+def prepare(cfg: DatagenConfig, root: Path) -> list[int]:
+    """Create or check the dataset folder; return the scene indices still to generate."""
+    root.mkdir(parents=True, exist_ok=True)
+    meta_path = root / store.META
+    meta = cfg.to_meta()
+    if meta_path.exists():
+        try:
+            old = json.loads(meta_path.read_text())
+        except json.JSONDecodeError:
+            raise store.DatasetError(f"{meta_path} is corrupt; delete the folder and generate again") from None
+        diff = sorted(k for k in meta if old.get(k) != meta[k])
+        if diff:
+            shown = ", ".join(f"{k}: {old.get(k)!r} there, {meta[k]!r} now" for k in diff)
+            raise store.DatasetError(f"{root} holds a dataset made with other settings ({shown}); "
+                                     f"use another --out or delete it")
+    else:
+        store.write_json_atomic(meta_path, meta)
+    shutil.rmtree(root / store.PARTIAL, ignore_errors=True)  # leftovers of a killed run
+    (root / store.SCENES).mkdir(exist_ok=True)
+    done = {p.name for p in (root / store.SCENES).glob("scene_*.h5")}
+    return [i for i in range(cfg.scenes) if store.scene_filename(i) not in done]
+
+
+def generate(cfg: DatagenConfig, root: str | Path, workers: int = 1, progress: bool = True) -> dict:
+    """Generate (or resume) a dataset; returns a summary of what this call generated."""
+    root = Path(root)
+    todo = prepare(cfg, root)
+    summary = {"generated_scenes": 0, "skipped_scenes": cfg.scenes - len(todo), "trajectories": 0, "frames": 0, "failures": []}
+    bar = tqdm(total=cfg.scenes, initial=cfg.scenes - len(todo), unit="scene", disable=not progress,
+               desc=f"datagen {cfg.task}")
+
+    def account(r):
+        summary["generated_scenes"] += 1
+        summary["trajectories"] += r["trajectories"]
+        summary["frames"] += r["frames"]
+        summary["failures"] += r["failures"]
+        bar.update(1)
+
+    try:
+        if workers <= 1:
+            for i in todo:
+                account(generate_scene(cfg, i, root))
+        else:
+            ctx = mp.get_context("spawn")  # a clean interpreter per worker: one pybullet client each
+            with ctx.Pool(workers, initializer=_worker_init) as pool:
+                try:
+                    for r in pool.imap_unordered(_work, [(cfg, i, str(root)) for i in todo]):
+                        account(r)
+                except BaseException:
+                    pool.terminate()
+                    raise
+    finally:
+        bar.close()
+        shutil.rmtree(root / store.PARTIAL, ignore_errors=True)
+    return summary
+
+
+__all__ = ["DatagenConfig", "generate", "generate_scene", "scene_scenarios", "PAPER_SCENES"]

@@ -1,0 +1,231 @@
+"""The on-disk dataset: one compressed, chunked HDF5 file per scene.
+
+Layout of a dataset folder (format ``infravla.dataset/1``)::
+
+    DIR/dataset.json            what was generated: task, seed, scenes, camera config, snippet rule
+    DIR/scenes/scene_00042.h5   one scene: its trajectories and counterfactual pairs
+    DIR/.partial/               files being written (never read; cleared on resume)
+
+A scene file holds, for each trajectory ``traj_K`` (K = 0, 1, ...):
+
+    onboard    (T, h, w, 3) uint8   on-board RGB, chunked one frame per chunk, gzip
+    cctv       (T, N, h, w, 3) uint8 the N ceiling views (NW, NE, SW, SE), one frame per chunk, gzip
+    pose       (T, 3) float32        x, y, yaw in the world frame at 3 Hz
+    waypoints  (T, H, 4) float32     the next H poses in the robot frame: x fwd, y left, cos, sin
+    snippet    (T,) uint8            1 inside a counterfactual snippet
+    command    (T, 2) float32        the supervisor's mean (v, w) until the next frame
+    attrs      scenario (JSON), success, collision, min_clearance_m, shelf_clearance_m,
+               path_length_m, aisles (JSON)
+
+and at the file's root ``pairs`` (P, 2) int32 (trajectory indices) and ``pair_split`` (P,) int32
+(the split step, -1 where none), with attrs ``format``, ``task``, ``scene_index`` and ``split``
+("train" or "val"). One frame is one chunk, so a training loop reads a random frame without
+decompressing anything else, and never holds more than the frames it asks for.
+
+Files are written under ``.partial/`` and moved into ``scenes/`` by an atomic rename, so a killed
+run never leaves a half-written scene where a reader would look.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+FORMAT = "infravla.dataset/1"
+META = "dataset.json"
+SCENES = "scenes"
+PARTIAL = ".partial"
+COMPRESSION = dict(compression="gzip", compression_opts=3)
+
+
+class DatasetError(RuntimeError):
+    pass
+
+
+def scene_filename(index: int) -> str:
+    return f"scene_{index:05d}.h5"
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def write_scene(root: Path, index: int, split: str, task: str, demos, pairs, pair_split, snippet_masks) -> Path:
+    """Write one scene atomically; returns the final path."""
+    partial = root / PARTIAL
+    partial.mkdir(parents=True, exist_ok=True)
+    final = root / SCENES / scene_filename(index)
+    tmp = partial / f"{final.name}.{os.getpid()}"
+    with h5py.File(tmp, "w", track_order=True) as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["task"] = task
+        f.attrs["scene_index"] = index
+        f.attrs["split"] = split
+        f.create_dataset("pairs", data=np.asarray(pairs, dtype=np.int32).reshape(-1, 2), track_times=False)
+        f.create_dataset("pair_split", data=np.asarray(pair_split, dtype=np.int32), track_times=False)
+        for k, (d, mask) in enumerate(zip(demos, snippet_masks)):
+            g = f.create_group(f"traj_{k}", track_order=True)
+            T = d.steps
+            g.create_dataset("onboard", data=d.onboard, chunks=(1,) + d.onboard.shape[1:], track_times=False, **COMPRESSION)
+            g.create_dataset("cctv", data=d.cctv, chunks=(1,) + d.cctv.shape[1:], track_times=False, **COMPRESSION)
+            g.create_dataset("pose", data=d.poses.astype(np.float32), track_times=False)
+            g.create_dataset("waypoints", data=d.waypoints(), track_times=False)
+            g.create_dataset("snippet", data=mask.astype(np.uint8), track_times=False)
+            g.create_dataset("command", data=d.commands.reshape(T, 2), track_times=False)
+            s = d.summary()
+            g.attrs["scenario"] = d.scenario.to_json(indent=None)
+            for key in ("success", "collision", "min_clearance_m", "shelf_clearance_m", "path_length_m"):
+                g.attrs[key] = s[key]
+            g.attrs["aisles"] = json.dumps(s["aisles"])
+    final.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(tmp, final)
+    return final
+
+
+def _hash_node(h, node) -> None:
+    for key in sorted(node.attrs):
+        v = node.attrs[key]
+        h.update(f"@{key}={v.tolist() if isinstance(v, np.ndarray) else v}".encode())
+    for key in sorted(node):
+        item = node[key]
+        if isinstance(item, h5py.Group):
+            h.update(f"/{key}/".encode())
+            _hash_node(h, item)
+        else:
+            arr = item[()]
+            h.update(f"{key}:{arr.dtype.str}:{arr.shape}".encode())
+            h.update(np.ascontiguousarray(arr).tobytes())
+
+
+@dataclass
+class FrameRef:
+    scene: int
+    traj: int
+    t: int
+
+
+class Dataset:
+    """Random access to the frames of a dataset folder, reading one chunk per image.
+
+    ``split`` selects "train", "val" or None (all). Frame k is (scene file, trajectory, step);
+    ``snippet`` tells which frames lie inside a counterfactual snippet (for upsampling).
+    """
+
+    def __init__(self, root: str | Path, split: str | None = None, max_open_files: int = 32):
+        self.root = Path(root)
+        meta_path = self.root / META
+        if not meta_path.exists():
+            raise DatasetError(f"{self.root} is not a dataset folder: {META} is missing")
+        try:
+            self.meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as e:
+            raise DatasetError(f"{meta_path} is corrupt: {e}") from None
+        if self.meta.get("format") != FORMAT:
+            raise DatasetError(f"{meta_path}: unsupported format {self.meta.get('format')!r} (expected {FORMAT})")
+        self.task = self.meta["task"]
+        self.files = sorted((self.root / SCENES).glob("scene_*.h5"))
+        self._open: OrderedDict[Path, h5py.File] = OrderedDict()
+        self._max_open = max_open_files
+        scene_ids, traj_ids, steps, snippet = [], [], [], []
+        self.trajectories: list[dict] = []
+        self.pairs: list[tuple[int, int]] = []  # global trajectory ids
+        for si, path in enumerate(self.files):
+            f = self._file(si)
+            if split is not None and f.attrs["split"] != split:
+                continue
+            base = len(self.trajectories)
+            keys = sorted((k for k in f if k.startswith("traj_")), key=lambda k: int(k.split("_")[1]))
+            for k in keys:
+                g = f[k]
+                mask = g["snippet"][()].astype(bool)
+                T = len(mask)
+                self.trajectories.append(
+                    {"scene": si, "traj": int(k.split("_")[1]), "frames": T, "snippet_frames": int(mask.sum()),
+                     "success": bool(g.attrs["success"]), "shelf_clearance_m": float(g.attrs["shelf_clearance_m"]),
+                     "min_clearance_m": float(g.attrs["min_clearance_m"]), "split": str(f.attrs["split"])}
+                )
+                scene_ids.append(np.full(T, si, np.int32))
+                traj_ids.append(np.full(T, int(k.split("_")[1]), np.int32))
+                steps.append(np.arange(T, dtype=np.int32))
+                snippet.append(mask)
+            self.pairs += [(base + int(a), base + int(b)) for a, b in f["pairs"][()]]
+        cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt))
+        self.frame_scene = cat(scene_ids, np.int32)
+        self.frame_traj = cat(traj_ids, np.int32)
+        self.frame_step = cat(steps, np.int32)
+        self.snippet = cat(snippet, bool)
+
+    def _file(self, si: int) -> h5py.File:
+        path = self.files[si]
+        f = self._open.get(path)
+        if f is None:
+            try:
+                f = h5py.File(path, "r")
+            except OSError as e:
+                raise DatasetError(f"{path} is corrupt or not an HDF5 scene file: {e}") from None
+            self._open[path] = f
+            while len(self._open) > self._max_open:
+                self._open.popitem(last=False)[1].close()
+        else:
+            self._open.move_to_end(path)
+        return f
+
+    def __len__(self) -> int:
+        return len(self.frame_step)
+
+    def __getitem__(self, k: int) -> dict:
+        si, ti, t = int(self.frame_scene[k]), int(self.frame_traj[k]), int(self.frame_step[k])
+        g = self._file(si)[f"traj_{ti}"]
+        return {
+            "onboard": g["onboard"][t],
+            "cctv": g["cctv"][t],
+            "pose": g["pose"][t],
+            "waypoints": g["waypoints"][t],
+            "snippet": bool(self.snippet[k]),
+            "scenario": g.attrs["scenario"],
+            "scene": si,
+            "traj": ti,
+            "t": t,
+        }
+
+    def close(self) -> None:
+        for f in self._open.values():
+            f.close()
+        self._open.clear()
+
+    def content_hash(self) -> str:
+        """SHA-256 over every scene's arrays and attributes, in a canonical order."""
+        h = hashlib.sha256()
+        for si, path in enumerate(self.files):
+            h.update(path.name.encode())
+            _hash_node(h, self._file(si))
+        return h.hexdigest()
+
+    def stats(self) -> dict:
+        frames = int(len(self))
+        snip = int(self.snippet.sum())
+        tr = self.trajectories
+        return {
+            "task": self.task,
+            "scenes": len({t["scene"] for t in tr}),
+            "trajectories": len(tr),
+            "train_trajectories": sum(t["split"] == "train" for t in tr),
+            "val_trajectories": sum(t["split"] == "val" for t in tr),
+            "frames": frames,
+            "hours": round(frames / 3.0 / 3600.0, 3),
+            "pairs": len(self.pairs),
+            "snippet_frames": snip,
+            "cf_snippet_share": round(snip / frames, 4) if frames else 0.0,
+            "supervisor_success": round(sum(t["success"] for t in tr) / len(tr), 4) if tr else 0.0,
+            "mean_shelf_clearance_m": round(float(np.mean([t["shelf_clearance_m"] for t in tr])), 3) if tr else 0.0,
+            "min_clearance_m": round(float(min(t["min_clearance_m"] for t in tr)), 3) if tr else 0.0,
+            "content_hash": self.content_hash(),
+        }

@@ -1,0 +1,116 @@
+"""A top-down plan view drawn with OpenCV: shelves, objects, blockers, start, goal and paths.
+
+North is up and east is right, as in the paper's figures.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from infravla import floorplan as fp
+from infravla import geometry as geo
+from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
+from infravla.tasks.scenario import Scenario
+
+PX_PER_M = 24
+MARGIN = 12
+
+
+def _bgr(rgba) -> tuple[int, int, int]:
+    r, g, b = (int(255 * c) for c in rgba[:3])
+    return (b, g, r)
+
+
+def _to_px(points) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    u = MARGIN + (pts[:, 0] - fp.X_MIN) * PX_PER_M
+    v = MARGIN + (fp.Y_MAX - pts[:, 1]) * PX_PER_M
+    return np.stack([u, v], 1).round().astype(np.int32)
+
+
+def _shape(img, sh: geo.Shape, color) -> None:
+    if sh.kind == "disc":
+        c = _to_px([[sh.cx, sh.cy]])[0]
+        cv2.circle(img, tuple(int(v) for v in c), max(2, int(sh.hx * PX_PER_M)), color, -1, cv2.LINE_AA)
+    else:
+        cv2.fillPoly(img, [_to_px(sh.corners())], color, cv2.LINE_AA)
+
+
+def plan_view(scenario: Scenario, astar_path: np.ndarray | None = None, executed: np.ndarray | None = None,
+              extra_paths: list[tuple[np.ndarray, tuple[int, int, int]]] | None = None) -> np.ndarray:
+    """The plan view as an RGB uint8 image."""
+    w = int(fp.HALL_LENGTH * PX_PER_M) + 2 * MARGIN
+    h = int(fp.HALL_WIDTH * PX_PER_M) + 2 * MARGIN + 28
+    img = np.full((h, w, 3), 255, np.uint8)
+    cv2.rectangle(img, tuple(_to_px([[fp.X_MIN, fp.Y_MAX]])[0]), tuple(_to_px([[fp.X_MAX, fp.Y_MIN]])[0]), (235, 235, 235), -1)
+    for name, r in fp.SHELVES.items():
+        _shape(img, geo.rect_shape(r, name), (90, 90, 90))
+    for name, r in fp.AISLES.items():
+        u, v = _to_px([r.center])[0]
+        cv2.putText(img, name, (int(u) - 14, int(v) + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (170, 170, 170), 1, cv2.LINE_AA)
+    for cam in fp.ceiling_cameras():
+        u, v = _to_px([cam.eye[:2]])[0]
+        cv2.drawMarker(img, (int(u), int(v)), (160, 60, 160), cv2.MARKER_TRIANGLE_UP, 14, 2)
+    for o in scenario.objects:
+        _shape(img, o.shape(), _bgr(geo.OBJECT_SPECS[o.kind].rgba))
+        u, v = _to_px([[o.x, o.y]])[0]
+        cv2.putText(img, geo.OBJECT_NAMES[o.kind], (int(u) - 20, int(v) - 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (40, 40, 40), 1, cv2.LINE_AA)
+    for b in scenario.blockers:
+        barrier, forklift = b.shapes()
+        _shape(img, barrier, _bgr(geo.BLOCKER_BARRIER_RGBA))
+        _shape(img, forklift, _bgr(geo.OBJECT_SPECS["forklift"].rgba))
+    gx, gy = goal_point(scenario)
+    g = _to_px([[gx, gy]])[0]
+    if scenario.task == "spatial":
+        cv2.circle(img, (int(g[0]), int(g[1])), int(SUCCESS_RADIUS * PX_PER_M), (60, 160, 60), 1, cv2.LINE_AA)
+        cv2.drawMarker(img, (int(g[0]), int(g[1])), (40, 140, 40), cv2.MARKER_STAR, 16, 2)
+    else:
+        cv2.circle(img, (int(g[0]), int(g[1])), 18, (40, 140, 40), 2, cv2.LINE_AA)
+    for path, color in (extra_paths or []):
+        cv2.polylines(img, [_to_px(path[:, :2])], False, color, 2, cv2.LINE_AA)
+    if astar_path is not None:
+        cv2.polylines(img, [_to_px(astar_path[:, :2])], False, (0, 140, 255), 2, cv2.LINE_AA)
+    if executed is not None:
+        cv2.polylines(img, [_to_px(executed[:, :2])], False, (0, 0, 200), 1, cv2.LINE_AA)
+    s = scenario.start
+    u, v = _to_px([[s.x, s.y]])[0]
+    cv2.circle(img, (int(u), int(v)), int(fp.ROBOT_RADIUS * PX_PER_M), (0, 0, 0), -1, cv2.LINE_AA)
+    tip = _to_px([[s.x + 0.8 * math.cos(s.yaw), s.y + 0.8 * math.sin(s.yaw)]])[0]
+    cv2.arrowedLine(img, (int(u), int(v)), (int(tip[0]), int(tip[1])), (0, 0, 0), 2, cv2.LINE_AA, tipLength=0.4)
+    goal_txt = f"target: {scenario.instruction!r}" if scenario.task == "semantic" else \
+        f"goal ({scenario.goal.x:.1f}, {scenario.goal.y:.1f}); blocked: {', '.join(scenario.blocked_aisles) or 'none'}"
+    legend = f"{scenario.name or scenario.task}   {goal_txt}   A* path: orange   executed: red   start: black   cameras: purple"
+    cv2.putText(img, legend, (MARGIN, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (30, 30, 30), 1, cv2.LINE_AA)
+    return img[..., ::-1].copy()  # BGR drawing -> RGB
+
+
+def save_png(path: str | Path, rgb: np.ndarray, scale: int = 1) -> None:
+    img = rgb[..., ::-1]
+    if scale != 1:
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f"could not write {path}")
+
+
+def render_scenario(scenario: Scenario, out_dir: str | Path, world=None) -> list[Path]:
+    """Write the four ceiling views, the on-board view and the plan view (with the A* path) as PNGs."""
+    from infravla.sim.world import Warehouse
+    from infravla.supervisor.planner import plan
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    world = world or Warehouse()
+    world.load(scenario)
+    written = []
+    for name, img in zip(fp.CAMERA_NAMES, world.render_cctv()):
+        written.append(out / f"cctv_{name}.png")
+        save_png(written[-1], img, scale=4)
+    written.append(out / "onboard.png")
+    save_png(written[-1], world.render_onboard(), scale=4)
+    pl = plan(scenario)
+    written.append(out / "plan.png")
+    save_png(written[-1], plan_view(scenario, astar_path=pl.path))
+    return written
