@@ -29,6 +29,7 @@ SHELF_BEAM_RGBA = (0.95, 0.55, 0.10, 1.0)
 WALL_RGBA = (0.60, 0.60, 0.62, 1.0)
 ROBOT_RGBA = (0.10, 0.55, 0.25, 1.0)
 ROBOT_NOSE_RGBA = (0.95, 0.95, 0.95, 1.0)
+ROBOT_BEACON_RGBA = (0.55, 1.0, 0.15, 1.0)
 LINE_RGBA = (0.95, 0.95, 0.95, 1.0)
 
 
@@ -60,6 +61,9 @@ class Warehouse:
         robot_parts = [
             _Part(p.GEOM_CYLINDER, (fp.ROBOT_RADIUS, fp.ROBOT_HEIGHT), (0, 0, fp.ROBOT_HEIGHT / 2), ROBOT_RGBA),
             _Part(p.GEOM_BOX, (0.12, 0.12, 0.03), (0.2, 0, fp.ROBOT_HEIGHT + 0.03), ROBOT_NOSE_RGBA),
+            # A sensor mast with a bright beacon, behind the forward camera: the ceiling cameras
+            # see the robot from afar (the CCTV encoder must find "the robot itself").
+            _Part(p.GEOM_CYLINDER, (0.14, 0.5), (-0.1, 0, fp.ROBOT_HEIGHT + 0.25), ROBOT_BEACON_RGBA),
         ]
         self.robot = self._body(robot_parts, (0, 0, 0), "robot")
         self._static.append(self.robot)

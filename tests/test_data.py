@@ -1,0 +1,138 @@
+"""Datasets: snippet mining, the on-disk format, determinism, atomic writes and resume after a kill."""
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from infravla.data.datagen import DatagenConfig, generate
+from infravla.data.snippets import SNIPPET_RULES, SnippetRule, snippet_masks, split_step
+from infravla.data.store import Dataset, DatasetError
+
+from conftest import TINY_SIM
+
+
+def test_snippet_rules_are_table_one():
+    s, p = SNIPPET_RULES["semantic"], SNIPPET_RULES["spatial"]
+    assert (s.metric, s.before, s.after) == ("heading", 3, 0) and s.threshold == pytest.approx(math.radians(1))
+    assert (p.metric, p.threshold, p.before, p.after) == ("distance", 0.75, 16, 8)
+
+
+def test_split_step_and_windows():
+    T = 40
+    a = np.zeros((T, 3))
+    a[:, 0] = np.arange(T)
+    b = a.copy()
+    b[20:, 1] = np.linspace(0, 5, T - 20)  # drifts apart from step 20 on
+    rule = SnippetRule("distance", 0.75, 16, 8)
+    t = split_step(a, b, rule)
+    assert t == 20 + int(np.argmax(np.linspace(0, 5, 20) > 0.75))
+    masks, splits = snippet_masks([a, b, a.copy()], [(0, 1), (0, 2)], rule)
+    assert splits.tolist() == [t, -1]  # identical trajectories never split
+    assert masks[0].sum() == masks[1].sum() == min(T - 1, t + 8) - max(0, t - 16) + 1
+    assert not masks[2].any()
+    # Heading rule: a 2 degree difference at step 2, window 3 before, 0 after -> clipped at 0.
+    h1, h2 = np.zeros((10, 3)), np.zeros((10, 3))
+    h2[2:, 2] = math.radians(2)
+    m, s = snippet_masks([h1, h2], [(0, 1)], SNIPPET_RULES["semantic"])
+    assert s.tolist() == [2] and m[0].tolist() == [True] * 3 + [False] * 7
+
+
+def _gen(tmp_path, name, task="semantic", scenes=3, workers=1, seed=5):
+    out = tmp_path / name
+    generate(DatagenConfig(task, scenes, seed=seed, sim=TINY_SIM), out, workers=workers, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def semantic_ds(tmp_path_factory):
+    return _gen(tmp_path_factory.mktemp("ds"), "sem", scenes=4)
+
+
+def test_dataset_layout_and_frames(semantic_ds):
+    ds = Dataset(semantic_ds)
+    st = ds.stats()
+    assert st["trajectories"] == 16 and st["pairs"] == 24 and st["supervisor_success"] == 1.0
+    assert st["frames"] == len(ds) and st["hours"] == pytest.approx(st["frames"] / 3 / 3600, abs=1e-3)
+    assert 0 < st["snippet_frames"] < st["frames"] and st["cf_snippet_share"] == pytest.approx(st["snippet_frames"] / st["frames"], abs=1e-4)
+    f = ds[7]
+    assert f["cctv"].shape == (4, TINY_SIM.cctv_size, TINY_SIM.cctv_size, 3) and f["cctv"].dtype == np.uint8
+    assert f["onboard"].shape == (TINY_SIM.onboard_size, TINY_SIM.onboard_size, 3)
+    assert f["waypoints"].shape == (8, 4)
+    np.testing.assert_allclose(np.hypot(f["waypoints"][:, 2], f["waypoints"][:, 3]), 1, atol=1e-5)
+    with h5py.File(ds.files[0]) as h:  # compressed, one frame per chunk
+        d = h["traj_0/cctv"]
+        assert d.compression == "gzip" and d.chunks == (1,) + d.shape[1:]
+    # Every trajectory of a semantic scene starts at the same pose; the four targets diverge early.
+    assert ds.snippet[ds.frame_step == 0].all()
+
+
+def test_generation_is_deterministic_across_worker_counts(tmp_path, semantic_ds):
+    other = _gen(tmp_path, "again", scenes=4, workers=2)
+    assert Dataset(other).content_hash() == Dataset(semantic_ds).content_hash()
+    assert Dataset(_gen(tmp_path, "seed6", scenes=4, seed=6)).content_hash() != Dataset(semantic_ds).content_hash()
+
+
+def test_spatial_dataset_pairs(tmp_path):
+    ds = Dataset(_gen(tmp_path, "spa", task="spatial", scenes=2))
+    st = ds.stats()
+    assert st["trajectories"] == 4 and st["pairs"] == 2 and st["supervisor_success"] == 1.0
+    for a, b in ds.pairs:
+        assert ds.trajectories[a]["snippet_frames"] > 0 and ds.trajectories[b]["snippet_frames"] > 0
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "infravla.cli", *args], capture_output=True, text=True, **kw)
+
+
+DATAGEN_ARGS = ["datagen", "--task", "semantic", "--scenes", "6", "--seed", "9", "--workers", "2", "--quiet",
+                "--set", f"sim.cctv_size={TINY_SIM.cctv_size}", "--set", f"sim.onboard_size={TINY_SIM.onboard_size}"]
+
+
+def test_killed_run_resumes_to_the_identical_dataset(tmp_path):
+    full = tmp_path / "full"
+    r = _cli(*DATAGEN_ARGS, "--out", str(full))
+    assert r.returncode == 0, r.stderr
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "infravla.cli", *DATAGEN_ARGS, "--out", str(killed)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    # Kill the whole process group (parent and workers) at a random moment once the first scene is written.
+    deadline = time.time() + 60
+    while time.time() < deadline and not list((killed / "scenes").glob("*.h5")):
+        time.sleep(0.05)
+    time.sleep(random.uniform(0.0, 1.5))
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_before = len(list((killed / "scenes").glob("*.h5")))
+    # Whatever was left is readable: complete scenes only, no half-written file among them.
+    Dataset(killed).stats()
+    r = _cli(*DATAGEN_ARGS, "--out", str(killed), "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["skipped_scenes"] == n_before
+    assert not (killed / ".partial").exists()
+    assert Dataset(killed).content_hash() == Dataset(full).content_hash()
+
+
+def test_resume_with_other_settings_is_refused(semantic_ds):
+    with pytest.raises(DatasetError, match="other settings.*seed"):
+        generate(DatagenConfig("semantic", 4, seed=99, sim=TINY_SIM), semantic_ds, progress=False)
+
+
+def test_corrupt_inputs_get_clear_errors(tmp_path, semantic_ds):
+    r = _cli("dataset", "stats", str(tmp_path))
+    assert r.returncode == 2 and "dataset.json is missing" in r.stderr
+    bad = tmp_path / "bad"
+    (bad / "scenes").mkdir(parents=True)
+    (bad / "dataset.json").write_text((semantic_ds / "dataset.json").read_text())
+    (bad / "scenes" / "scene_00000.h5").write_bytes(b"not hdf5")
+    r = _cli("dataset", "stats", str(bad))
+    assert r.returncode == 2 and "scene_00000.h5 is corrupt" in r.stderr
