@@ -11,6 +11,15 @@ class CLIError(Exception):
     pass
 
 
+def _emit(obj: dict, as_json: bool, width: int = 24) -> None:
+    """Print a result as one JSON object, or as aligned ``key: value`` lines for people."""
+    if as_json:
+        print(json.dumps(obj, indent=2))
+    else:
+        for k, v in obj.items():
+            print(f"{k:>{width}}: {v}")
+
+
 def _load_scenario(path: str):
     from infravla.supervisor.planner import check_reachable
     from infravla.tasks.scenario import Scenario
@@ -82,11 +91,7 @@ def cmd_demo(a) -> int:
 
         save_png(a.plot, plan_view(sc, astar_path=d.plan.path, executed=d.trace))
         s["plot"] = a.plot
-    if a.json:
-        print(json.dumps(s, indent=2))
-    else:
-        for k, v in s.items():
-            print(f"{k:>22}: {v}")
+    _emit(s, a.json)
     return 0 if d.success else 1
 
 
@@ -122,12 +127,7 @@ def cmd_datagen(a) -> int:
 def cmd_dataset_stats(a) -> int:
     from infravla.data.store import Dataset
 
-    st = Dataset(a.dir).stats()
-    if a.json:
-        print(json.dumps(st, indent=2))
-    else:
-        for k, v in st.items():
-            print(f"{k:>24}: {v}")
+    _emit(Dataset(a.dir).stats(), a.json)
     return 0
 
 
@@ -137,12 +137,7 @@ def cmd_bench(a) -> int:
     if a.name not in BENCHES:
         raise CLIError(f"unknown benchmark {a.name!r} (known: {', '.join(BENCHES)})")
     kwargs = {"workers": a.workers} if a.name == "datagen" else {}
-    r = BENCHES[a.name](**kwargs)
-    if a.json:
-        print(json.dumps(r, indent=2))
-    else:
-        for k, v in r.items():
-            print(f"{k:>36}: {v}")
+    _emit(BENCHES[a.name](**kwargs), a.json, width=36)
     return 0
 
 

@@ -228,6 +228,19 @@ def _inside_floor(sh: geo.Shape) -> bool:
     return x0 >= fp.X_MIN and x1 <= fp.X_MAX and y0 >= fp.Y_MIN and y1 <= fp.Y_MAX
 
 
+def _entries(doc: dict, key: str, allowed: set[str]):
+    """Yield (path, entry) for a list-of-objects field, checking the list, each entry and its keys."""
+    raw = doc.get(key, [])
+    if not isinstance(raw, list):
+        raise ScenarioError(key, f"must be a list, got {type(raw).__name__}")
+    for i, entry in enumerate(raw):
+        where = f"{key}[{i}]"
+        if not isinstance(entry, dict):
+            raise ScenarioError(where, f"must be an object, got {type(entry).__name__}")
+        _check_keys(entry, allowed, where)
+        yield where, entry
+
+
 def _parse(doc) -> Scenario:
     if not isinstance(doc, dict):
         raise ScenarioError("<document>", f"must be a JSON object, got {type(doc).__name__}")
@@ -248,16 +261,8 @@ def _parse(doc) -> Scenario:
         raise ScenarioError("start", "is required")
     start = _pose(doc["start"], "start")
 
-    # objects
-    raw_objects = doc.get("objects", [])
-    if not isinstance(raw_objects, list):
-        raise ScenarioError("objects", f"must be a list, got {type(raw_objects).__name__}")
     objects: list[PlacedObject] = []
-    for i, o in enumerate(raw_objects):
-        where = f"objects[{i}]"
-        if not isinstance(o, dict):
-            raise ScenarioError(where, f"must be an object, got {type(o).__name__}")
-        _check_keys(o, {"kind", "x", "y", "yaw"}, where)
+    for where, o in _entries(doc, "objects", {"kind", "x", "y", "yaw"}):
         kind = o.get("kind")
         if kind not in geo.OBJECT_KINDS:
             raise ScenarioError(f"{where}.kind", f"unknown object {kind!r} (known: {', '.join(geo.OBJECT_KINDS)})")
@@ -272,16 +277,8 @@ def _parse(doc) -> Scenario:
                 raise ScenarioError(where, f"{kind} at ({obj.x:.2f}, {obj.y:.2f}) is inside shelf {shelf.label.split(':')[1]}")
         objects.append(obj)
 
-    # blockers
-    raw_blockers = doc.get("blockers", [])
-    if not isinstance(raw_blockers, list):
-        raise ScenarioError("blockers", f"must be a list, got {type(raw_blockers).__name__}")
     blockers: list[Blocker] = []
-    for i, b in enumerate(raw_blockers):
-        where = f"blockers[{i}]"
-        if not isinstance(b, dict):
-            raise ScenarioError(where, f"must be an object, got {type(b).__name__}")
-        _check_keys(b, {"aisle", "x"}, where)
+    for where, b in _entries(doc, "blockers", {"aisle", "x"}):
         aisle = b.get("aisle")
         if aisle not in fp.AISLE_NAMES:
             raise ScenarioError(f"{where}.aisle", f"unknown aisle {aisle!r} (known: {', '.join(fp.AISLE_NAMES)})")
