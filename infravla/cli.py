@@ -141,6 +141,24 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def cmd_pretrain_vision(a) -> int:
+    from infravla.train.align import AlignConfig, run
+
+    if a.steps < 1 or a.scenes < 1 or a.probe_scenes < 1:
+        raise CLIError("--steps, --scenes and --probe-scenes must be positive")
+    r = run(AlignConfig(scenes=a.scenes, probe_scenes=a.probe_scenes, steps=a.steps, seed=a.seed), a.out,
+            progress=not a.quiet)
+    p = r["probe"]
+    summary = {
+        "out": a.out,
+        "seconds": r["seconds"],
+        "final_loss": r["final_loss"],
+        **{f"{names}_{what}_accuracy": p[names][what]["accuracy"] for names in p for what in p[names]},
+    }
+    _emit(summary, a.json, width=40)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="infravla", description="InfraVLA Workbench command line")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -190,7 +208,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.set_defaults(fn=cmd_dataset_stats)
 
-    s = sub.add_parser("bench", help="run a benchmark: sim | datagen")
+    pt = sub.add_parser("pretrain", help="pretraining stages of the base model").add_subparsers(dest="sub", required=True)
+    s = pt.add_parser("vision", help="align the vision encoder with the language encoder (a miniature SigLIP) and probe it")
+    s.add_argument("--out", required=True)
+    s.add_argument("--scenes", type=int, default=400, help="scenes rendered for training")
+    s.add_argument("--probe-scenes", type=int, default=60, help="held-out scenes rendered for the probe")
+    s.add_argument("--steps", type=int, default=1000)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_pretrain_vision)
+
+    s = sub.add_parser("bench", help="run a benchmark: sim | datagen | visibility")
     s.add_argument("name")
     s.add_argument("--json", action="store_true")
     s.add_argument("--workers", type=int, default=2, help="datagen: worker processes")

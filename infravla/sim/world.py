@@ -282,5 +282,11 @@ class Warehouse:
         view = self.onboard_view_matrix(*self._robot_pose)
         return self._render(self.config.onboard_size, view, self._onboard_proj, segmentation)
 
+    def render_camera(self, eye, target, size: int, fov_deg: float, far: float = 60.0, segmentation: bool = False):
+        """A view from an arbitrary camera (one full pass), e.g. for pretraining the vision encoder."""
+        view = p.computeViewMatrix(eye, target, (0, 0, 1), physicsClientId=self.client)
+        proj = p.computeProjectionMatrixFOV(fov_deg, 1.0, 0.05, far, physicsClientId=self.client)
+        return self._render(size, view, proj, segmentation)
+
     def bodies_labelled(self, prefix: str) -> list[int]:
         return [uid for uid, lab in self.body_labels.items() if lab.startswith(prefix)]

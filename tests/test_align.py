@@ -1,0 +1,52 @@
+"""The language encoder and the miniature SigLIP alignment of the vision encoder."""
+import json
+
+import numpy as np
+import torch
+
+from infravla.policy import language
+from infravla.policy.vision import PatchEncoder, VisionConfig, images_to_tensor
+from infravla.train import align
+
+
+def test_language_encoder_is_offline_and_knows_synonyms():
+    names = ["forklift", "barrel", "box", "traffic cone"]
+    e = language.embed([f"move toward the {n}" for n in names])
+    assert e.shape == (4, 384)
+    np.testing.assert_allclose(np.linalg.norm(e, axis=1), 1, atol=1e-5)
+    lift = language.embed("move toward the lift truck")
+    assert names[int(np.argmax(e @ lift))] == "forklift"
+    assert language.embed("move toward the box") is not None and len(language._cache) >= 5  # cached
+
+
+def test_encoder_shapes_match_the_token_layout():
+    enc = PatchEncoder(VisionConfig(width=16))
+    x = images_to_tensor(np.zeros((2, 128, 128, 3), np.uint8))
+    assert enc(x).shape == (2, 16, 16, 16)  # 256 cells per ceiling view
+    assert enc(images_to_tensor(np.zeros((1, 64, 64, 3), np.uint8))).shape == (1, 16, 8, 8)
+
+
+def test_cell_and_pooled_labels():
+    seg = np.zeros((16, 16), np.int64)
+    seg[0:8, 0:8] = 7  # object uid 7 fills the top-left cell
+    seg[8:10, 8:10] = 9  # 4 px of uid 9: just enough for a cell
+    seg[0:1, 8:11] = 9  # 3 px: not enough
+    lab = align._cell_labels(seg, {7: 1, 9: 2}, 8)
+    assert lab.tolist() == [[1, -1], [-1, 2]]
+    pooled = align._pool_labels(lab[None], 2)
+    assert pooled.tolist() == [[1]] or pooled.tolist() == [[2]]
+
+
+def test_alignment_run_end_to_end(tmp_path):
+    torch.manual_seed(0)
+    cfg = align.AlignConfig(scenes=6, probe_scenes=2, steps=40, batch=8, vision=VisionConfig(width=32))
+    r = align.run(cfg, tmp_path, progress=False)
+    assert (tmp_path / "vision.safetensors").exists() and (tmp_path / "align_curve.png").exists()
+    saved = json.loads((tmp_path / "vision.json").read_text())
+    assert saved["probe"]["canonical"]["cells"]["n"] > 0
+    assert r["final_loss"] < r["initial_loss"]
+    from safetensors.torch import load_file
+
+    state = load_file(str(tmp_path / "vision.safetensors"))
+    enc = PatchEncoder(cfg.vision)
+    enc.load_state_dict({k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")})
