@@ -159,6 +159,23 @@ def cmd_pretrain_vision(a) -> int:
     return 0
 
 
+def cmd_binding_probe(a) -> int:
+    from infravla.train.binding import SHIPPED_VISION, BindingConfig, run
+
+    vision = Path(a.vision) if a.vision else SHIPPED_VISION
+    if not vision.exists():
+        raise CLIError(f"--vision {vision}: no such file")
+    r = run(BindingConfig(train_scenes=a.train_scenes, test_scenes=a.test_scenes, steps=a.steps, seed=a.seed),
+            a.out, vision, progress=not a.quiet)
+    summary = {"out": a.out, "seconds": r["seconds"]}
+    for name in ("aligned_encoder", "untrained_encoder", "aligned_encoder_no_similarity_init"):
+        for key in ("test_accuracy", "synonym1_accuracy", "synonym2_accuracy", "first_step_above_90pct",
+                    "similarity_readout_accuracy"):
+            summary[f"{name}.{key}"] = r[name][key]
+    _emit(summary, a.json, width=56)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="infravla", description="InfraVLA Workbench command line")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -218,6 +235,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_pretrain_vision)
+
+    s = pt.add_parser("binding-probe", help="can the token backbone tell which ceiling view shows the named object?")
+    s.add_argument("--out", required=True)
+    s.add_argument("--vision", help="vision encoder safetensors (default: the shipped one)")
+    s.add_argument("--train-scenes", type=int, default=600)
+    s.add_argument("--test-scenes", type=int, default=100)
+    s.add_argument("--steps", type=int, default=400)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_binding_probe)
 
     s = sub.add_parser("bench", help="run a benchmark: sim | datagen | visibility")
     s.add_argument("name")

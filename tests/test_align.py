@@ -50,3 +50,29 @@ def test_alignment_run_end_to_end(tmp_path):
     state = load_file(str(tmp_path / "vision.safetensors"))
     enc = PatchEncoder(cfg.vision)
     enc.load_state_dict({k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")})
+
+
+def test_similarity_init_makes_attention_follow_token_similarity():
+    from infravla.policy.modeling_infravla import Attention, similarity_init
+
+    torch.manual_seed(0)
+    attn = Attention(64, 4)
+    similarity_init(attn, 2.0)
+    keys = torch.randn(50, 64)
+    queries = keys + 0.5 * torch.randn(50, 64)  # each query is a noisy copy of one key (an object's name)
+    with torch.no_grad():
+        found = (attn.q(queries) @ attn.k(keys).T).argmax(1)
+        assert (found == torch.arange(50)).float().mean() > 0.9  # it attends to the key it resembles
+        fresh = Attention(64, 4)  # a default initialisation does not
+        assert (((fresh.q(queries) @ fresh.k(keys).T).argmax(1) == torch.arange(50)).float().mean()) < 0.3
+
+
+def test_binding_probe_runs_end_to_end(tmp_path):
+    from infravla.train.binding import BindingConfig, run
+
+    r = run(BindingConfig(train_scenes=4, test_scenes=2, steps=3, batch=4, d_model=32), tmp_path, progress=False)
+    saved = json.loads((tmp_path / "binding_probe.json").read_text())
+    for name in ("aligned_encoder", "untrained_encoder", "aligned_encoder_no_similarity_init"):
+        assert 0.0 <= saved[name]["test_accuracy"] <= 1.0 and saved[name]["curve"]
+        assert 0.0 <= saved[name]["similarity_readout_accuracy"] <= 1.0
+    assert r["config"]["steps"] == 3

@@ -1,0 +1,141 @@
+"""Closed-loop rollouts (paper §IV-A "Execution"): at 3 Hz the policy predicts H waypoints, the 5th is
+turned into (v, w) by the inverse unicycle model, clipped to the robot's limits and executed for one
+decision step; success within 1 m; metrics SR, clearance and route share.
+
+A policy here is any callable ``policy(obs) -> (H, 4)`` waypoints in the robot frame (x fwd, y left,
+cos, sin), so checkpoints, the supervisor and test doubles all run through the same loop.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from infravla import floorplan as fp
+from infravla.data.demos import to_robot_frame
+from infravla.sim.robot import clip_command
+from infravla.supervisor.planner import plan as make_plan, route_aisles
+from infravla.tasks.scenario import Scenario
+
+EXECUTED_WAYPOINT = 5  # paper: "its fifth predicted waypoint"
+
+
+def waypoint_to_command(x: float, y: float, horizon_s: float) -> tuple[float, float]:
+    """Inverse unicycle: the constant (v, w) whose arc from the origin, heading +x, reaches (x, y) in horizon_s."""
+    d2 = x * x + y * y
+    if d2 < 1e-8:
+        return 0.0, 0.0
+    if x <= 0.0:  # behind the robot: turn towards it on the spot
+        return clip_command(0.0, math.copysign(fp.ROBOT_MAX_TURN_RATE, y if abs(y) > 1e-9 else 1.0))
+    kappa = 2.0 * y / d2
+    theta = 2.0 * math.atan2(y, x)  # heading change along the arc
+    s = abs(theta / kappa) if abs(kappa) > 1e-9 else x
+    v = s / horizon_s
+    return clip_command(v, v * kappa)
+
+
+@dataclass
+class RolloutRecord:
+    scenario: Scenario
+    poses: np.ndarray  # (T, 3)
+    predictions: np.ndarray  # (T-1, H, 4)
+    commands: np.ndarray  # (T-1, 2)
+    success: bool
+    collision: bool
+    steps: int
+    shelf_clearance_m: float
+    aisles: list[str]
+    astar_aisles: list[str]
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def same_route(self) -> bool:
+        return self.aisles == self.astar_aisles
+
+    def to_dict(self) -> dict:
+        return {
+            "scenario": self.scenario.name,
+            "task": self.scenario.task,
+            "success": self.success,
+            "collision": self.collision,
+            "steps": self.steps,
+            "shelf_clearance_m": round(self.shelf_clearance_m, 3),
+            "aisles": self.aisles,
+            "astar_aisles": self.astar_aisles,
+            "same_route": self.same_route,
+            "poses": np.round(self.poses, 4).tolist(),
+            "predictions": np.round(self.predictions, 4).tolist(),
+            **self.extra,
+        }
+
+
+def rollout(env, scenario: Scenario, policy, max_steps: int | None = None) -> RolloutRecord:
+    """Run ``policy`` closed loop on ``scenario`` in ``env`` (a WarehouseEnv of the scenario's task)."""
+    obs, info = env.reset(options={"scenario": scenario})
+    horizon_s = EXECUTED_WAYPOINT / fp.DECISION_HZ
+    poses, preds, cmds = [tuple(env.pose)], [], []
+    shelf = info["shelf_clearance_m"]
+    max_steps = max_steps or env.max_steps
+    for _ in range(max_steps):
+        wp = np.asarray(policy(obs), dtype=np.float64)
+        x, y = wp[EXECUTED_WAYPOINT - 1, :2]
+        v, w = waypoint_to_command(float(x), float(y), horizon_s)
+        obs, _, term, trunc, info = env.step(np.array([v, w]))
+        preds.append(wp)
+        cmds.append((v, w))
+        poses.append(tuple(env.pose))
+        shelf = min(shelf, info["shelf_clearance_m"])
+        if term or trunc:
+            break
+    poses_a = np.array(poses)
+    return RolloutRecord(
+        scenario=scenario, poses=poses_a, predictions=np.array(preds), commands=np.array(cmds),
+        success=bool(info["success"]), collision=bool(info["collision"]), steps=len(preds),
+        shelf_clearance_m=float(shelf), aisles=route_aisles(poses_a[:, :2]),
+        astar_aisles=route_aisles(make_plan(scenario).path),
+    )
+
+
+def metrics(records: list[RolloutRecord]) -> dict:
+    """SR, mean clearance to the shelves and (spatial) the share of rollouts through the A* aisles."""
+    n = len(records)
+    out = {
+        "rollouts": n,
+        "sr": round(sum(r.success for r in records) / n, 4) if n else 0.0,
+        "clearance_m": round(float(np.mean([r.shelf_clearance_m for r in records])), 3) if n else 0.0,
+        "collisions": sum(r.collision for r in records),
+    }
+    if records and records[0].scenario.task == "spatial":
+        out["route_share"] = round(sum(r.same_route for r in records) / n, 4)
+    return out
+
+
+class PlanFollower:
+    """A waypoint policy that reads the A* plan ahead of the robot: the execution pipeline's upper bound.
+
+    It predicts the points 1/3 s apart at full speed along the planned path from the robot's nearest
+    path point, as a perfect policy would, and so checks the 5th-waypoint controller, the clipping and
+    the success test without any learning.
+    """
+
+    def __init__(self, scenario: Scenario, horizon: int = 8):
+        self.path = make_plan(scenario).path
+        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
+        self.s = np.concatenate([[0.0], np.cumsum(seg)])
+        self.horizon = horizon
+        self._k = 0
+
+    def __call__(self, obs) -> np.ndarray:
+        x, y, yaw = (float(v) for v in obs["pose"])
+        hi = int(np.searchsorted(self.s, self.s[self._k] + 2.0))
+        win = self.path[self._k : hi + 1]
+        self._k += int(np.argmin(np.hypot(win[:, 0] - x, win[:, 1] - y)))
+        ts = self.s[self._k] + fp.ROBOT_MAX_SPEED / fp.DECISION_HZ * np.arange(1, self.horizon + 1)
+        px = np.interp(ts, self.s, self.path[:, 0])
+        py = np.interp(ts, self.s, self.path[:, 1])
+        nxt = np.minimum(np.searchsorted(self.s, ts), len(self.path) - 1)
+        prv = np.maximum(nxt - 1, 0)
+        heading = np.arctan2(self.path[nxt, 1] - self.path[prv, 1], self.path[nxt, 0] - self.path[prv, 0])
+        pts = np.stack([px, py, heading], 1)
+        return to_robot_frame(np.array([x, y, yaw]), pts)

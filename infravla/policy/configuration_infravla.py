@@ -1,0 +1,70 @@
+"""Configuration of the base navigation policy and of InfraVLA (paper §III-B, Table VI switches)."""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+
+from infravla.policy.vision import VisionConfig
+
+
+@dataclass
+class InfraVLAConfig:
+    # backbone (the miniature stand-in for OmniVLA's LLaMA)
+    d_model: int = 128
+    n_layers: int = 4
+    n_heads: int = 4
+    mlp_ratio: float = 2.0
+    horizon: int = 8  # H waypoints, 4 values each -> 4H action tokens
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    text_dim: int = 384
+    onboard_size: int = 64
+    cctv_size: int = 128
+    # First attention layer initialised to attend by token similarity, so the instruction token
+    # finds the CCTV tokens of the named object from step one (see infravla/train/binding.py).
+    similarity_init: bool = True
+    similarity_gain: float = 2.0
+    # InfraVLA's extension; use_cctv=False is the base model and the no-CCTV baseline
+    use_cctv: bool = True
+    n_cctv: int = 4
+    cctv_tokens_per_view: int = 64  # 256 cells pooled 2x2 (paper); 16 = pooled 4x4 (Table VI)
+    shared_cctv_encoder: bool = False  # Table VI: one encoder for on-board and CCTV views
+    cctv_first: bool = False  # Table VI: CCTV tokens before the on-board tokens
+    freeze_onboard_encoder: bool = False  # Table VI
+    freeze_encoder_and_backbone: bool = False  # Table VI ("frozen on-board encoder and LLM")
+    # LoRA fine-tuning (paper: rank 16, alpha 8, all linear layers)
+    lora_rank: int = 16
+    lora_alpha: int = 8
+    lora_dropout: float = 0.0
+
+    @property
+    def n_action_tokens(self) -> int:
+        return 4 * self.horizon
+
+    @property
+    def cctv_pool(self) -> int:
+        cells = (self.cctv_size // 8) ** 2
+        ratio = cells // self.cctv_tokens_per_view
+        side = int(round(ratio**0.5))
+        if side * side != ratio or cells % self.cctv_tokens_per_view:
+            raise ValueError(f"cctv_tokens_per_view={self.cctv_tokens_per_view} does not divide the {cells} cells of a "
+                             f"{self.cctv_size} px view into square pools")
+        return side
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["vision"] = self.vision.to_dict()
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "InfraVLAConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown InfraVLAConfig fields: {unknown}")
+        d = dict(d)
+        if "vision" in d and isinstance(d["vision"], dict):
+            d["vision"] = VisionConfig(**d["vision"])
+        return cls(**d)

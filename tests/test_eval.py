@@ -1,0 +1,49 @@
+"""Closed-loop execution: 5th waypoint -> inverse unicycle -> clipped (v, w); metrics."""
+import math
+
+import numpy as np
+import pytest
+
+from infravla import floorplan as fp
+from infravla.eval.rollout import PlanFollower, metrics, rollout, waypoint_to_command
+from infravla.sim.env import WarehouseEnv
+from infravla.tasks import generators as gen
+
+from conftest import TINY_SIM
+
+
+def test_inverse_unicycle():
+    T = 5 / 3
+    assert waypoint_to_command(T * 0.6, 0.0, T) == pytest.approx((0.6, 0.0))
+    # A quarter circle of radius 1 to the left: arc length pi/2, turn rate v / r.
+    v, w = waypoint_to_command(1.0, 1.0, T)
+    assert v == pytest.approx(math.pi / 2 / T) and w == pytest.approx(v)
+    v, w = waypoint_to_command(-1.0, -0.5, T)  # behind and to the right: turn right on the spot
+    assert v == 0.0 and w == -fp.ROBOT_MAX_TURN_RATE
+    v, w = waypoint_to_command(10.0, 0.0, T)
+    assert v == fp.ROBOT_MAX_SPEED  # clipped
+
+
+@pytest.mark.parametrize("task,scenarios", [
+    ("semantic", lambda: [s for s in gen.testset("semantic", "test")[:8]]),
+    ("spatial", lambda: gen.testset("spatial", "test")[::24]),
+])
+def test_a_perfect_waypoint_policy_succeeds_closed_loop(task, scenarios):
+    env = WarehouseEnv(task, TINY_SIM, max_steps=250)
+    recs = [rollout(env, sc, PlanFollower(sc)) for sc in scenarios()]
+    env.close()
+    m = metrics(recs)
+    assert m["sr"] == 1.0 and m["collisions"] == 0, [r.to_dict()["scenario"] for r in recs if not r.success]
+    assert m["clearance_m"] > fp.ROBOT_RADIUS
+    if task == "spatial":
+        assert m["route_share"] == 1.0
+    d = recs[0].to_dict()
+    assert len(d["poses"]) == d["steps"] + 1 and np.array(d["predictions"]).shape[1:] == (8, 4)
+
+
+def test_a_policy_that_stands_still_fails():
+    env = WarehouseEnv("semantic", TINY_SIM, max_steps=5)
+    sc = gen.testset("semantic", "test")[0]
+    r = rollout(env, sc, lambda obs: np.zeros((8, 4)))
+    env.close()
+    assert not r.success and r.steps == 5 and metrics([r])["sr"] == 0.0

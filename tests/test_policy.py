@@ -1,0 +1,100 @@
+"""The policy's token layout, the CCTV branch, the Table VI switches and LoRA (including the eval-mode trap)."""
+import pytest
+import torch
+
+from infravla.policy.configuration_infravla import InfraVLAConfig
+from infravla.policy.modeling_infravla import InfraVLAPolicy, lora_targets, waypoint_loss, wrap_lora
+from infravla.policy.vision import VisionConfig
+
+SMALL = dict(d_model=32, n_layers=2, n_heads=2, vision=VisionConfig(width=16))
+
+
+def batch(b=2, n=4):
+    g = torch.Generator().manual_seed(0)
+    return (torch.randint(0, 255, (b, 64, 64, 3), dtype=torch.uint8, generator=g), torch.randn(b, 5, generator=g),
+            torch.randn(b, 384, generator=g), torch.randint(0, 255, (b, n, 128, 128, 3), dtype=torch.uint8, generator=g))
+
+
+def test_token_layout_matches_the_paper():
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL))
+    ob, goal, lang, cctv = batch()
+    tokens, sl = m.embed_tokens(ob, goal, lang, cctv)
+    assert list(sl) == ["onboard", "goal", "language", "cctv", "action"]  # CCTV after on-board and goal
+    assert sl["cctv"].stop - sl["cctv"].start == 4 * 64  # 256 cells per view pooled 2x2 to 64
+    assert sl["action"].stop - sl["action"].start == 32  # 4H zero action tokens
+    assert tokens.shape[1] == m.n_tokens()
+    assert m(ob, goal, lang, cctv).shape == (2, 8, 4)
+
+
+def test_baseline_has_no_cctv_branch():
+    m = InfraVLAPolicy(InfraVLAConfig(use_cctv=False, **SMALL))
+    ob, goal, lang, _ = batch()
+    assert not hasattr(m, "cctv") and m(ob, goal, lang).shape == (2, 8, 4)
+
+
+def test_cctv_encoder_initialised_from_onboard():
+    m = InfraVLAPolicy(InfraVLAConfig(use_cctv=False, **SMALL))
+    m.add_cctv()
+    for (k, a), (_, b) in zip(m.onboard.state_dict().items(), m.cctv.state_dict().items()):
+        assert torch.equal(a, b), k
+    assert m.cctv is not m.onboard
+
+
+@pytest.mark.parametrize("switch,check", [
+    (dict(cctv_tokens_per_view=16), lambda m, sl: sl["cctv"].stop - sl["cctv"].start == 4 * 16),
+    (dict(shared_cctv_encoder=True), lambda m, sl: m.cctv is None),
+    (dict(cctv_first=True), lambda m, sl: sl["cctv"].start == 0),
+])
+def test_table_six_switches(switch, check):
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, **switch))
+    _, sl = m.embed_tokens(*batch())
+    assert check(m, sl)
+
+
+def test_freeze_switches_remove_lora_targets():
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL))
+    full = lora_targets(m)
+    assert any(t.startswith("onboard.") for t in full) and any(t.startswith("blocks.") for t in full)
+    frozen = lora_targets(InfraVLAPolicy(InfraVLAConfig(freeze_onboard_encoder=True, **SMALL)))
+    assert not any(t.startswith("onboard.") for t in frozen) and any(t.startswith("cctv.") for t in frozen)
+    both = lora_targets(InfraVLAPolicy(InfraVLAConfig(freeze_encoder_and_backbone=True, **SMALL)))
+    assert not any(t.startswith(("onboard.", "blocks.")) for t in both)
+    assert "head" not in full
+
+
+def test_lora_acts_in_eval_mode():
+    """The trap of shared/notes: fused attention fast paths skip adapters in eval mode. Ours must not."""
+    torch.manual_seed(0)
+    pm = wrap_lora(InfraVLAPolicy(InfraVLAConfig(**SMALL)))
+    for n, p in pm.named_parameters():
+        if "lora_B" in n:
+            torch.nn.init.normal_(p, std=0.05)  # a trained adapter
+    pm.eval()
+    x = batch()
+    with torch.no_grad():
+        on = pm(*x)
+        with pm.disable_adapter():
+            off = pm(*x)
+    assert (on - off).abs().max() > 1e-3
+    trainable = {n.split(".")[2] if n.startswith("base_model.model.") else n for n, p in pm.named_parameters() if p.requires_grad}
+    assert trainable  # adapters, the head and the new CCTV embeddings
+    assert all(("lora_" in n) or ("head" in n) or ("cctv_pos" in n) or ("view_emb" in n)
+               for n, p in pm.named_parameters() if p.requires_grad)
+
+
+def test_waypoint_loss():
+    t = torch.randn(3, 8, 4)
+    assert waypoint_loss(t, t, smooth_weight=0.0) == 0
+    flat = torch.zeros(3, 8, 4)
+    ramp = torch.arange(8.0)[None, :, None].expand(3, 8, 4)
+    assert waypoint_loss(ramp, ramp) == pytest.approx(0.1 * 4.0)  # smoothness: each step moves 1 in 4 dims
+    assert waypoint_loss(flat, ramp, 0.0) > 0
+
+
+def test_config_round_trip():
+    c = InfraVLAConfig(**SMALL, cctv_first=True)
+    assert InfraVLAConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match="unknown"):
+        InfraVLAConfig.from_dict({"colour": 1})
+    with pytest.raises(ValueError, match="square pools"):
+        InfraVLAConfig(cctv_tokens_per_view=32).cctv_pool
