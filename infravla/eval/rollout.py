@@ -16,6 +16,7 @@ from infravla import floorplan as fp
 from infravla.data.demos import to_robot_frame
 from infravla.sim.robot import clip_command
 from infravla.supervisor.planner import plan as make_plan, route_aisles
+from infravla.supervisor.pursuit import PurePursuit
 from infravla.tasks.scenario import Scenario
 
 EXECUTED_WAYPOINT = 5  # paper: "its fifth predicted waypoint"
@@ -120,18 +121,14 @@ class PlanFollower:
     """
 
     def __init__(self, scenario: Scenario, horizon: int = 8):
-        self.path = make_plan(scenario).path
-        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
-        self.s = np.concatenate([[0.0], np.cumsum(seg)])
+        self._progress = PurePursuit(make_plan(scenario).path)  # its progress tracking, not its control
+        self.path, self.s = self._progress.path, self._progress.s
         self.horizon = horizon
-        self._k = 0
 
     def __call__(self, obs) -> np.ndarray:
         x, y, yaw = (float(v) for v in obs["pose"])
-        hi = int(np.searchsorted(self.s, self.s[self._k] + 2.0))
-        win = self.path[self._k : hi + 1]
-        self._k += int(np.argmin(np.hypot(win[:, 0] - x, win[:, 1] - y)))
-        ts = self.s[self._k] + fp.ROBOT_MAX_SPEED / fp.DECISION_HZ * np.arange(1, self.horizon + 1)
+        here = self._progress.advance(x, y)
+        ts = here + fp.ROBOT_MAX_SPEED / fp.DECISION_HZ * np.arange(1, self.horizon + 1)
         px = np.interp(ts, self.s, self.path[:, 0])
         py = np.interp(ts, self.s, self.path[:, 1])
         nxt = np.minimum(np.searchsorted(self.s, ts), len(self.path) - 1)

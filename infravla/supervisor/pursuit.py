@@ -30,12 +30,15 @@ class PurePursuit:
         end = self.path[-1]
         return self.remaining <= GOAL_REACHED and math.hypot(end[0] - x, end[1] - y) <= 2 * GOAL_REACHED + 0.05
 
-    def command(self, x: float, y: float, yaw: float) -> tuple[float, float]:
-        # Advance the progress index to the nearest path point within the next few metres.
+    def advance(self, x: float, y: float) -> float:
+        """Move the progress index to the nearest path point within the next 2 m; return its arc length."""
         hi = int(np.searchsorted(self.s, self.s[self._k] + 2.0))
         window = self.path[self._k : hi + 1]
         self._k += int(np.argmin(np.hypot(window[:, 0] - x, window[:, 1] - y)))
-        target_s = self.s[self._k] + self.lookahead
+        return float(self.s[self._k])
+
+    def command(self, x: float, y: float, yaw: float) -> tuple[float, float]:
+        target_s = self.advance(x, y) + self.lookahead
         j = min(int(np.searchsorted(self.s, target_s)), len(self.path) - 1)
         tx, ty = self.path[j]
         dx, dy = tx - x, ty - y
