@@ -176,6 +176,88 @@ def cmd_binding_probe(a) -> int:
     return 0
 
 
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def cmd_train(a) -> int:
+    from infravla.train.finetune import TrainConfig, train
+
+    path = Path(a.config)
+    if not path.exists():
+        shipped = Path(__file__).resolve().parent / "configs" / f"{a.config}.json"
+        if not shipped.exists():
+            raise CLIError(f"--config {a.config!r}: no such file, nor a shipped config name")
+        path = shipped
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise CLIError(f"{path}: not valid JSON ({e})") from None
+    for item in a.set or []:  # dotted overrides, e.g. --set steps=200 --set policy.d_model=64
+        key, _, value = item.partition("=")
+        target = doc
+        *parents, leaf = key.split(".")
+        for k in parents:
+            target = target.setdefault(k, {})
+        target[leaf] = _parse_value(value)
+    if a.seed is not None:
+        doc["seed"] = a.seed
+    try:
+        cfg = TrainConfig.from_dict(doc)
+    except (TypeError, ValueError) as e:
+        raise CLIError(f"{path}: {e}") from None
+    r = train(cfg, a.out, progress=not a.quiet)
+    _emit(r, a.json)
+    return 0
+
+
+def cmd_eval(a) -> int:
+    from infravla.eval.rollout import metrics, rollout
+    from infravla.policy.checkpoint import load_policy
+    from infravla.policy.inputs import PolicyRunner
+    from infravla.sim.env import WarehouseEnv
+    from infravla.tasks import generators as gen
+    from infravla.tasks.scenario import Scenario
+
+    model, meta = load_policy(a.checkpoint)
+    if a.scenarios:
+        files = sorted(Path(a.scenarios).glob("*.json"))
+        if not files:
+            raise CLIError(f"--scenarios {a.scenarios}: no scenario JSON files there")
+        scenarios = [Scenario.load(f) for f in files]
+    else:
+        task = a.task or meta.get("task")
+        if task is None:
+            raise CLIError("--task is needed: the checkpoint does not record its task")
+        try:
+            scenarios = gen.testset(task, a.split)
+        except ValueError as e:
+            raise CLIError(str(e)) from None
+    tasks = {s.task for s in scenarios}
+    if meta.get("task") and tasks != {meta["task"]}:
+        raise CLIError(f"the checkpoint was trained on the {meta['task']} task; these scenarios are {', '.join(sorted(tasks))}")
+    if len(tasks) != 1:
+        raise CLIError(f"the scenarios mix tasks: {sorted(tasks)}")
+    task = tasks.pop()
+    cfg = model.cfg
+    from infravla.sim.config import SimConfig
+
+    env = WarehouseEnv(task, SimConfig(cctv_size=cfg.cctv_size, onboard_size=cfg.onboard_size), max_steps=a.max_steps)
+    runner = PolicyRunner(model)
+    from tqdm import tqdm
+
+    records = [rollout(env, sc, runner) for sc in tqdm(scenarios, desc="eval", disable=a.quiet)]
+    env.close()
+    result = {**metrics(records), "checkpoint": str(a.checkpoint)}
+    if a.json_file:
+        Path(a.json_file).write_text(json.dumps({**result, "records": [r.to_dict() for r in records]}) + "\n")
+    _emit(result, False)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="infravla", description="InfraVLA Workbench command line")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -247,6 +329,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_binding_probe)
 
+    s = sub.add_parser("train", help="fine-tune a policy on a dataset (resumable from its last saved state)")
+    s.add_argument("--config", required=True, help="a training config JSON file or a shipped config name")
+    s.add_argument("--out", required=True)
+    s.add_argument("--seed", type=int)
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (dotted: policy.d_model=64)")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_train)
+
+    s = sub.add_parser("eval", help="closed-loop evaluation of a checkpoint")
+    s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
+    s.add_argument("--split", default="test", help="test | ood | synonyms")
+    s.add_argument("--task", choices=("semantic", "spatial"), help="default: the checkpoint's task")
+    s.add_argument("--scenarios", help="evaluate every scenario JSON file in this folder instead")
+    s.add_argument("--json", dest="json_file", help="write metrics and one record per rollout to this file")
+    s.add_argument("--max-steps", type=int, default=300)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_eval)
+
     s = sub.add_parser("bench", help="run a benchmark: sim | datagen | visibility")
     s.add_argument("name")
     s.add_argument("--json", action="store_true")
@@ -260,9 +361,14 @@ def main(argv: list[str] | None = None) -> int:
     from infravla.tasks.scenario import ScenarioError
 
     args = build_parser().parse_args(argv)
+    errors = (ScenarioError, DatasetError, CLIError)
+    if args.cmd in ("train", "eval"):
+        from infravla.policy.checkpoint import CheckpointError
+
+        errors += (CheckpointError,)
     try:
         return args.fn(args)
-    except (ScenarioError, DatasetError, CLIError) as e:
+    except errors as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

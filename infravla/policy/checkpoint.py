@@ -1,0 +1,91 @@
+"""Policy checkpoints: a folder with ``config.json`` and ``model.safetensors`` (never pickles).
+
+Loading checks the weights against the config (every tensor present, none extra, every shape right)
+and fails with a message that names the first mismatch, or the file that is corrupt.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+
+from infravla.policy.configuration_infravla import InfraVLAConfig
+from infravla.policy.modeling_infravla import InfraVLAPolicy
+
+FORMAT = "infravla.policy/1"
+SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints"
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def save_policy(model: InfraVLAPolicy, out_dir: str | Path, meta: dict | None = None) -> Path:
+    """Write the (LoRA-merged, if wrapped) policy atomically into ``out_dir``."""
+    from safetensors.torch import save_file
+
+    if hasattr(model, "merge_and_unload"):  # a peft wrapper: merge the adapters into the weights
+        model = model.merge_and_unload()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    tmp_w = out / f".model.safetensors.{os.getpid()}.tmp"
+    save_file(state, str(tmp_w), metadata={"format": FORMAT})
+    doc = {"format": FORMAT, "policy": model.cfg.to_dict(), "meta": meta or {}}
+    tmp_c = out / f".config.json.{os.getpid()}.tmp"
+    tmp_c.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp_w, out / "model.safetensors")
+    os.replace(tmp_c, out / "config.json")
+    return out
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A shipped checkpoint's name or a folder path."""
+    p = Path(name_or_path)
+    if p.is_dir():
+        return p
+    shipped = SHIPPED / str(name_or_path)
+    if (shipped / "config.json").exists():
+        return shipped
+    names = sorted(d.name for d in SHIPPED.iterdir() if (d / "config.json").exists()) if SHIPPED.exists() else []
+    raise CheckpointError(f"no checkpoint {str(name_or_path)!r}: not a folder, nor a shipped name "
+                          f"(shipped: {', '.join(names) or 'none yet'})")
+
+
+def load_policy(name_or_path: str | Path) -> tuple[InfraVLAPolicy, dict]:
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    d = resolve(name_or_path)
+    try:
+        doc = json.loads((d / "config.json").read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{d}: config.json is missing") from None
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{d / 'config.json'} is corrupt: {e}") from None
+    if doc.get("format") != FORMAT:
+        raise CheckpointError(f"{d / 'config.json'}: format {doc.get('format')!r}, expected {FORMAT!r}")
+    try:
+        cfg = InfraVLAConfig.from_dict(doc["policy"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{d / 'config.json'}: bad policy config: {e}") from None
+    try:
+        state = load_file(str(d / "model.safetensors"))
+    except FileNotFoundError:
+        raise CheckpointError(f"{d}: model.safetensors is missing") from None
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"{d / 'model.safetensors'} is corrupt: {e}") from None
+    model = InfraVLAPolicy(cfg)
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    extra = sorted(set(state) - set(expected))
+    if missing or extra:
+        raise CheckpointError(f"{d}: weights do not match config.json: missing {missing[:3]}, unexpected {extra[:3]}"
+                              + (" (a CCTV policy's weights with use_cctv=false, or the reverse?)" if any("cctv" in k for k in missing + extra) else ""))
+    for k, v in expected.items():
+        if state[k].shape != v.shape:
+            raise CheckpointError(f"{d}: weight {k} has shape {tuple(state[k].shape)}, config.json implies {tuple(v.shape)}")
+    model.load_state_dict(state)
+    return model.eval(), doc.get("meta", {})

@@ -1,0 +1,228 @@
+"""Fine-tuning a policy on a demonstration dataset, read top to bottom (paper §III-C, Table I).
+
+1. open the dataset's training split; weight the frames so the counterfactual snippets take the
+   Table I share of the sampling mass (or their natural share without upsampling);
+2. build the policy: from a checkpoint or fresh; add the CCTV branch (initialised from the on-board
+   encoder and projector) if asked; wrap it with LoRA if asked;
+3. AdamW on the waypoint loss (MSE + 0.1 x smoothness), logging the training loss and the validation
+   loss overall and on snippet frames (the paper's diagnostic: 8.9x without upsampling, 0.3x with);
+4. every ``save_every`` steps write a resumable state (weights and optimizer, safetensors + JSON);
+   at the end the merged policy, its learning curve as JSON and PNG.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from infravla.data.snippets import UPSAMPLED_SHARE
+from infravla.data.store import Dataset
+from infravla.policy.checkpoint import load_policy, save_policy
+from infravla.policy.configuration_infravla import InfraVLAConfig
+from infravla.policy.inputs import goal_features, instruction_features, to_tensors
+from infravla.policy.modeling_infravla import InfraVLAPolicy, waypoint_loss, wrap_lora
+from infravla.tasks.scenario import Scenario
+
+
+@dataclass
+class TrainConfig:
+    data: str = ""
+    steps: int = 1000
+    batch: int = 30  # paper
+    lr: float = 1e-4  # paper
+    seed: int = 0
+    upsample: bool = True
+    snippet_share: float | None = None  # None: Table I's share for the dataset's task
+    init: str | None = None  # checkpoint to start from (name or folder)
+    use_cctv: bool = True
+    lora: bool = True
+    smooth_weight: float = 0.1
+    val_every: int = 250
+    val_frames: int = 240
+    save_every: int = 500
+    policy: dict = field(default_factory=dict)  # InfraVLAConfig fields for a fresh policy
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        unknown = sorted(set(d) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"unknown training config fields: {unknown}")
+        return cls(**d)
+
+
+def sampling_weights(snippet: np.ndarray, share: float | None) -> np.ndarray:
+    """Per-frame weights giving snippet frames ``share`` of the mass (None: uniform)."""
+    w = np.ones(len(snippet))
+    n_s = int(snippet.sum())
+    if share is not None and 0 < n_s < len(snippet):
+        w[snippet] = share * (len(snippet) - n_s) / ((1 - share) * n_s)
+    return w / w.sum()
+
+
+class FrameBatcher:
+    """Collates dataset frames into policy inputs; goal and instruction features cached per trajectory."""
+
+    def __init__(self, ds: Dataset, use_cctv: bool):
+        self.ds, self.use_cctv = ds, use_cctv
+        self._goal: dict = {}
+
+    def _scenario(self, k: int, frame: dict) -> Scenario:
+        key = (frame["scene"], frame["traj"])
+        if key not in self._goal:
+            self._goal[key] = Scenario.from_json(frame["scenario"])
+        return self._goal[key]
+
+    def __call__(self, idx) -> tuple:
+        frames = [self.ds[int(k)] for k in idx]
+        ob, goal, lang, cctv, wp, snip = [], [], [], [], [], []
+        for k, f in zip(idx, frames):
+            sc = self._scenario(int(k), f)
+            ob.append(f["onboard"])
+            goal.append(goal_features(f["pose"], sc.goal.as_array() if sc.goal else None))
+            lang.append(instruction_features(sc.instruction))
+            if self.use_cctv:
+                cctv.append(f["cctv"])
+            wp.append(f["waypoints"])
+            snip.append(f["snippet"])
+        x = to_tensors(np.stack(ob), np.stack(goal), np.stack(lang), np.stack(cctv) if self.use_cctv else None)
+        return x, torch.from_numpy(np.stack(wp)), np.array(snip)
+
+
+def build_policy(cfg: TrainConfig):
+    if cfg.init:
+        model, _ = load_policy(cfg.init)
+        model.train()
+        if cfg.use_cctv and not model.cfg.use_cctv:
+            model.add_cctv()
+    else:
+        model = InfraVLAPolicy(InfraVLAConfig.from_dict({**cfg.policy, "use_cctv": cfg.use_cctv}))
+    return wrap_lora(model) if cfg.lora else model
+
+
+def _save_resume(out: Path, step: int, model, opt, curve) -> None:
+    from safetensors.torch import save_file
+
+    tensors = {f"model.{k}": v.detach().contiguous() for k, v in model.state_dict().items()}
+    osd = opt.state_dict()
+    for i, st in osd["state"].items():
+        for key, v in st.items():
+            tensors[f"opt.{i}.{key}"] = torch.as_tensor(v).detach().contiguous()
+    tmp = out / f".resume.safetensors.{os.getpid()}.tmp"
+    save_file(tensors, str(tmp))
+    meta = {"step": step, "param_groups": osd["param_groups"], "curve": curve}
+    tmpj = out / f".resume.json.{os.getpid()}.tmp"
+    tmpj.write_text(json.dumps(meta))
+    os.replace(tmp, out / "resume.safetensors")
+    os.replace(tmpj, out / "resume.json")
+
+
+def _load_resume(out: Path, model, opt) -> tuple[int, list]:
+    from safetensors.torch import load_file
+
+    if not (out / "resume.json").exists():
+        return 0, []
+    meta = json.loads((out / "resume.json").read_text())
+    t = load_file(str(out / "resume.safetensors"))
+    model.load_state_dict({k[6:]: v for k, v in t.items() if k.startswith("model.")})
+    state: dict = {}
+    for k, v in t.items():
+        if k.startswith("opt."):
+            _, i, key = k.split(".", 2)
+            state.setdefault(int(i), {})[key] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    return int(meta["step"]), meta["curve"]
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    ds = Dataset(cfg.data, split="train")
+    if len(ds) == 0:
+        raise ValueError(f"{cfg.data}: the training split has no frames")
+    val = Dataset(cfg.data, split="val")
+    share = (cfg.snippet_share if cfg.snippet_share is not None else UPSAMPLED_SHARE[ds.task]) if cfg.upsample else None
+    weights = sampling_weights(ds.snippet, share)
+    model = build_policy(cfg)
+    use_cctv = (model.base_model.model if cfg.lora else model).cfg.use_cctv
+    batcher, val_batcher = FrameBatcher(ds, use_cctv), FrameBatcher(val, use_cctv) if len(val) else None
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr)
+    start, curve = _load_resume(out, model, opt)
+    val_idx = rng.choice(len(val), min(cfg.val_frames, len(val)), replace=False) if len(val) else None
+    t0 = time.perf_counter()
+    bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, desc="train", disable=not progress)
+    for step in bar:
+        step_rng = np.random.default_rng([cfg.seed, step])  # resumable: step k draws the same batch
+        idx = step_rng.choice(len(ds), cfg.batch, p=weights)
+        x, target, _ = batcher(idx)
+        model.train()
+        loss = waypoint_loss(model(*x), target, cfg.smooth_weight)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        rec = {"step": step + 1, "loss": round(float(loss.detach()), 5)}
+        if val_batcher is not None and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps):
+            rec.update(_validate(model, val_batcher, val_idx, cfg.smooth_weight))
+        curve.append(rec)
+        bar.set_postfix(loss=f"{rec['loss']:.4f}")
+        if (step + 1) % cfg.save_every == 0 and step + 1 < cfg.steps:
+            _save_resume(out, step + 1, model, opt, curve)
+    base = model.base_model.model if cfg.lora else model
+    save_policy(model, out / "policy", meta={"task": ds.task, "train": asdict(cfg), "steps": cfg.steps})
+    (out / "curve.json").write_text(json.dumps(curve) + "\n")
+    plot_curve(curve, out / "curve.png")
+    return {"out": str(out), "steps": cfg.steps, "seconds_this_run": round(time.perf_counter() - t0, 1),
+            "final": curve[-1] if curve else {}, "use_cctv": base.cfg.use_cctv}
+
+
+@torch.no_grad()
+def _validate(model, batcher: FrameBatcher, idx, smooth_weight) -> dict:
+    model.eval()
+    losses, snips = [], []
+    for i in range(0, len(idx), 30):
+        x, target, snip = batcher(idx[i : i + 30])
+        pred = model(*x)
+        per = ((pred - target) ** 2).sum(-1).mean(-1)
+        losses += per.tolist()
+        snips += snip.tolist()
+    losses, snips = np.array(losses), np.array(snips, bool)
+    out = {"val_loss": round(float(losses.mean()), 5)}
+    if snips.any():
+        out["val_snippet_loss"] = round(float(losses[snips].mean()), 5)
+        out["snippet_to_overall"] = round(float(losses[snips].mean() / max(losses.mean(), 1e-9)), 3)
+    return out
+
+
+def plot_curve(curve: list[dict], path: Path) -> None:
+    import cv2
+
+    w, h, m = 720, 360, 50
+    img = np.full((h, w, 3), 255, np.uint8)
+    steps = np.array([c["step"] for c in curve], float)
+    series = [("loss", (200, 80, 0)), ("val_loss", (0, 0, 200)), ("val_snippet_loss", (0, 150, 0))]
+    vals = [np.log10(max(c[k], 1e-6)) for c in curve for k, _ in series if k in c]
+    if not vals:
+        return
+    lo, hi = min(vals), max(vals) + 1e-9
+    sx = lambda s: m + (s - steps.min()) / max(1.0, steps.max() - steps.min()) * (w - 2 * m)
+    sy = lambda v: h - m - (v - lo) / (hi - lo) * (h - 2 * m)
+    for k, col in series:
+        pts = [(sx(c["step"]), sy(np.log10(max(c[k], 1e-6)))) for c in curve if k in c]
+        if len(pts) > 1:
+            cv2.polylines(img, [np.array(pts, np.int32)], False, col, 2, cv2.LINE_AA)
+        elif pts:
+            cv2.circle(img, tuple(int(v) for v in pts[0]), 3, col, -1)
+    cv2.rectangle(img, (m, m), (w - m, h - m), (0, 0, 0), 1)
+    cv2.putText(img, "log10 loss: train (blue), val (red), val snippets (green)", (m, m - 15),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, f"steps {int(steps.min())}-{int(steps.max())}", (m, h - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+    cv2.imwrite(str(path), img)
