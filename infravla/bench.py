@@ -132,3 +132,73 @@ def bench_visibility(scenes: int = 200) -> dict:
 
 
 BENCHES["visibility"] = bench_visibility
+
+
+def bench_policy(repeats: int = 30) -> dict:
+    """Policy step latency (batch 1, CPU) with four CCTV views and without, in one run; one closed-loop
+    decision step (render + policy + control); training steps per second at batch 30."""
+    import torch
+
+    from infravla.eval.rollout import EXECUTED_WAYPOINT, waypoint_to_command
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.policy.inputs import PolicyRunner
+    from infravla.policy.modeling_infravla import InfraVLAPolicy, waypoint_loss, wrap_lora
+    from infravla.sim.env import WarehouseEnv
+    from infravla.tasks import generators as gen
+
+    torch.manual_seed(0)
+    models = {k: InfraVLAPolicy(InfraVLAConfig(use_cctv=k)).eval() for k in (False, True)}
+    ob = torch.zeros(1, 64, 64, 3, dtype=torch.uint8)
+    goal, lang = torch.zeros(1, 5), torch.zeros(1, 384)
+    cctv = torch.zeros(1, 4, 128, 128, 3, dtype=torch.uint8)
+    lat = {False: [], True: []}
+    with torch.no_grad():
+        for _ in range(3):
+            for k, m in models.items():
+                m(ob, goal, lang, cctv if k else None)
+        for _ in range(repeats):  # interleaved, so both see the same machine load
+            for k, m in models.items():
+                t = time.perf_counter()
+                m(ob, goal, lang, cctv if k else None)
+                lat[k].append(time.perf_counter() - t)
+    no, yes = statistics.median(lat[False]), statistics.median(lat[True])
+    env = WarehouseEnv("semantic")
+    runner = PolicyRunner(models[True])
+    obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
+    runner(obs)
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        wp = runner(obs)
+        v, w = waypoint_to_command(float(wp[EXECUTED_WAYPOINT - 1, 0]), float(wp[EXECUTED_WAYPOINT - 1, 1]), 5 / 3)
+        obs, _, term, trunc, _ = env.step([max(v, 0.2), w])
+        ts.append(time.perf_counter() - t)
+        if term or trunc:
+            obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
+    env.close()
+    step_ms = 1000 * statistics.median(ts)
+    pm = wrap_lora(InfraVLAPolicy(InfraVLAConfig()))
+    opt = torch.optim.AdamW([p for p in pm.parameters() if p.requires_grad], lr=1e-4)
+    b = 30
+    x = (ob.expand(b, -1, -1, -1), goal.expand(b, -1), lang.expand(b, -1), cctv.expand(b, -1, -1, -1, -1))
+    target = torch.zeros(b, 8, 4)
+    t = time.perf_counter()
+    n = 5
+    for _ in range(n):
+        loss = waypoint_loss(pm(*x), target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    sps = n / (time.perf_counter() - t)
+    return {
+        "latency_ms_no_cctv": round(1000 * no, 2),
+        "latency_ms_cctv": round(1000 * yes, 2),
+        "latency_ratio_cctv": round(yes / no, 2),
+        "decision_step_ms": round(step_ms, 2),
+        "realtime_factor": round((1000 / 3) / step_ms, 1),
+        "train_steps_per_s_batch30_lora_cctv": round(sps, 2),
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+BENCHES["policy"] = bench_policy
