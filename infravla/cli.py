@@ -168,7 +168,8 @@ def cmd_binding_probe(a) -> int:
     r = run(BindingConfig(train_scenes=a.train_scenes, test_scenes=a.test_scenes, steps=a.steps, seed=a.seed),
             a.out, vision, progress=not a.quiet)
     summary = {"out": a.out, "seconds": r["seconds"]}
-    for name in ("aligned_encoder", "untrained_encoder", "aligned_encoder_no_similarity_init"):
+    for name in ("aligned_encoder", "untrained_encoder", "aligned_encoder_no_similarity_init",
+                 "aligned_encoder_query_token", "aligned_encoder_instructed_query_token"):
         for key in ("test_accuracy", "synonym1_accuracy", "synonym2_accuracy", "first_step_above_90pct",
                     "similarity_readout_accuracy"):
             summary[f"{name}.{key}"] = r[name][key]

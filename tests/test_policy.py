@@ -98,3 +98,15 @@ def test_config_round_trip():
         InfraVLAConfig.from_dict({"colour": 1})
     with pytest.raises(ValueError, match="square pools"):
         InfraVLAConfig(cctv_tokens_per_view=32).cctv_pool
+
+
+def test_action_tokens_carry_the_instruction():
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL))
+    ob, goal, lang, cctv = batch()
+    tok_a, sl = m.embed_tokens(ob, goal, lang, cctv)
+    tok_b, _ = m.embed_tokens(ob, goal, lang * 0 + 1, cctv)
+    assert not torch.allclose(tok_a[:, sl["action"]], tok_b[:, sl["action"]])
+    z = InfraVLAPolicy(InfraVLAConfig(**SMALL, instructed_action_tokens=False))
+    za, _ = z.embed_tokens(ob, goal, lang, cctv)
+    zb, _ = z.embed_tokens(ob, goal, lang * 0 + 1, cctv)
+    assert torch.allclose(za[:, sl["action"]], zb[:, sl["action"]])  # the paper's zero tokens

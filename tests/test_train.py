@@ -38,7 +38,7 @@ def test_upsampling_weights_give_the_table_one_share():
 
 def test_base_then_infravla_then_eval(tmp_path, data):
     base = train(TrainConfig(data=str(data), steps=6, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=POLICY,
-                             val_every=3, save_every=100), tmp_path / "base", progress=False)
+                             val_every=3, save_every=100, vision_init=None), tmp_path / "base", progress=False)
     assert not base["use_cctv"]
     cfg = json.dumps({"data": str(data), "steps": 6, "batch": 4, "lr": 1e-3, "init": str(tmp_path / "base" / "policy"),
                       "use_cctv": True, "lora": True, "val_every": 3, "save_every": 3})
@@ -80,7 +80,8 @@ def _two_scenarios(tmp_path):
 
 
 def test_bad_checkpoints_get_clear_messages(tmp_path, data):
-    train(TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY), tmp_path / "b", progress=False)
+    train(TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY, vision_init=None),
+          tmp_path / "b", progress=False)
     ck = tmp_path / "b" / "policy"
     doc = json.loads((ck / "config.json").read_text())
     doc["policy"]["use_cctv"] = True  # config no longer matches the weights
@@ -92,3 +93,16 @@ def test_bad_checkpoints_get_clear_messages(tmp_path, data):
         load_policy(ck)
     r = cli("eval", "--checkpoint", "no-such-checkpoint", "--task", "semantic")
     assert r.returncode == 2 and "no checkpoint 'no-such-checkpoint'" in r.stderr
+
+
+def test_fresh_policy_starts_from_the_aligned_encoder():
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.train.binding import SHIPPED_VISION, load_vision
+    from infravla.train.finetune import build_policy
+
+    model = build_policy(TrainConfig(lora=False, use_cctv=True))
+    enc, head = load_vision(SHIPPED_VISION)
+    for k, v in enc.state_dict().items():
+        assert torch.equal(model.onboard.encoder.state_dict()[k], v)
+        assert torch.equal(model.cctv.encoder.state_dict()[k], v)  # the CCTV branch copies the on-board one
+    assert torch.equal(model.cctv.align.proj.weight, head.proj.weight)

@@ -23,6 +23,10 @@ class InfraVLAConfig:
     # finds the CCTV tokens of the named object from step one (see infravla/train/binding.py).
     similarity_init: bool = True
     similarity_gain: float = 2.0
+    # Action tokens start as the instruction's token (plus position) rather than zeros, so that in
+    # the first layer each of them queries the CCTV tokens for the named object itself; the binding
+    # probe found a query token of learned content stuck at chance, an instructed one not.
+    instructed_action_tokens: bool = True
     # InfraVLA's extension; use_cctv=False is the base model and the no-CCTV baseline
     use_cctv: bool = True
     n_cctv: int = 4

@@ -140,6 +140,8 @@ class InfraVLAPolicy(nn.Module):
             c = c.view(b, n, -1, cfg.d_model) + self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
             parts["cctv"] = c.reshape(b, -1, cfg.d_model)
         act = (self.action_pos + self.type_emb[4]).expand(b, -1, -1)
+        if cfg.instructed_action_tokens:
+            act = act + self.token_proj(lang)[:, None]
         order = ["onboard", "goal", "language", "cctv"] if not cfg.cctv_first else ["cctv", "onboard", "goal", "language"]
         order = [k for k in order if k in parts] + ["action"]
         parts["action"] = act
@@ -149,6 +151,17 @@ class InfraVLAPolicy(nn.Module):
             start += parts[k].shape[1]
             seq.append(parts[k])
         return torch.cat(seq, 1), slices
+
+    def load_aligned_vision(self, path) -> None:
+        """Load the miniature SigLIP encoder and alignment head into the on-board tokenizer (and copy it to
+        the CCTV branch, which is initialised from the on-board one)."""
+        from safetensors.torch import load_file
+
+        state = load_file(str(path))
+        self.onboard.encoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("encoder.")})
+        self.onboard.align.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("align.")})
+        if self.cfg.use_cctv and self.cctv is not None:
+            self.cctv.load_state_dict(self.onboard.state_dict())
 
     def backbone(self, tokens: torch.Tensor, slices: dict) -> torch.Tensor:
         x = tokens

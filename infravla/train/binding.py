@@ -45,7 +45,10 @@ class BindingConfig:
     seed: int = 0
     similarity_init: bool = True
     similarity_gain: float = 2.0
-    read_language: bool = True  # read the answer at the instruction token instead of a query token
+    # Where the answer is read: "language" (at the instruction token), "query" (a query token of
+    # learned content, like a zero action token) or "instructed_query" (a query token that carries the
+    # instruction's embedding, as the policy's action tokens do).
+    readout: str = "language"
 
 
 def load_vision(path: str | Path = SHIPPED_VISION, cfg: VisionConfig | None = None):
@@ -97,17 +100,21 @@ class AisleReadout(nn.Module):
         self.type_emb = nn.Parameter(torch.randn(3, d) * 0.02)
         self.blocks = nn.ModuleList(Block(d, 4, 2.0) for _ in range(cfg.n_layers))
         self.out = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 4))
-        self.read_language = cfg.read_language
+        if cfg.readout not in ("language", "query", "instructed_query"):
+            raise ValueError(f"unknown readout {cfg.readout!r}")
+        self.readout = cfg.readout
         if cfg.similarity_init:
             similarity_init(self.blocks[0].attn, cfg.similarity_gain)
 
     def forward(self, cells: torch.Tensor, lang: torch.Tensor) -> torch.Tensor:
         b, n, t, _ = cells.shape
         c = (self.proj(cells) + self.pos + self.view[:, None] + self.type_emb[0]).reshape(b, n * t, -1)
-        x = torch.cat([self.proj(lang)[:, None] + self.type_emb[1], c, self.type_emb[2].expand(b, 1, -1)], 1)
+        lt = self.proj(lang)[:, None]
+        query = self.type_emb[2].expand(b, 1, -1) + (lt if self.readout == "instructed_query" else 0)
+        x = torch.cat([lt + self.type_emb[1], c, query], 1)
         for blk in self.blocks:
             x = blk(x)
-        return self.out(x[:, 0 if self.read_language else -1])
+        return self.out(x[:, 0 if self.readout == "language" else -1])
 
 
 def _instructions(words: list[str]) -> torch.Tensor:
@@ -180,7 +187,9 @@ def run(cfg: BindingConfig, out_dir: str | Path, vision_path: str | Path = SHIPP
     # The method, then one control for each of its two parts.
     variants = (("aligned_encoder", "aligned", cfg),
                 ("untrained_encoder", "untrained", cfg),
-                ("aligned_encoder_no_similarity_init", "aligned", replace(cfg, similarity_init=False)))
+                ("aligned_encoder_no_similarity_init", "aligned", replace(cfg, similarity_init=False)),
+                ("aligned_encoder_query_token", "aligned", replace(cfg, readout="query")),
+                ("aligned_encoder_instructed_query_token", "aligned", replace(cfg, readout="instructed_query")))
     cache = {}
     for name, feat, vcfg in variants:
         if feat not in cache:

@@ -40,6 +40,7 @@ class TrainConfig:
     upsample: bool = True
     snippet_share: float | None = None  # None: Table I's share for the dataset's task
     init: str | None = None  # checkpoint to start from (name or folder)
+    vision_init: str | None = "shipped"  # a fresh policy's encoders: the shipped aligned encoder, a file, or None
     use_cctv: bool = True
     lora: bool = True
     smooth_weight: float = 0.1
@@ -102,6 +103,11 @@ def build_policy(cfg: TrainConfig):
             model.add_cctv()
     else:
         model = InfraVLAPolicy(InfraVLAConfig.from_dict({**cfg.policy, "use_cctv": cfg.use_cctv}))
+        if cfg.vision_init:
+            from infravla.train.binding import SHIPPED_VISION
+
+            path = SHIPPED_VISION if cfg.vision_init == "shipped" else Path(cfg.vision_init)
+            model.load_aligned_vision(path)
     return wrap_lora(model) if cfg.lora else model
 
 
