@@ -96,7 +96,6 @@ def test_bad_checkpoints_get_clear_messages(tmp_path, data):
 
 
 def test_fresh_policy_starts_from_the_aligned_encoder():
-    from infravla.policy.configuration_infravla import InfraVLAConfig
     from infravla.train.binding import SHIPPED_VISION, load_vision
     from infravla.train.finetune import build_policy
 

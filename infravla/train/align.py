@@ -27,7 +27,7 @@ from infravla import geometry as geo
 from infravla.policy import language
 from infravla.policy.vision import PATCH, AlignmentHead, PatchEncoder, VisionConfig, images_to_tensor
 from infravla.tasks import generators as gen
-from infravla.tasks.scenario import Pose2D, Scenario, ScenarioError
+from infravla.tasks.scenario import Scenario, ScenarioError
 
 KINDS = geo.OBJECT_KINDS
 TEMPLATES = ("{}", "a {}", "the {}", "move toward the {}", "go to the {}", "a photo of a {}")
