@@ -160,7 +160,8 @@ def cmd_pretrain_vision(a) -> int:
 
 
 def cmd_binding_probe(a) -> int:
-    from infravla.train.binding import SHIPPED_VISION, BindingConfig, run
+    from infravla.policy.vision import SHIPPED_VISION
+    from infravla.train.binding import BindingConfig, run
 
     vision = Path(a.vision) if a.vision else SHIPPED_VISION
     if not vision.exists():

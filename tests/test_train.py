@@ -96,7 +96,8 @@ def test_bad_checkpoints_get_clear_messages(tmp_path, data):
 
 
 def test_fresh_policy_starts_from_the_aligned_encoder():
-    from infravla.train.binding import SHIPPED_VISION, load_vision
+    from infravla.policy.vision import SHIPPED_VISION
+    from infravla.train.binding import load_vision
     from infravla.train.finetune import build_policy
 
     model = build_policy(TrainConfig(lora=False, use_cctv=True))

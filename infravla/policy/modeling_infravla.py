@@ -17,7 +17,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from infravla.policy.configuration_infravla import InfraVLAConfig
-from infravla.policy.vision import AlignmentHead, PatchEncoder, images_to_tensor
+from infravla.policy.vision import AlignmentHead, PatchEncoder, images_to_tensor, load_vision_state
 
 
 class Attention(nn.Module):
@@ -155,11 +155,9 @@ class InfraVLAPolicy(nn.Module):
     def load_aligned_vision(self, path) -> None:
         """Load the miniature SigLIP encoder and alignment head into the on-board tokenizer (and copy it to
         the CCTV branch, which is initialised from the on-board one)."""
-        from safetensors.torch import load_file
-
-        state = load_file(str(path))
-        self.onboard.encoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("encoder.")})
-        self.onboard.align.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("align.")})
+        enc_state, align_state = load_vision_state(path)
+        self.onboard.encoder.load_state_dict(enc_state)
+        self.onboard.align.load_state_dict(align_state)
         if self.cfg.use_cctv and self.cctv is not None:
             self.cctv.load_state_dict(self.onboard.state_dict())
 

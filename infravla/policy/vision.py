@@ -8,12 +8,15 @@ the frame it sits (the feasibility study's CNN needed them to find small objects
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 PATCH = 8
+# The miniature-SigLIP encoder shipped with the package (infravla pretrain vision).
+SHIPPED_VISION = Path(__file__).resolve().parents[1] / "checkpoints" / "vision" / "vision.safetensors"
 
 
 @dataclass
@@ -75,3 +78,13 @@ class AlignmentHead(nn.Module):
         """(N, C, h, w) -> (N, h*w, text_dim), unit norm."""
         cells = feats.flatten(2).transpose(1, 2)
         return F.normalize(self.proj(cells), dim=-1)
+
+
+def load_vision_state(path: str | Path = SHIPPED_VISION) -> tuple[dict, dict]:
+    """The (encoder, alignment head) state dicts of a vision file written by ``infravla pretrain vision``."""
+    from safetensors.torch import load_file
+
+    state = load_file(str(path))
+    enc = {k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")}
+    align = {k[len("align."):]: v for k, v in state.items() if k.startswith("align.")}
+    return enc, align

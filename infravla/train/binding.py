@@ -27,10 +27,9 @@ from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.policy import language
 from infravla.policy.modeling_infravla import Block, similarity_init
-from infravla.policy.vision import AlignmentHead, PatchEncoder, VisionConfig, images_to_tensor
+from infravla.policy.vision import SHIPPED_VISION, AlignmentHead, PatchEncoder, VisionConfig, images_to_tensor, load_vision_state
 from infravla.tasks import generators as gen
 
-SHIPPED_VISION = Path(__file__).resolve().parents[1] / "checkpoints" / "vision" / "vision.safetensors"
 
 
 @dataclass
@@ -52,12 +51,10 @@ class BindingConfig:
 
 
 def load_vision(path: str | Path = SHIPPED_VISION, cfg: VisionConfig | None = None):
-    from safetensors.torch import load_file
-
-    state = load_file(str(path))
+    enc_state, align_state = load_vision_state(path)
     enc, head = PatchEncoder(cfg), AlignmentHead(cfg or VisionConfig())
-    enc.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("encoder.")})
-    head.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("align.")})
+    enc.load_state_dict(enc_state)
+    head.load_state_dict(align_state)
     return enc.eval(), head.eval()
 
 

@@ -71,19 +71,19 @@ class FrameBatcher:
 
     def __init__(self, ds: Dataset, use_cctv: bool):
         self.ds, self.use_cctv = ds, use_cctv
-        self._goal: dict = {}
+        self._scenarios: dict = {}
 
-    def _scenario(self, k: int, frame: dict) -> Scenario:
+    def _scenario(self, frame: dict) -> Scenario:
         key = (frame["scene"], frame["traj"])
-        if key not in self._goal:
-            self._goal[key] = Scenario.from_json(frame["scenario"])
-        return self._goal[key]
+        if key not in self._scenarios:
+            self._scenarios[key] = Scenario.from_json(frame["scenario"])
+        return self._scenarios[key]
 
     def __call__(self, idx) -> tuple:
         frames = [self.ds[int(k)] for k in idx]
         ob, goal, lang, cctv, wp, snip = [], [], [], [], [], []
-        for k, f in zip(idx, frames):
-            sc = self._scenario(int(k), f)
+        for f in frames:
+            sc = self._scenario(f)
             ob.append(f["onboard"])
             goal.append(goal_features(f["pose"], sc.goal.as_array() if sc.goal else None))
             lang.append(instruction_features(sc.instruction))
@@ -104,7 +104,7 @@ def build_policy(cfg: TrainConfig):
     else:
         model = InfraVLAPolicy(InfraVLAConfig.from_dict({**cfg.policy, "use_cctv": cfg.use_cctv}))
         if cfg.vision_init:
-            from infravla.train.binding import SHIPPED_VISION
+            from infravla.policy.vision import SHIPPED_VISION
 
             path = SHIPPED_VISION if cfg.vision_init == "shipped" else Path(cfg.vision_init)
             model.load_aligned_vision(path)
