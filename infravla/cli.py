@@ -260,6 +260,29 @@ def cmd_eval(a) -> int:
     return 0
 
 
+def cmd_checkpoints(a) -> int:
+    from infravla.policy.checkpoint import SHIPPED
+
+    rows = []
+    for d in sorted(p for p in SHIPPED.iterdir() if p.is_dir()):
+        if (d / "config.json").exists():
+            meta = json.loads((d / "config.json").read_text()).get("meta", {})
+            rows.append({"name": d.name, "kind": "policy", "task": meta.get("task"), "about": meta.get("description", "")})
+        elif (d / "vision.json").exists():
+            rep = json.loads((d / "vision.json").read_text())
+            acc = rep["probe"]["canonical"]["pooled_cctv_tokens"]["accuracy"]
+            rows.append({"name": d.name, "kind": "vision encoder", "task": None,
+                         "about": f"miniature SigLIP (infravla pretrain vision); names held-out pooled CCTV tokens {100 * acc:.1f} %"})
+    if a.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(f"{r['name']:<20} {r['kind']:<15} {r['task'] or '-':<9} {r['about']}")
+        if not any(r["kind"] == "policy" for r in rows):
+            print("(no policy checkpoints are shipped yet)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="infravla", description="InfraVLA Workbench command line")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -350,7 +373,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_eval)
 
-    s = sub.add_parser("bench", help="run a benchmark: sim | datagen | visibility")
+    s = sub.add_parser("checkpoints", help="list the checkpoints shipped with the package")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(fn=cmd_checkpoints)
+
+    s = sub.add_parser("bench", help="run a benchmark: sim | datagen | visibility | policy")
     s.add_argument("name")
     s.add_argument("--json", action="store_true")
     s.add_argument("--workers", type=int, default=2, help="datagen: worker processes")

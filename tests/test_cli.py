@@ -59,3 +59,10 @@ def test_bench_sim_prints_its_figures():
     b = json.loads(r.stdout)
     assert b["render_ms_per_cctv_view"] > 0 and b["planning_ms_per_scenario_spatial"] > 0
     assert cli("bench", "nonsense").returncode == 2
+
+
+def test_checkpoints_lists_the_shipped_vision_encoder():
+    r = cli("checkpoints", "--json")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)
+    assert {"name": "vision", "kind": "vision encoder"}.items() <= next(x for x in rows if x["name"] == "vision").items()
