@@ -51,8 +51,8 @@ class Warehouse:
         self._static: list[int] = []
         self._scenario_bodies: list[int] = []
         self.body_labels: dict[int, str] = {}  # body uid -> "object:barrel", "blocker:EN", "robot", ...
-        self._cams = geo_cams = fp.ceiling_cameras(self.config.cctv_aim_fraction)
-        self._cctv_views = [p.computeViewMatrix(c.eye, c.target, (0, 0, 1), physicsClientId=self.client) for c in geo_cams]
+        self._cams = fp.ceiling_cameras(self.config.cctv_aim_fraction)
+        self._cctv_views = [p.computeViewMatrix(c.eye, c.target, (0, 0, 1), physicsClientId=self.client) for c in self._cams]
         self._cctv_proj = p.computeProjectionMatrixFOV(self.config.cctv_fov_deg, 1.0, 0.5, 60.0, physicsClientId=self.client)
         self._onboard_proj = p.computeProjectionMatrixFOV(
             self.config.onboard_fov_deg, 1.0, 0.05, self.config.onboard_far_m, physicsClientId=self.client
@@ -92,6 +92,9 @@ class Warehouse:
     # --- building -----------------------------------------------------------------------
     def _body(self, parts: list[_Part], pos, label: str, yaw: float = 0.0) -> int:
         cid = self.client
+        # The base part sits at the body's origin: give an offset first part a tiny invisible base.
+        if parts[0].pos != (0, 0, 0):
+            parts = [_Part(p.GEOM_BOX, (1e-3, 1e-3, 1e-3), (0, 0, 0), (0, 0, 0, 0))] + parts
         vis = []
         for part in parts:
             if part.shape == p.GEOM_BOX:
@@ -122,10 +125,6 @@ class Warehouse:
             linkJointAxis=[[0, 0, 1]] * n,
             physicsClientId=cid,
         )
-        # The base part is placed at the body's origin; shift it by its own offset.
-        if parts[0].pos != (0, 0, 0):
-            p.removeBody(uid, physicsClientId=cid)
-            return self._body([_Part(p.GEOM_BOX, (1e-3, 1e-3, 1e-3), (0, 0, 0), (0, 0, 0, 0))] + parts, pos, label, yaw)
         self.body_labels[uid] = label
         return uid
 
