@@ -182,11 +182,14 @@ class Dataset:
         return len(self.frame_step)
 
     def __getitem__(self, k: int) -> dict:
+        return self.frame(k)
+
+    def frame(self, k: int, images: bool = True) -> dict:
+        """Frame k; ``images=False`` skips decoding the on-board and CCTV images (cached-feature training)."""
         si, ti, t = int(self.frame_scene[k]), int(self.frame_traj[k]), int(self.frame_step[k])
         g = self._file(si)[f"traj_{ti}"]
-        return {
-            "onboard": g["onboard"][t],
-            "cctv": g["cctv"][t],
+        out = {"onboard": g["onboard"][t], "cctv": g["cctv"][t]} if images else {}
+        return out | {
             "pose": g["pose"][t],
             "waypoints": g["waypoints"][t],
             "snippet": bool(self.snippet[k]),
@@ -195,6 +198,9 @@ class Dataset:
             "traj": ti,
             "t": t,
         }
+
+    def trajectory_poses(self, scene: int, traj: int) -> np.ndarray:
+        return self._file(scene)[f"traj_{traj}"]["pose"][()]
 
     def close(self) -> None:
         for f in self._open.values():
@@ -229,3 +235,32 @@ class Dataset:
             "min_clearance_m": round(float(min(t["min_clearance_m"] for t in tr)), 3) if tr else 0.0,
             "content_hash": self.content_hash(),
         }
+
+
+class ConcatFrames:
+    """Several datasets of one task read as one frame sequence (stage 2: demonstrations + recovery data).
+
+    ``source[k]`` tells which part frame k comes from; frame dicts carry it too.
+    """
+
+    def __init__(self, parts: list[Dataset]):
+        tasks = {p.task for p in parts}
+        if len(tasks) != 1:
+            raise DatasetError(f"cannot mix datasets of different tasks: {sorted(tasks)}")
+        self.parts, self.task = parts, parts[0].task
+        self.offsets = np.cumsum([0] + [len(p) for p in parts])
+        self.source = np.concatenate([np.full(len(p), i, np.int32) for i, p in enumerate(parts)])
+        self.snippet = np.concatenate([p.snippet for p in parts])
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def frame(self, k: int, images: bool = True) -> dict:
+        i = int(self.source[k])
+        return self.parts[i].frame(int(k - self.offsets[i]), images) | {"source": i}
+
+    def __getitem__(self, k: int) -> dict:
+        return self.frame(k)
+
+    def trajectory_poses(self, source: int, scene: int, traj: int) -> np.ndarray:
+        return self.parts[source].trajectory_poses(scene, traj)

@@ -35,6 +35,10 @@ class InfraVLAConfig:
     cctv_first: bool = False  # Table VI: CCTV tokens before the on-board tokens
     freeze_onboard_encoder: bool = False  # Table VI
     freeze_encoder_and_backbone: bool = False  # Table VI ("frozen on-board encoder and LLM")
+    # Not in the paper: keep the convolutional stems of both encoders at their language-aligned
+    # pretrained state (alignment head, projectors and backbone still adapt). On this 2-core CPU it
+    # lets training encode every frame once; measured speed-up in docs/results.md.
+    freeze_vision_stem: bool = False
     # LoRA fine-tuning (paper: rank 16, alpha 8, all linear layers)
     lora_rank: int = 16
     lora_alpha: int = 8

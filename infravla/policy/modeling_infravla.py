@@ -72,11 +72,20 @@ class ImageTokenizer(nn.Module):
         self.encoder = PatchEncoder(cfg.vision)
         self.align = AlignmentHead(cfg.vision)
 
-    def cells(self, images: torch.Tensor, pool: int) -> torch.Tensor:
+    def stem(self, images: torch.Tensor, pool: int) -> torch.Tensor:
+        """uint8 (N, H, W, 3) images (or float (N, 3, H, W) in [-1, 1]) -> pooled cell features (N, cells, width)."""
         f = self.encoder(images_to_tensor(images) if images.dtype == torch.uint8 else images)
         if pool > 1:
             f = F.avg_pool2d(f, pool)
-        return self.align.proj(f.flatten(2).transpose(1, 2))  # (N, cells, text_dim), unnormalised
+        return f.flatten(2).transpose(1, 2)
+
+    def cells(self, x: torch.Tensor, pool: int) -> torch.Tensor:
+        """Images, or stem features precomputed by ``stem`` (3-D float), -> (N, cells, text_dim), unnormalised.
+
+        Accepting precomputed features lets training with a frozen stem encode each frame once.
+        """
+        f = x.float() if x.dim() == 3 and x.dtype != torch.uint8 else self.stem(x, pool)
+        return self.align.proj(f)
 
 
 class InfraVLAPolicy(nn.Module):
@@ -122,7 +131,8 @@ class InfraVLAPolicy(nn.Module):
 
         onboard (B, h, w, 3) uint8; goal (B, 5): goal pose in the robot frame (x, y, cos, sin) and a
         flag 1 when a pose goal is given; lang (B, 384) instruction embeddings (zeros when none);
-        cctv (B, N, H, W, 3) uint8.
+        cctv (B, N, H, W, 3) uint8. Instead of images, onboard (B, cells, width) and cctv
+        (B, N, cells, width) may be stem features from ``ImageTokenizer.stem`` (frozen-stem training).
         """
         cfg = self.cfg
         b = onboard.shape[0]
@@ -136,7 +146,7 @@ class InfraVLAPolicy(nn.Module):
             tok = self.onboard if self.cctv is None else self.cctv
             proj = self.token_proj if self.cctv_token_proj is None else self.cctv_token_proj
             n = cctv.shape[1]
-            c = proj(tok.cells(cctv.reshape(b * n, *cctv.shape[2:]), cfg.cctv_pool))
+            c = proj(tok.cells(cctv.flatten(0, 1), cfg.cctv_pool))
             c = c.view(b, n, -1, cfg.d_model) + self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
             parts["cctv"] = c.reshape(b, -1, cfg.d_model)
         act = (self.action_pos + self.type_emb[4]).expand(b, -1, -1)
@@ -160,6 +170,13 @@ class InfraVLAPolicy(nn.Module):
         self.onboard.align.load_state_dict(align_state)
         if self.cfg.use_cctv and self.cctv is not None:
             self.cctv.load_state_dict(self.onboard.state_dict())
+
+    def freeze_stems(self) -> None:
+        """Freeze the convolutional stems (Table VI-style switch ``freeze_vision_stem``): the language-aligned
+        cell features stay as pretrained, so each dataset frame can be encoded once (see train/stems.py)."""
+        for tok in (self.onboard, getattr(self, "cctv", None)):
+            if tok is not None:
+                tok.encoder.requires_grad_(False)
 
     def backbone(self, tokens: torch.Tensor, slices: dict) -> torch.Tensor:
         x = tokens
@@ -188,6 +205,8 @@ def lora_targets(model: InfraVLAPolicy) -> list[str]:
     out = []
     for name, m in model.named_modules():
         if not isinstance(m, (nn.Linear, nn.Conv2d)) or name == "head":
+            continue
+        if ".encoder." in name and cfg.freeze_vision_stem:
             continue
         if name.startswith("onboard.") and (cfg.freeze_onboard_encoder or cfg.freeze_encoder_and_backbone):
             continue
