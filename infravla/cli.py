@@ -216,6 +216,30 @@ def cmd_train(a) -> int:
     return 0
 
 
+def cmd_mine_recovery(a) -> int:
+    from infravla.data.recovery import RecoveryConfig, mine
+    from infravla.data.store import Dataset
+    from infravla.policy.checkpoint import load_policy
+    from infravla.policy.inputs import PolicyRunner
+    from infravla.sim.config import SimConfig
+    from infravla.sim.env import WarehouseEnv
+
+    model, meta = load_policy(a.checkpoint)
+    task = Dataset(a.data).task
+    if meta.get("task") and meta["task"] != task:
+        raise CLIError(f"the checkpoint was trained on the {meta['task']} task; {a.data} is a {task} dataset")
+    cfg = RecoveryConfig(d_r=a.d_r, eps_on=a.eps_on, k=a.k, seed=a.seed)
+    env = WarehouseEnv(task, SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size))
+    try:
+        r = mine(PolicyRunner(model), a.data, a.out, cfg, env=env, progress=not a.quiet)
+    except RuntimeError as e:
+        raise CLIError(str(e)) from None
+    finally:
+        env.close()
+    _emit(r, a.json)
+    return 0
+
+
 def cmd_eval(a) -> int:
     from infravla.eval.rollout import metrics, rollout
     from infravla.policy.checkpoint import load_policy
@@ -363,6 +387,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_train)
 
+    s = sub.add_parser("mine-recovery", help="stage 2: mine recovery data from a stage-1 policy's rollouts (paper §III-D)")
+    s.add_argument("--checkpoint", required=True, help="the stage-1 policy (shipped name or folder)")
+    s.add_argument("--data", required=True, help="the demonstration dataset whose snippets are mined")
+    s.add_argument("--out", required=True, help="the recovery dataset folder to write (replaced whole)")
+    s.add_argument("--k", type=int, default=48, help="recovery trajectories (Table I: semantic 48, spatial 6-48)")
+    s.add_argument("--d-r", type=float, default=0.5, help="derailment distance, m")
+    s.add_argument("--eps-on", type=float, default=0.05, help="back-on-path distance, m")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_mine_recovery)
+
     s = sub.add_parser("eval", help="closed-loop evaluation of a checkpoint")
     s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
     s.add_argument("--split", default="test", help="test | ood | synonyms")
@@ -391,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     errors = (ScenarioError, DatasetError, CLIError)
-    if args.cmd in ("train", "eval"):
+    if args.cmd in ("train", "eval", "mine-recovery"):
         from infravla.policy.checkpoint import CheckpointError
 
         errors += (CheckpointError,)

@@ -106,3 +106,86 @@ def test_fresh_policy_starts_from_the_aligned_encoder():
         assert torch.equal(model.onboard.encoder.state_dict()[k], v)
         assert torch.equal(model.cctv.encoder.state_dict()[k], v)  # the CCTV branch copies the on-board one
     assert torch.equal(model.cctv.align.proj.weight, head.proj.weight)
+
+
+def test_mixture_weights_give_each_group_its_share():
+    from infravla.train.finetune import mixture_weights
+
+    a = np.zeros(100, bool)
+    a[:10] = True
+    rec = np.zeros(100, bool)
+    rec[90:] = True
+    w = mixture_weights([a, ~a & ~rec, rec], [0.8, 0.0, 0.2])
+    assert w[a].sum() == pytest.approx(0.8) and w[rec].sum() == pytest.approx(0.2) and w[~a & ~rec].sum() == 0
+    with pytest.raises(ValueError, match="no frames"):
+        mixture_weights([a, ~a, np.zeros(100, bool)], [0.5, 0.0, 0.5])
+
+
+def test_stem_features_give_the_same_prediction_as_images():
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.policy.modeling_infravla import InfraVLAPolicy
+
+    torch.manual_seed(0)
+    m = InfraVLAPolicy(InfraVLAConfig.from_dict({**POLICY, "freeze_vision_stem": True})).eval()
+    ob = torch.randint(0, 255, (2, 16, 16, 3), dtype=torch.uint8)
+    cc = torch.randint(0, 255, (2, 4, 32, 32, 3), dtype=torch.uint8)
+    g, lang = torch.zeros(2, 5), torch.randn(2, 384)
+    with torch.no_grad():
+        direct = m(ob, g, lang, cc)
+        f_ob = m.onboard.stem(ob, 1)
+        f_cc = m.cctv.stem(cc.flatten(0, 1), m.cfg.cctv_pool).view(2, 4, -1, f_ob.shape[-1])
+        cached = m(f_ob, g, lang, f_cc)
+    assert torch.allclose(direct, cached, atol=1e-5)
+
+
+def test_object_in_view_needs_the_fov_and_a_clear_line_of_sight():
+    from infravla import floorplan as fp
+    from infravla.tasks import generators as gen
+    from infravla.train.finetune import object_in_view
+
+    sc = gen.testset("semantic", "test")[0]
+    o = sc.target_object()
+    aisle = next(a for a in fp.AISLES.values() if a.contains(o.x, o.y))
+    toward = 1.0 if o.x - aisle.x0 > aisle.x1 - o.x else -1.0  # approach from the aisle's longer side
+    x = o.x - 3.0 * toward
+    facing = 0.0 if toward > 0 else np.pi
+    assert object_in_view(sc, (x, o.y, facing))
+    assert not object_in_view(sc, (x, o.y, facing + np.pi))
+    assert not object_in_view(sc, (x, -o.y, facing))  # the same spot in the other aisle: a shelf between
+    assert not object_in_view(sc, (sc.start.x, sc.start.y, sc.start.yaw))  # the task's premise
+
+
+def test_recovery_rule_finds_derailment_and_return():
+    from infravla.data.recovery import derailment, path_distance
+
+    demo = np.stack([np.linspace(0, 5, 16), np.zeros(16), np.zeros(16)], 1)
+    assert path_distance(np.array([[2.0, 0.3], [6.0, 0.0]]), demo[:, :2]) == pytest.approx([0.3, 1.0])
+    roll = np.stack([np.linspace(0, 5, 11), [0, 0, 0.01, 0.04, 0.2, 0.45, 0.6, 0.9, 1, 1, 1], np.zeros(11)], 1)
+    assert derailment(roll, demo, 0.5, 0.05) == (3, 6)  # first beyond d_r; last earlier within eps_on
+    assert derailment(demo, demo, 0.5, 0.05) is None
+
+
+def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
+    """Base pretraining goals and cached stems, stage 1, recovery mining from it, stage 2 on the mixture."""
+    monkeypatch.setenv("INFRAVLA_CACHE", str(tmp_path / "cache"))
+    pol = {**POLICY, "freeze_vision_stem": True}
+    train(TrainConfig(data=str(data), steps=4, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=pol, goals="base",
+                      val_every=2, vision_init=None), tmp_path / "base", progress=False)
+    assert list((tmp_path / "cache" / "stems").glob("*.safetensors"))  # frames encoded once, cached
+    s1 = train(TrainConfig(data=str(data), steps=4, batch=4, lr=1e-3, init=str(tmp_path / "base" / "policy"),
+                           val_every=2), tmp_path / "s1", progress=False)
+    assert s1["use_cctv"] and (tmp_path / "s1" / "adapters" / "adapter_config.json").exists()  # peft's format
+    r = cli("mine-recovery", "--checkpoint", str(tmp_path / "s1" / "policy"), "--data", str(data),
+            "--out", str(tmp_path / "rec"), "--k", "2", "--quiet", "--json")
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((tmp_path / "rec" / "dataset.json").read_text())
+    assert meta["kind"] == "recovery" and meta["mined"] == 2 and not (tmp_path / "rec.partial").exists()
+    for t in meta["trajectories"]:
+        assert t["t_on"] <= t["takeover"] <= t["t_off"] and t["frames"] >= 1
+    cfg = TrainConfig(data=str(data), steps=3, batch=4, lr=1e-3, init=str(tmp_path / "s1" / "policy"),
+                      recovery=str(tmp_path / "rec"), mix=[0.8, 0.0, 0.2], val_every=3)
+    s2 = train(cfg, tmp_path / "s2", progress=False)
+    assert s2["use_cctv"] and load_policy(tmp_path / "s2" / "policy")[1]["task"] == "semantic"
+    # A demonstration dataset is not recovery data.
+    with pytest.raises(ValueError, match="not a recovery dataset"):
+        train(TrainConfig(**{**cfg.__dict__, "recovery": str(data)}), tmp_path / "bad", progress=False)

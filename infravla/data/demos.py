@@ -28,6 +28,7 @@ class Demonstration:
     onboard: np.ndarray | None = None  # (T, H, W, 3) uint8
     cctv: np.ndarray | None = None  # (T, N, H, W, 3) uint8
     info: dict = field(default_factory=dict)
+    labels: np.ndarray | None = None  # (T, H, 4) waypoint labels when they look past the kept poses (recovery)
 
     @property
     def steps(self) -> int:
@@ -52,6 +53,8 @@ class Demonstration:
         return route_aisles(self.trace[:, :2])
 
     def waypoints(self, horizon: int = HORIZON) -> np.ndarray:
+        if self.labels is not None and self.labels.shape[1] == horizon:
+            return self.labels
         return waypoint_labels(self.poses, horizon)
 
     def summary(self) -> dict:

@@ -22,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from infravla.data.snippets import UPSAMPLED_SHARE
-from infravla.data.store import Dataset
+from infravla.data.store import ConcatFrames, Dataset
 from infravla.policy.checkpoint import load_policy, save_policy
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.inputs import goal_features, instruction_features, to_tensors
@@ -32,6 +32,7 @@ from infravla.tasks.scenario import Scenario
 
 @dataclass
 class TrainConfig:
+    about: str = ""  # what this run is (shown by infravla checkpoints)
     data: str = ""
     steps: int = 1000
     batch: int = 30  # paper
@@ -48,6 +49,15 @@ class TrainConfig:
     val_frames: int = 240
     save_every: int = 500
     policy: dict = field(default_factory=dict)  # InfraVLAConfig fields for a fresh policy
+    # "scenario": each frame's own goal (the task's instruction or goal pose). "base": the base
+    # policy's on-board pretraining goals, a language goal while the named object is in the on-board
+    # view and otherwise a pose goal relabelled in hindsight to where the trajectory ends.
+    goals: str = "scenario"
+    # Stage 2 (paper §III-D): a recovery dataset from `infravla mine-recovery` and the sampling shares
+    # of (counterfactual snippets, other demonstration frames, recovery frames); Table I: semantic
+    # 0.8/0/0.2, spatial 0.5/0/0.5.
+    recovery: str | None = None
+    mix: list[float] | None = None
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
@@ -66,32 +76,92 @@ def sampling_weights(snippet: np.ndarray, share: float | None) -> np.ndarray:
     return w / w.sum()
 
 
-class FrameBatcher:
-    """Collates dataset frames into policy inputs; goal and instruction features cached per trajectory."""
+def object_in_view(scenario: Scenario, pose, fov_deg: float = 90.0, far_m: float = 10.0, margin_deg: float = 5.0) -> bool:
+    """Whether the named object's centre lies in the on-board camera's field of view with no shelf between."""
+    import math
 
-    def __init__(self, ds: Dataset, use_cctv: bool):
-        self.ds, self.use_cctv = ds, use_cctv
+    from infravla.floorplan import wrap_angle
+
+    if scenario.task != "semantic" or scenario.target is None:
+        return False
+    o = scenario.target_object()
+    x, y, yaw = (float(v) for v in pose)
+    dx, dy = o.x - x, o.y - y
+    dist = math.hypot(dx, dy)
+    if dist > far_m or abs(wrap_angle(math.atan2(dy, dx) - yaw)) > math.radians(fov_deg / 2 - margin_deg):
+        return False
+    t = np.linspace(0.0, 1.0, max(2, int(dist / 0.1)))
+    return bool(np.all(scenario.obstacles().shelf_distance(x + t * dx, y + t * dy) > 0.0))
+
+
+def mixture_weights(groups: list[np.ndarray], shares: list[float]) -> np.ndarray:
+    """Per-frame weights giving each (boolean) frame group its share of the sampling mass."""
+    if len(groups) != len(shares) or min(shares) < 0 or sum(shares) <= 0:
+        raise ValueError(f"mix needs {len(groups)} non-negative shares, got {shares}")
+    w = np.zeros(len(groups[0]))
+    live = [(g, s) for g, s in zip(groups, shares) if s > 0]
+    empty = [i for i, (g, s) in enumerate(zip(groups, shares)) if s > 0 and not g.any()]
+    if empty:
+        raise ValueError(f"mix gives a share to frame group(s) {empty} that have no frames")
+    for g, s in live:
+        w[g] = s / g.sum()
+    return w / w.sum()
+
+
+class FrameBatcher:
+    """Collates dataset frames into policy inputs; goal and instruction features cached per trajectory.
+
+    ``stems``: per-frame stem features from ``train.stems.encode_dataset``, used instead of images.
+    """
+
+    def __init__(self, ds: Dataset, use_cctv: bool, goals: str = "scenario", stems: dict | None = None):
+        if goals not in ("scenario", "base"):
+            raise ValueError(f"goals must be 'scenario' or 'base', not {goals!r}")
+        self.ds, self.use_cctv, self.goals, self.stems = ds, use_cctv, goals, stems
         self._scenarios: dict = {}
+        self._end_pose: dict = {}
+        self._goals: dict = {}
 
     def _scenario(self, frame: dict) -> Scenario:
-        key = (frame["scene"], frame["traj"])
+        key = (frame.get("source"), frame["scene"], frame["traj"])
         if key not in self._scenarios:
             self._scenarios[key] = Scenario.from_json(frame["scenario"])
         return self._scenarios[key]
 
+    def _goal(self, f: dict, sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+        key = (f.get("source"), f["scene"], f["traj"], f["t"])
+        if key not in self._goals:
+            self._goals[key] = self._compute_goal(f, sc)
+        return self._goals[key]
+
+    def _compute_goal(self, f: dict, sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+        if self.goals == "scenario":
+            return goal_features(f["pose"], sc.goal.as_array() if sc.goal else None), instruction_features(sc.instruction)
+        if object_in_view(sc, f["pose"]):
+            return goal_features(f["pose"], None), instruction_features(sc.instruction)
+        key = (f.get("source"), f["scene"], f["traj"])
+        if key not in self._end_pose:
+            args = key if "source" in f else key[1:]
+            self._end_pose[key] = self.ds.trajectory_poses(*args)[-1]
+        return goal_features(f["pose"], self._end_pose[key]), instruction_features(None)
+
     def __call__(self, idx) -> tuple:
-        frames = [self.ds[int(k)] for k in idx]
-        ob, goal, lang, cctv, wp, snip = [], [], [], [], [], []
+        frames = [self.ds.frame(int(k), images=self.stems is None) for k in idx]
+        goal, lang, wp, snip = [], [], [], []
         for f in frames:
-            sc = self._scenario(f)
-            ob.append(f["onboard"])
-            goal.append(goal_features(f["pose"], sc.goal.as_array() if sc.goal else None))
-            lang.append(instruction_features(sc.instruction))
-            if self.use_cctv:
-                cctv.append(f["cctv"])
+            g, lt = self._goal(f, self._scenario(f))
+            goal.append(g)
+            lang.append(lt)
             wp.append(f["waypoints"])
             snip.append(f["snippet"])
-        x = to_tensors(np.stack(ob), np.stack(goal), np.stack(lang), np.stack(cctv) if self.use_cctv else None)
+        if self.stems is not None:
+            ix = torch.as_tensor(np.asarray(idx, np.int64))
+            ob = self.stems["onboard"][ix].float()
+            cctv = self.stems["cctv"][ix].float() if self.use_cctv else None
+            x = (ob, torch.from_numpy(np.stack(goal)), torch.from_numpy(np.stack(lang)), cctv)
+        else:
+            x = to_tensors(np.stack([f["onboard"] for f in frames]), np.stack(goal), np.stack(lang),
+                           np.stack([f["cctv"] for f in frames]) if self.use_cctv else None)
         return x, torch.from_numpy(np.stack(wp)), np.array(snip)
 
 
@@ -108,6 +178,8 @@ def build_policy(cfg: TrainConfig):
 
             path = SHIPPED_VISION if cfg.vision_init == "shipped" else Path(cfg.vision_init)
             model.load_aligned_vision(path)
+    if model.cfg.freeze_vision_stem:
+        model.freeze_stems()
     return wrap_lora(model) if cfg.lora else model
 
 
@@ -151,15 +223,38 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    ds = Dataset(cfg.data, split="train")
-    if len(ds) == 0:
+    demos = Dataset(cfg.data, split="train")
+    if len(demos) == 0:
         raise ValueError(f"{cfg.data}: the training split has no frames")
     val = Dataset(cfg.data, split="val")
-    share = (cfg.snippet_share if cfg.snippet_share is not None else UPSAMPLED_SHARE[ds.task]) if cfg.upsample else None
-    weights = sampling_weights(ds.snippet, share)
+    parts = [demos]
+    if cfg.recovery:
+        rec = Dataset(cfg.recovery)
+        if rec.meta.get("kind") != "recovery":
+            raise ValueError(f"{cfg.recovery}: not a recovery dataset (infravla mine-recovery writes one)")
+        parts.append(rec)
+    ds = ConcatFrames(parts)
+    if cfg.mix is not None:
+        snip = ds.snippet & (ds.source == 0)
+        weights = mixture_weights([snip, ~ds.snippet & (ds.source == 0), ds.source == 1], cfg.mix)
+    else:
+        if cfg.recovery:
+            raise ValueError("a recovery dataset needs mix: [snippets, other, recovery] shares")
+        share = (cfg.snippet_share if cfg.snippet_share is not None else UPSAMPLED_SHARE[ds.task]) if cfg.upsample else None
+        weights = sampling_weights(ds.snippet, share)
     model = build_policy(cfg)
     use_cctv = (model.base_model.model if cfg.lora else model).cfg.use_cctv
-    batcher, val_batcher = FrameBatcher(ds, use_cctv), FrameBatcher(val, use_cctv) if len(val) else None
+    base_model = model.base_model.model if cfg.lora else model
+    stems = val_stems = None
+    if base_model.cfg.freeze_vision_stem:
+        from infravla.train.stems import encode_dataset
+
+        enc = [encode_dataset(base_model, p, "train" if i == 0 else None, use_cctv, progress=progress)
+               for i, p in enumerate(parts)]
+        stems = {k: torch.cat([e[k] for e in enc]) for k in enc[0]}
+        val_stems = encode_dataset(base_model, val, "val", use_cctv, progress=progress) if len(val) else None
+    batcher = FrameBatcher(ds, use_cctv, cfg.goals, stems)
+    val_batcher = FrameBatcher(val, use_cctv, cfg.goals, val_stems) if len(val) else None
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr)
     start, curve = _load_resume(out, model, opt)
@@ -183,6 +278,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         if (step + 1) % cfg.save_every == 0 and step + 1 < cfg.steps:
             _save_resume(out, step + 1, model, opt, curve)
     base = model.base_model.model if cfg.lora else model
+    if cfg.lora:  # the adapters alone, in peft's own format, before save_policy merges them
+        model.save_pretrained(str(out / "adapters"))
     save_policy(model, out / "policy", meta={"task": ds.task, "train": asdict(cfg), "steps": cfg.steps})
     (out / "curve.json").write_text(json.dumps(curve) + "\n")
     plot_curve(curve, out / "curve.png")

@@ -1,0 +1,162 @@
+"""Stage-2 recovery data, mined exactly as paper §III-D (HG-DAgger with a distance-to-path threshold).
+
+For each counterfactual snippet of the training split (in a seeded order):
+
+1. spawn the stage-1 policy at a pose drawn uniformly inside the snippet and roll it out closed
+   loop; if it does not derail from there, roll it out from the trajectory's original start;
+2. it derails at the first step ``t_off`` farther than ``d_r`` from the demonstrated trajectory;
+   ``t_on`` is the last earlier step within ``eps_on`` of it;
+3. the A* supervisor takes over at a step drawn uniformly in [t_on, t_off] and drives on; only its
+   return segment, up to where it is back within ``eps_on`` of the demonstration, is kept, labelled
+   with the supervisor's own next H poses;
+4. stop after K recovery trajectories.
+
+The result is a dataset folder in the usual format (``kind: recovery`` in dataset.json), so the
+trainer mixes it with the demonstrations at the Table I stage-2 shares.
+"""
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from infravla.data import store
+from infravla.data.demos import Demonstration, run_supervisor, waypoint_labels
+from infravla.data.store import Dataset
+from infravla.tasks.scenario import Pose2D, Scenario, ScenarioError
+
+
+@dataclass
+class RecoveryConfig:
+    d_r: float = 0.5  # m, derailment distance (paper)
+    eps_on: float = 0.05  # m, back-on-path distance (paper)
+    k: int = 48  # recovery trajectories to mine (Table I: semantic 48, spatial 6-48)
+    seed: int = 0
+    max_extra_steps: int = 45  # decision steps a rollout may run past the snippet's end
+    max_return_frames: int = 30  # cap on a return segment that never comes back within eps_on
+
+
+def path_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance of each (x, y) point to the polyline ``path`` (M, 2)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    L2 = np.maximum((ab**2).sum(-1), 1e-12)
+    p = points[:, None, :]
+    t = np.clip(((p - a) * ab).sum(-1) / L2, 0.0, 1.0)
+    proj = a + t[..., None] * ab
+    d = np.linalg.norm(p - proj, axis=-1)
+    return d.min(1) if len(path) > 1 else np.linalg.norm(points - path[0], axis=-1)
+
+
+def derailment(poses: np.ndarray, demo: np.ndarray, d_r: float, eps_on: float) -> tuple[int, int] | None:
+    """(t_on, t_off) of a rollout against the demonstrated poses, or None if it never derails."""
+    d = path_distance(poses[:, :2], demo[:, :2])
+    off = np.flatnonzero(d > d_r)
+    if len(off) == 0:
+        return None
+    t_off = int(off[0])
+    on = np.flatnonzero(d[:t_off] <= eps_on)
+    return (int(on[-1]) if len(on) else 0), t_off
+
+
+def return_segment(sup: Demonstration, demo: np.ndarray, eps_on: float, cap: int) -> Demonstration | None:
+    """The supervisor's frames from take-over until back within eps_on of the demonstration (labels from
+    its whole drive, so the last kept frames still look ahead)."""
+    d = path_distance(sup.poses[:, :2], demo[:, :2])
+    back = np.flatnonzero(d[1:] <= eps_on)
+    n = min(int(back[0]) + 1 if len(back) else len(d), cap, sup.steps)
+    if n < 1:
+        return None
+    labels = waypoint_labels(sup.poses)[:n]
+    return dataclasses.replace(sup, poses=sup.poses[:n], commands=sup.commands[:n], onboard=sup.onboard[:n],
+                               cctv=sup.cctv[:n], labels=labels, info={**sup.info, "return_frames": n})
+
+
+def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=None, progress: bool = True) -> dict:
+    """Mine ``cfg.k`` recovery trajectories of ``policy`` (a callable obs -> (H, 4)) on ``data``'s snippets."""
+    from infravla.eval.rollout import rollout
+    from infravla.sim.env import WarehouseEnv
+
+    ds = Dataset(data, split="train")
+    snippets = [i for i, t in enumerate(ds.trajectories) if t["snippet_frames"] > 0]
+    if not snippets:
+        raise store.DatasetError(f"{data}: no counterfactual snippets in the training split to mine recovery data from")
+    out = Path(out)
+    if out.exists():
+        shutil.rmtree(out)  # a recovery set is a pure function of (policy, data, config): rebuild it whole
+    tmp = out.with_name(out.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    env = env or WarehouseEnv(ds.task, config=_sim_config(ds))
+    rng = np.random.default_rng(cfg.seed)
+    order = rng.permutation(snippets)
+    kept, tried, stats = 0, 0, []
+    bar = tqdm(total=cfg.k, desc="mine recovery", disable=not progress)
+    for ti in order:
+        if kept >= cfg.k:
+            break
+        tr = ds.trajectories[int(ti)]
+        g = ds._file(tr["scene"])[f"traj_{tr['traj']}"]
+        scenario = Scenario.from_json(g.attrs["scenario"])
+        demo = g["pose"][()].astype(np.float64)
+        inside = np.flatnonzero(g["snippet"][()])
+        tried += 1
+        found = None
+        for spawn in (int(rng.choice(inside)), 0):
+            sc = scenario if spawn == 0 else _respawn(scenario, demo[spawn])
+            if sc is None:
+                continue
+            steps = int(inside[-1] - spawn + 1 + cfg.max_extra_steps)
+            rec = rollout(env, sc, policy, max_steps=steps)
+            der = derailment(rec.poses, demo, cfg.d_r, cfg.eps_on)
+            if der is not None:
+                found = (spawn, rec, der)
+                break
+        if found is None:
+            continue
+        spawn, rec, (t_on, t_off) = found
+        t_take = int(rng.integers(t_on, t_off + 1))
+        sc = _respawn(scenario, rec.poses[t_take])
+        if sc is None:
+            continue
+        sup = run_supervisor(sc, env.world)
+        seg = return_segment(sup, demo, cfg.eps_on, cfg.max_return_frames)
+        if seg is None:
+            continue
+        store.write_scene(tmp, kept, "train", ds.task, [seg], [], [], [np.zeros(seg.steps, bool)])
+        stats.append({"trajectory": int(ti), "spawn_step": spawn, "t_on": t_on, "t_off": t_off, "takeover": t_take,
+                      "frames": seg.steps})
+        kept += 1
+        bar.update(1)
+    bar.close()
+    if kept == 0:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise RuntimeError(f"the policy never derailed on {tried} snippets: no recovery data to mine")
+    meta = {"format": store.FORMAT, "task": ds.task, "kind": "recovery", "source": str(Path(data)),
+            "recovery": asdict(cfg), "mined": kept, "snippets_tried": tried, "trajectories": stats,
+            "sim": ds.meta.get("sim")}
+    store.write_json_atomic(tmp / store.META, meta)
+    (tmp / store.PARTIAL).mkdir(exist_ok=True)
+    shutil.rmtree(tmp / store.PARTIAL)
+    tmp.rename(out)
+    return {"out": str(out), "mined": kept, "snippets_tried": tried,
+            "frames": int(sum(s["frames"] for s in stats))}
+
+
+def _respawn(scenario: Scenario, pose) -> Scenario | None:
+    try:
+        return Scenario.from_dict({**scenario.to_dict(), "start": Pose2D(*map(float, pose[:3])).to_dict()})
+    except ScenarioError:  # e.g. the rollout ended touching a shelf: no valid pose to restart from
+        return None
+
+
+def _sim_config(ds: Dataset):
+    from infravla.sim.config import SimConfig
+
+    sim = ds.meta.get("sim")
+    return SimConfig(**sim) if isinstance(sim, dict) else SimConfig()
+
