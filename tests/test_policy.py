@@ -110,3 +110,27 @@ def test_action_tokens_carry_the_instruction():
     za, _ = z.embed_tokens(ob, goal, lang, cctv)
     zb, _ = z.embed_tokens(ob, goal, lang * 0 + 1, cctv)
     assert torch.allclose(za[:, sl["action"]], zb[:, sl["action"]])  # the paper's zero tokens
+
+
+def test_incremental_stem_equals_the_full_computation():
+    """Closed loop re-encodes only the cells near changed pixels; the features must be exactly the full ones."""
+    import numpy as np
+
+    from infravla.policy.vision import IncrementalStem, PatchEncoder, images_to_tensor
+
+    torch.manual_seed(0)
+    enc = PatchEncoder().eval()
+    rng = np.random.default_rng(0)
+    views = rng.integers(0, 255, (4, 128, 128, 3), dtype=np.uint8)
+    inc = IncrementalStem(enc)
+    inc(views)
+    for y, x in ((3, 5), (60, 61), (110, 118), (0, 120)):  # a robot-sized change, including at the borders
+        views = views.copy()
+        views[1, y : y + 9, x : x + 7] = rng.integers(0, 255, (min(9, 128 - y), min(7, 128 - x), 3))
+        got = inc(views).clone()
+        with torch.no_grad():
+            full = enc(images_to_tensor(views))
+        assert torch.allclose(got, full, atol=1e-5), (y, x, (got - full).abs().max())
+        assert inc.recomputed_share < 0.2
+    assert torch.equal(inc(views), got)  # nothing changed: nothing recomputed
+    assert inc.recomputed_share == 0.0

@@ -31,16 +31,38 @@ def to_tensors(onboard, goal, lang, cctv=None) -> tuple:
 
 
 class PolicyRunner:
-    """``runner(obs) -> (H, 4)`` waypoints for a WarehouseEnv observation (batch of one, no gradients)."""
+    """``runner(obs) -> (H, 4)`` waypoints for a WarehouseEnv observation (batch of one, no gradients).
 
-    def __init__(self, model):
+    With ``incremental`` (default) the ceiling views' cell features are updated only where pixels changed
+    since the previous step (``IncrementalStem``; exact), since in closed loop only the robot moves in them.
+    """
+
+    def __init__(self, model, incremental: bool = True):
         self.model = model.eval()
         self.use_cctv = model.cfg.use_cctv
+        self._stem = None
+        if self.use_cctv and incremental:
+            from infravla.policy.vision import IncrementalStem
+
+            tok = model.onboard if model.cctv is None else model.cctv
+            self._stem = IncrementalStem(tok.encoder)
+
+    def _cctv(self, views: np.ndarray):
+        if self._stem is None:
+            return torch.as_tensor(views[None])
+        from torch.nn import functional as F
+
+        f = self._stem(views)
+        pool = self.model.cfg.cctv_pool
+        if pool > 1:
+            f = F.avg_pool2d(f, pool)
+        return f.flatten(2).transpose(1, 2)[None]  # (1, N, cells, C): the model skips its stem
 
     @torch.no_grad()
     def __call__(self, obs) -> np.ndarray:
         has_goal = bool(np.any(obs["goal"]))
         g = goal_features(obs["pose"], obs["goal"] if has_goal else None)[None]
         lang = instruction_features(obs["instruction"])[None]
-        cctv = obs["cctv"][None] if self.use_cctv else None
-        return self.model(*to_tensors(obs["onboard"][None], g, lang, cctv))[0].numpy()
+        ob, g, lang, _ = to_tensors(obs["onboard"][None], g, lang)
+        cctv = self._cctv(np.asarray(obs["cctv"])) if self.use_cctv else None
+        return self.model(ob, g, lang, cctv)[0].numpy()

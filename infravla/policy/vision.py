@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -55,10 +56,12 @@ class PatchEncoder(nn.Module):
             nn.Conv2d(w, w, 1),
         ])
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, 3, H, W) in [-1, 1] -> (N, width, H/8, W/8)."""
+    def forward(self, x: torch.Tensor, coords: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, 3, H, W) in [-1, 1] -> (N, width, H/8, W/8). ``coords``: the (1, 2, H, W) coordinate channels
+        of a crop, cut from the full image's (see IncrementalStem)."""
         n, _, h, w = x.shape
-        x = torch.cat([x, _coords(h, w, x.device).expand(n, -1, -1, -1)], 1)
+        coords = _coords(h, w, x.device) if coords is None else coords
+        x = torch.cat([x, coords.expand(n, -1, -1, -1)], 1)
         for i, conv in enumerate(self.convs):
             y = conv(x)
             x = F.gelu(y) if i < len(self.convs) - 1 else y
@@ -88,3 +91,52 @@ def load_vision_state(path: str | Path = SHIPPED_VISION) -> tuple[dict, dict]:
     enc = {k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")}
     align = {k[len("align."):]: v for k, v in state.items() if k.startswith("align.")}
     return enc, align
+
+
+class IncrementalStem:
+    """Cell features of a stream of fixed-camera views, recomputing only the cells whose receptive field
+    saw a pixel change since the previous call (in closed loop, only the robot moves in a ceiling view).
+
+    Exact: a cell's feature depends only on the pixels of its receptive field (31 px for this stem),
+    and each recomputed region is encoded with enough surrounding context that zero padding at the
+    crop's border never reaches a kept cell. A test checks equality with the full computation.
+    """
+
+    REACH = 3  # cells: a changed pixel affects cells up to 2 cells away (15 px); one more for safety
+    CONTEXT = 3  # cells of context around a recomputed region (padding effects reach 2 cells in)
+
+    def __init__(self, encoder: PatchEncoder):
+        self.encoder = encoder
+        self.prev: np.ndarray | None = None
+        self.feats: torch.Tensor | None = None  # (N, C, h, w)
+        self.recomputed_share = 1.0
+
+    @torch.no_grad()
+    def __call__(self, images: np.ndarray) -> torch.Tensor:
+        """(N, H, W, 3) uint8 -> (N, C, H/8, W/8)."""
+        if self.prev is None or self.prev.shape != images.shape:
+            self.feats = self.encoder(images_to_tensor(images))
+            self.prev = images.copy()
+            self.recomputed_share = 1.0
+            return self.feats
+        n, h, w = images.shape[:3]
+        ch, cw = h // PATCH, w // PATCH
+        coords = _coords(h, w, self.feats.device)
+        done = 0
+        for v in range(n):
+            diff = np.any(images[v] != self.prev[v], axis=-1)
+            if not diff.any():
+                continue
+            rows, cols = np.flatnonzero(diff.any(1)), np.flatnonzero(diff.any(0))
+            k0 = max(0, rows[0] // PATCH - self.REACH), min(ch, rows[-1] // PATCH + 1 + self.REACH)
+            l0 = max(0, cols[0] // PATCH - self.REACH), min(cw, cols[-1] // PATCH + 1 + self.REACH)
+            c0 = max(0, k0[0] - self.CONTEXT), min(ch, k0[1] + self.CONTEXT)
+            d0 = max(0, l0[0] - self.CONTEXT), min(cw, l0[1] + self.CONTEXT)
+            ys, xs = slice(c0[0] * PATCH, c0[1] * PATCH), slice(d0[0] * PATCH, d0[1] * PATCH)
+            crop = images_to_tensor(images[v, ys, xs])
+            f = self.encoder(crop, coords[:, :, ys, xs])
+            self.feats[v, :, k0[0]:k0[1], l0[0]:l0[1]] = f[0, :, k0[0] - c0[0]:k0[1] - c0[0], l0[0] - d0[0]:l0[1] - d0[0]]
+            done += (c0[1] - c0[0]) * (d0[1] - d0[0])
+        self.prev = images.copy()
+        self.recomputed_share = done / (n * ch * cw)
+        return self.feats
