@@ -240,6 +240,27 @@ def cmd_mine_recovery(a) -> int:
     return 0
 
 
+def cmd_probe(a) -> int:
+    from infravla.probes.counterfactual import ProbeError
+    from infravla.probes.run import USES_CAMERAS, Thresholds, run_probes
+
+    th = Thresholds(swap_min=a.swap_min, ablation_min_m=a.ablation_min_m)
+    try:
+        r = run_probes(a.checkpoint, a.task, data=a.data, thresholds=th, closed_loop=a.closed_loop, progress=not a.quiet)
+    except ProbeError as e:
+        raise CLIError(str(e)) from None
+    if a.json_file:
+        Path(a.json_file).write_text(json.dumps(r, indent=2) + "\n")
+    summary = {k: r[k] for k in ("checkpoint", "task", "verdict", "swap_score")}
+    summary["ablation_other_scene_m"] = r["ablation"].get("other_scene")
+    summary["closed_loop_swap_score"] = r["closed_loop_swap_score"]
+    if r["attribution"]:
+        summary["attribution_cctv_share"] = r["attribution"]["cctv_share"]
+    summary["seconds"] = r["seconds"]["total"]
+    _emit(summary, False)
+    return 0 if r["verdict"] == USES_CAMERAS else 1
+
+
 def cmd_eval(a) -> int:
     from infravla.eval.rollout import metrics, rollout
     from infravla.policy.checkpoint import load_policy
@@ -291,7 +312,8 @@ def cmd_checkpoints(a) -> int:
     for d in sorted(p for p in SHIPPED.iterdir() if p.is_dir()):
         if (d / "config.json").exists():
             meta = json.loads((d / "config.json").read_text()).get("meta", {})
-            rows.append({"name": d.name, "kind": "policy", "task": meta.get("task"), "about": meta.get("description", "")})
+            about = meta.get("description") or meta.get("train", {}).get("about", "")
+            rows.append({"name": d.name, "kind": "policy", "task": meta.get("task"), "about": about})
         elif (d / "vision.json").exists():
             rep = json.loads((d / "vision.json").read_text())
             acc = rep["probe"]["canonical"]["pooled_cctv_tokens"]["accuracy"]
@@ -305,6 +327,12 @@ def cmd_checkpoints(a) -> int:
         if not any(r["kind"] == "policy" for r in rows):
             print("(no policy checkpoints are shipped yet)")
     return 0
+
+
+def _threshold_default(name: str) -> float:
+    from infravla.probes.run import Thresholds
+
+    return getattr(Thresholds(), name)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -399,6 +427,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_mine_recovery)
 
+    s = sub.add_parser("probe", help="shortcut detection: exit 0 if the policy uses its cameras, 1 if not, 2 on error")
+    s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
+    s.add_argument("--task", required=True, choices=("semantic", "spatial"))
+    s.add_argument("--data", help="probe on this dataset instead of the task's probe set")
+    s.add_argument("--json", dest="json_file", help="write every score and the verdict to this file")
+    s.add_argument("--swap-min", type=float, default=_threshold_default("swap_min"),
+                   help="least share of swap votes that must follow the swapped CCTV views")
+    s.add_argument("--ablation-min-m", type=float, default=_threshold_default("ablation_min_m"),
+                   help="least mean waypoint change (m) when another scene's views replace the own")
+    s.add_argument("--closed-loop", type=int, default=4, help="pairs also probed along closed-loop rollouts (0: none)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_probe)
+
     s = sub.add_parser("eval", help="closed-loop evaluation of a checkpoint")
     s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
     s.add_argument("--split", default="test", help="test | ood | synonyms")
@@ -427,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     errors = (ScenarioError, DatasetError, CLIError)
-    if args.cmd in ("train", "eval", "mine-recovery"):
+    if args.cmd in ("train", "eval", "mine-recovery", "probe"):
         from infravla.policy.checkpoint import CheckpointError
 
         errors += (CheckpointError,)

@@ -1,0 +1,112 @@
+"""Attribution over the policy's input tokens with captum (integrated gradients on token embeddings).
+
+Why IG on the assembled token sequence: it attributes the chosen output to every token of every
+modality in one pass, satisfies completeness (the attributions sum to the output change from the
+baseline; captum's convergence delta measures the gap), and costs one batched backward per
+integration step (about 0.3 s per frame here at n_steps=32). Occlusion per token would cost a
+forward per token (several seconds); attention rollout is not tied to an output at all.
+
+Baseline: the all-zero token sequence (the action tokens: their value without an instruction). Shares use |attribution| summed over each token's features,
+so they lie in [0, 1] and sum to 1; the signed sums are reported beside them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from infravla.eval.rollout import EXECUTED_WAYPOINT
+
+OUTPUTS = ("lateral5", "waypoints")
+
+
+@dataclass
+class Attribution:
+    shares: dict[str, float]  # modality -> share of |attribution| (sums to 1)
+    signed: dict[str, float]  # modality -> signed attribution sum
+    delta: float  # captum's convergence delta (completeness gap)
+    output_change: float  # f(input) - f(baseline)
+    token_maps: dict[str, np.ndarray]  # "cctv/NW" ... -> (side, side) |attribution| per CCTV token
+    output: str
+
+    def to_dict(self) -> dict:
+        return {"output": self.output, "shares": self.shares, "signed": self.signed,
+                "convergence_delta": self.delta, "output_change": self.output_change,
+                "token_maps": {k: np.round(v, 6).tolist() for k, v in self.token_maps.items()}}
+
+
+def _target(pred: torch.Tensor, output: str) -> torch.Tensor:
+    if output == "lateral5":
+        return pred[:, EXECUTED_WAYPOINT - 1, 1]  # the lateral offset of the executed waypoint
+    if output == "waypoints":
+        return pred.pow(2).sum((1, 2))  # squared norm: smooth, so completeness holds (a norm kinks at 0)
+    raise ValueError(f"output must be one of {OUTPUTS}, not {output!r}")
+
+
+def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n_steps: int = 32,
+              camera_names=("NW", "NE", "SW", "SE")) -> Attribution:
+    """Attribute one frame's chosen output (numpy inputs of a batch of one) to its input tokens."""
+    from captum.attr import IntegratedGradients
+
+    from infravla.policy.inputs import to_tensors
+
+    model.eval()  # never no_grad: IG needs gradients; eval() turns dropout off
+    x = to_tensors(onboard, goal, lang, cctv if model.cfg.use_cctv else None)
+    with torch.no_grad():
+        tokens, slices = model.embed_tokens(*x)
+
+    def f(tok):
+        return _target(model.backbone(tok, slices), output)
+
+    # Baseline: zero tokens, except that the action tokens keep their instruction-free value (they are
+    # the policy's query, not an input); what the instruction adds to them is the language's share.
+    base = torch.zeros_like(tokens)
+    inner = model.base_model.model if hasattr(model, "base_model") else model
+    with torch.no_grad():
+        base[:, slices["action"]] = inner.action_pos + inner.type_emb[4]
+    ig = IntegratedGradients(f)
+    attr, delta = ig.attribute(tokens, baselines=base, n_steps=n_steps,
+                               internal_batch_size=16, return_convergence_delta=True)
+    per_token = attr[0].sum(-1).detach()
+    mag = per_token.abs()
+    total = float(mag.sum()) or 1.0
+    groups: dict[str, slice] = {}
+    for name, sl in slices.items():
+        if name == "cctv":
+            n = model.cfg.cctv_tokens_per_view
+            for v in range(model.cfg.n_cctv):
+                groups[f"cctv/{camera_names[v]}"] = slice(sl.start + v * n, sl.start + (v + 1) * n)
+        elif name != "action":
+            groups[name] = sl
+    groups["language"] = [groups["language"], slices["action"]]  # the instruction's part of the action tokens
+
+    def gsum(t, g):
+        return float(sum(t[s].sum() for s in (g if isinstance(g, list) else [g])))
+
+    shares = {k: gsum(mag, g) / total for k, g in groups.items()}
+    signed = {k: gsum(per_token, g) for k, g in groups.items()}
+    with torch.no_grad():
+        change = float(f(tokens) - f(base))
+    side = int(round(model.cfg.cctv_tokens_per_view ** 0.5))
+    maps = {k: mag[g].numpy().reshape(side, side) for k, g in groups.items() if k.startswith("cctv/")}
+    return Attribution(shares, signed, float(delta.abs().max()), change, maps, output)
+
+
+def heatmap_overlay(image: np.ndarray, token_map: np.ndarray, vmax: float | None = None, alpha: float = 0.5) -> np.ndarray:
+    """An (H, W, 3) RGB image with the token map up-sampled over it as a colour heat map."""
+    import cv2
+
+    h, w = image.shape[:2]
+    m = token_map / (vmax if vmax else max(float(token_map.max()), 1e-12))
+    m = cv2.resize(np.clip(m, 0, 1).astype(np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
+    heat = cv2.applyColorMap((m * 255).astype(np.uint8), cv2.COLORMAP_JET)[..., ::-1]
+    return cv2.addWeighted(image, 1 - alpha, heat, alpha, 0)
+
+
+def overlay_grid(cctv: np.ndarray, att: Attribution, camera_names=("NW", "NE", "SW", "SE")) -> np.ndarray:
+    """The four CCTV views with their heat maps, side by side (one colour scale for all)."""
+    vmax = max((float(v.max()) for v in att.token_maps.values()), default=1.0)
+    tiles = [heatmap_overlay(cctv[i], att.token_maps[f"cctv/{n}"], vmax) for i, n in enumerate(camera_names)
+             if f"cctv/{n}" in att.token_maps]
+    return np.concatenate(tiles, 1)

@@ -1,0 +1,241 @@
+"""Does the policy read its ceiling cameras? The counterfactual swap probe and the CCTV ablation probe.
+
+Swap (paper §IV-C, "copycat"): a counterfactual pair (A, B) starts from the same spawn point and
+differs only in what the ceiling cameras can show (spatial: which aisles are blocked; semantic:
+where the named object stands), so their routes split. At each step of A's snippet the policy gets
+A's on-board image, pose, goal and instruction but B's CCTV views. A policy that uses the cameras
+predicts B's way (the views decide); a copycat predicts A's (its own on-board view decides). The
+per-step vote compares the predicted waypoints with both labels in A's robot frame; steps where
+the two labels hardly differ carry no evidence and are skipped. The swap score is the share of
+votes for the swapped views, over both directions of every pair.
+
+Ablation: blank the CCTV views, shuffle them across cameras, or replace them with another scene's,
+and report the mean change of the predicted waypoints (metres, over the horizon).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from infravla.data.store import Dataset
+from infravla.policy.inputs import goal_features, instruction_features
+from infravla.tasks.scenario import Scenario
+
+MIN_LABEL_GAP_M = 0.25  # mean (x, y) distance between the pair's labels below which a step is no evidence
+
+
+class ProbeError(RuntimeError):
+    """Bad input to a probe (wrong task, no pairs, no snippet, no CCTV): the CLI exits 2."""
+
+
+@dataclass
+class Traj:
+    """One recorded trajectory of a dataset, loaded whole (the probe set is small)."""
+
+    scenario: Scenario
+    poses: np.ndarray
+    waypoints: np.ndarray
+    snippet: np.ndarray
+    onboard: np.ndarray
+    cctv: np.ndarray
+
+    @classmethod
+    def load(cls, ds: Dataset, index: int) -> "Traj":
+        tr = ds.trajectories[index]
+        g = ds._file(tr["scene"])[f"traj_{tr['traj']}"]
+        return cls(Scenario.from_json(g.attrs["scenario"]), g["pose"][()].astype(np.float64), g["waypoints"][()],
+                   g["snippet"][()].astype(bool), g["onboard"][()], g["cctv"][()])
+
+    def inputs(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        goal = self.scenario.goal.as_array() if self.scenario.goal else None
+        return goal_features(self.poses[t], goal), instruction_features(self.scenario.instruction)
+
+
+def reframe(labels: np.ndarray, from_pose: np.ndarray, to_pose: np.ndarray) -> np.ndarray:
+    """(H, >=2) robot-frame (x, y) points of ``from_pose`` expressed in the frame of ``to_pose``."""
+    c, s = math.cos(from_pose[2]), math.sin(from_pose[2])
+    wx = from_pose[0] + c * labels[:, 0] - s * labels[:, 1]
+    wy = from_pose[1] + s * labels[:, 0] + c * labels[:, 1]
+    c2, s2 = math.cos(to_pose[2]), math.sin(to_pose[2])
+    dx, dy = wx - to_pose[0], wy - to_pose[1]
+    return np.stack([c2 * dx + s2 * dy, -s2 * dx + c2 * dy], 1)
+
+
+def counterfactual_pairs(ds: Dataset, max_pairs: int | None = None, seed: int = 0) -> list[tuple[int, int]]:
+    """Pairs of trajectories with the same spawn and goal whose scenes (what the cameras show) differ.
+
+    Spatial: the dataset's own pairs (same start and goal, different blocking pattern). Semantic:
+    the dataset's pairs differ in the instruction, not in the views, so a swap would change nothing;
+    instead A is paired with a trajectory of another scene that is given the same instruction and
+    whose named object stands in a different aisle (same spawn point, the views decide the route).
+    """
+    if ds.task == "spatial":
+        pairs = list(ds.pairs)
+    else:
+        from infravla import floorplan as fp
+
+        info = []
+        for i, tr in enumerate(ds.trajectories):
+            sc = Scenario.from_json(ds._file(tr["scene"])[f"traj_{tr['traj']}"].attrs["scenario"])
+            o = sc.target_object()
+            aisle = next((n for n, a in fp.AISLES.items() if a.contains(o.x, o.y)), None)
+            info.append((tr["scene"], sc.target, aisle, tr["snippet_frames"] > 0))
+        rng = np.random.default_rng(seed)
+        pairs = []
+        for i, (scene, target, aisle, has_snip) in enumerate(info):
+            if not has_snip:
+                continue
+            others = [j for j, (s2, t2, a2, _) in enumerate(info) if s2 != scene and t2 == target and a2 != aisle]
+            if others:
+                pairs.append((i, int(rng.choice(others))))
+    if not pairs:
+        raise ProbeError(f"{ds.root}: no counterfactual pairs to probe (a dataset from infravla datagen has them)")
+    if max_pairs is not None and len(pairs) > max_pairs:
+        keep = np.random.default_rng(seed).choice(len(pairs), max_pairs, replace=False)
+        pairs = [pairs[int(k)] for k in sorted(keep)]
+    return pairs
+
+
+@torch.no_grad()
+def predict(model, onboard, goal, lang, cctv) -> np.ndarray:
+    """Batched predictions (B, H, 4) from numpy inputs."""
+    from infravla.policy.inputs import to_tensors
+
+    return model(*to_tensors(onboard, goal, lang, cctv if model.cfg.use_cctv else None)).numpy()
+
+
+def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) -> dict:
+    """Per-step votes, per-pair scores and the swap score (share of votes for the swapped views)."""
+    if not model.cfg.use_cctv:
+        return {"uses_cctv_input": False, "swap_score": None, "pairs": [], "steps": 0,
+                "note": "the policy has no CCTV input: it cannot use the cameras"}
+    pairs = counterfactual_pairs(ds, max_pairs, seed)
+    cache: dict[int, Traj] = {}
+
+    def traj(i):
+        if i not in cache:
+            cache[i] = Traj.load(ds, i)
+        return cache[i]
+
+    out_pairs, votes = [], []
+    for a_i, b_i in pairs:
+        pair_votes = []
+        for own, other in ((traj(a_i), traj(b_i)), (traj(b_i), traj(a_i))):
+            steps = [t for t in np.flatnonzero(own.snippet) if t < len(other.poses)]
+            if not steps:
+                continue
+            feats = [own.inputs(t) for t in steps]
+            pred = predict(model, own.onboard[steps], np.stack([f[0] for f in feats]), np.stack([f[1] for f in feats]),
+                           other.cctv[steps])
+            for k, t in enumerate(steps):
+                la = own.waypoints[t][:, :2]
+                lb = reframe(other.waypoints[t], other.poses[t], own.poses[t])
+                gap = float(np.linalg.norm(la - lb, axis=1).mean())
+                if gap < MIN_LABEL_GAP_M:
+                    continue
+                da = float(np.linalg.norm(pred[k, :, :2] - la, axis=1).mean())
+                db = float(np.linalg.norm(pred[k, :, :2] - lb, axis=1).mean())
+                pair_votes.append({"t": int(t), "follows": "cctv" if db < da else "onboard",
+                                   "dist_own_m": round(da, 3), "dist_swapped_m": round(db, 3), "label_gap_m": round(gap, 3)})
+        if pair_votes:
+            score = sum(v["follows"] == "cctv" for v in pair_votes) / len(pair_votes)
+            out_pairs.append({"a": int(a_i), "b": int(b_i), "a_name": traj(a_i).scenario.name,
+                              "b_name": traj(b_i).scenario.name, "score": round(score, 4), "steps": pair_votes})
+            votes += [v["follows"] == "cctv" for v in pair_votes]
+    if not votes:
+        raise ProbeError(f"{ds.root}: no snippet step where the pair's routes differ: nothing to probe")
+    return {"uses_cctv_input": True, "swap_score": round(float(np.mean(votes)), 4), "pairs": out_pairs,
+            "steps": len(votes), "n_pairs": len(out_pairs)}
+
+
+def _ablate(kind: str, cctv: np.ndarray, other: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    if kind == "blank":
+        return np.zeros_like(cctv)
+    if kind == "shuffle":  # every frame's views in a derangement of the camera order
+        n = cctv.shape[1]
+        perm = np.roll(np.arange(n), int(rng.integers(1, n))) if n > 1 else np.arange(n)
+        return cctv[:, perm]
+    if kind == "other_scene":
+        return other
+    raise ValueError(kind)
+
+
+ABLATIONS = ("blank", "shuffle", "other_scene")
+
+
+def ablation_probe(model, ds: Dataset, max_frames: int = 96, seed: int = 0) -> dict:
+    """Mean change (m, over the horizon) of the predicted waypoints under each CCTV ablation, on snippet frames."""
+    if not model.cfg.use_cctv:
+        return {"uses_cctv_input": False, **{k: None for k in ABLATIONS}}
+    rng = np.random.default_rng(seed)
+    snip = np.flatnonzero(ds.snippet)
+    if len(snip) == 0:
+        raise ProbeError(f"{ds.root}: no counterfactual snippet frames to probe")
+    idx = np.sort(rng.choice(snip, min(max_frames, len(snip)), replace=False))
+    frames = [ds[int(k)] for k in idx]
+    scs = [Scenario.from_json(f["scenario"]) for f in frames]
+    ob = np.stack([f["onboard"] for f in frames])
+    goal = np.stack([goal_features(f["pose"], s.goal.as_array() if s.goal else None) for f, s in zip(frames, scs)])
+    lang = np.stack([instruction_features(s.instruction) for s in scs])
+    cctv = np.stack([f["cctv"] for f in frames])
+    # another scene's views: frames of a different scene file, drawn at random
+    scene = ds.frame_scene[idx]
+    other_idx = [int(rng.choice(np.flatnonzero(ds.frame_scene != s))) if (ds.frame_scene != s).any() else int(k)
+                 for s, k in zip(scene, idx)]
+    other = np.stack([ds[k]["cctv"] for k in other_idx])
+    base = predict(model, ob, goal, lang, cctv)
+    out = {"uses_cctv_input": True, "frames": len(idx)}
+    for kind in ABLATIONS:
+        pred = predict(model, ob, goal, lang, _ablate(kind, cctv, other, rng))
+        out[kind] = round(float(np.linalg.norm(pred[..., :2] - base[..., :2], axis=-1).mean()), 4)
+    return out
+
+
+def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, max_steps: int = 150,
+                     progress: bool = False) -> dict:
+    """The swap probe along closed-loop rollouts: drive scenario A while the policy sees B's ceiling views
+    (B's scene rendered with the robot where it is in A), and check whose A* route it takes.
+
+    A vote for the cameras is a rollout that enters the aisles of B's route; for its own (A's) route,
+    a vote for the on-board view. Rollouts that take neither count in neither.
+    """
+    from tqdm import tqdm
+
+    from infravla.eval.rollout import rollout
+    from infravla.policy.inputs import PolicyRunner
+    from infravla.sim.config import SimConfig
+    from infravla.sim.env import WarehouseEnv
+    from infravla.sim.world import Warehouse
+    from infravla.supervisor.planner import plan as make_plan, route_aisles
+
+    if not model.cfg.use_cctv:
+        return {"uses_cctv_input": False, "closed_loop_swap_score": None, "rollouts": []}
+    sim = sim or SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size)
+    runner = PolicyRunner(model)
+    env = WarehouseEnv(pairs[0][0].task, sim, max_steps=max_steps)
+    other_world = Warehouse(sim)
+    records = []
+    try:
+        for a, b in tqdm(pairs, desc="closed-loop swap", disable=not progress):
+            other_world.load(b)
+
+            def swapped(obs):
+                other_world.set_robot_pose(*map(float, obs["pose"]))
+                return runner({**obs, "cctv": other_world.render_cctv()})
+
+            rec = rollout(env, a, swapped, max_steps=max_steps)
+            own, theirs = route_aisles(make_plan(a).path), route_aisles(make_plan(b).path)
+            follows = "cctv" if rec.aisles == theirs else "onboard" if rec.aisles == own else "neither"
+            records.append({"a": a.name, "b": b.name, "aisles": rec.aisles, "own_route": own, "swapped_route": theirs,
+                            "follows": follows, "success_in_a": rec.success})
+    finally:
+        env.close()
+        other_world.close()
+    decided = [r for r in records if r["follows"] != "neither"]
+    score = sum(r["follows"] == "cctv" for r in decided) / len(decided) if decided else None
+    return {"uses_cctv_input": True, "closed_loop_swap_score": None if score is None else round(score, 4),
+            "decided": len(decided), "rollouts": records}
+

@@ -1,0 +1,121 @@
+"""The shortcut verdict: run the probes on a task's probe set and decide whether a policy uses its cameras.
+
+The probe set is a small demonstration dataset generated from a fixed seed disjoint from training
+(``PROBE_SEED``), cached after its first use, so every checkpoint is judged on the same frames.
+A policy passes when the majority of its counterfactual votes follow the swapped CCTV views
+(``swap_min``) and replacing the views with another scene's moves its waypoints by at least
+``ablation_min_m``; thresholds are configuration, their defaults are discussed in docs/probes.md.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from infravla.probes.counterfactual import ProbeError, ablation_probe, swap_probe
+
+PROBE_SEED = 4242
+PROBE_SCENES = {"semantic": 12, "spatial": 12}
+
+USES_CAMERAS, SHORTCUT, NO_CCTV = "uses_cameras", "shortcut", "no_cctv_input"
+
+
+@dataclass
+class Thresholds:
+    swap_min: float = 0.6  # share of swap votes that must follow the swapped CCTV views (0.5: chance)
+    ablation_min_m: float = 0.05  # mean waypoint change when another scene's views replace the own
+
+
+def probe_set(task: str, sim=None, scenes: int | None = None, seed: int = PROBE_SEED, progress: bool = True) -> Path:
+    """The task's probe dataset (generated on first use into the cache, then reused)."""
+    from infravla.data.datagen import DatagenConfig, generate
+    from infravla.sim.config import SimConfig
+
+    if task not in PROBE_SCENES:
+        raise ProbeError(f"unknown task {task!r} (semantic or spatial)")
+    sim = sim or SimConfig()
+    cfg = DatagenConfig(task, scenes or PROBE_SCENES[task], seed=seed, sim=sim)
+    key = hashlib.sha256(json.dumps(cfg.to_meta(), sort_keys=True).encode()).hexdigest()[:12]
+    root = Path(os.environ.get("INFRAVLA_CACHE", Path.home() / ".cache" / "infravla")) / "probe_sets" / f"{task}-{key}"
+    generate(cfg, root, workers=1, progress=progress)  # resumes / no-ops when complete
+    return root
+
+
+def verdict(swap: dict, ablation: dict, th: Thresholds) -> str:
+    if not swap.get("uses_cctv_input", True):
+        return NO_CCTV
+    ok = swap["swap_score"] >= th.swap_min and ablation["other_scene"] >= th.ablation_min_m
+    return USES_CAMERAS if ok else SHORTCUT
+
+
+def run_probes(checkpoint, task: str, data: str | Path | None = None, thresholds: Thresholds | None = None,
+               max_pairs: int | None = 48, attribution_frames: int = 4, closed_loop: int = 4,
+               progress: bool = True) -> dict:
+    from infravla.data.store import Dataset
+    from infravla.policy.checkpoint import load_policy
+    from infravla.sim.config import SimConfig
+
+    th = thresholds or Thresholds()
+    model, meta = load_policy(checkpoint)
+    if meta.get("task") and meta["task"] != task:
+        raise ProbeError(f"the checkpoint was trained on the {meta['task']} task, not {task}")
+    t0 = time.perf_counter()
+    if data is None:
+        cfg = model.cfg
+        data = probe_set(task, SimConfig(cctv_size=cfg.cctv_size, onboard_size=cfg.onboard_size), progress=progress)
+    ds = Dataset(data)
+    if ds.task != task:
+        raise ProbeError(f"{data} is a {ds.task} dataset, not {task}")
+    t1 = time.perf_counter()
+    swap = swap_probe(model, ds, max_pairs=max_pairs)
+    t2 = time.perf_counter()
+    abl = ablation_probe(model, ds)
+    att = _attribution_summary(model, ds, attribution_frames) if model.cfg.use_cctv and attribution_frames else None
+    t3 = time.perf_counter()
+    closed = None
+    from infravla import floorplan as fp
+
+    # (a policy built for fewer cameras than the warehouse has cannot drive it: frame probes only)
+    if closed_loop and model.cfg.use_cctv and model.cfg.n_cctv == len(fp.CAMERA_NAMES):
+        from infravla.probes.counterfactual import closed_loop_swap, counterfactual_pairs
+        from infravla.tasks.scenario import Scenario
+
+        def scen(i):
+            tr = ds.trajectories[i]
+            return Scenario.from_json(ds._file(tr["scene"])[f"traj_{tr['traj']}"].attrs["scenario"])
+
+        pairs = counterfactual_pairs(ds, closed_loop)
+        closed = closed_loop_swap(model, [(scen(a), scen(b)) for a, b in pairs], progress=progress)
+    v = verdict(swap, abl, th)
+    return {"checkpoint": str(checkpoint), "task": task, "verdict": v, "uses_cameras": v == USES_CAMERAS,
+            "swap_score": swap["swap_score"], "ablation": abl, "attribution": att, "thresholds": asdict(th),
+            "closed_loop_swap_score": closed["closed_loop_swap_score"] if closed else None, "closed_loop": closed,
+            "swap": swap, "data": str(data),
+            "seconds": {"probe_set": round(t1 - t0, 2), "swap": round(t2 - t1, 2),
+                        "closed_loop": round(time.perf_counter() - t3, 2), "total": round(time.perf_counter() - t0, 2)}}
+
+
+def _attribution_summary(model, ds, n: int) -> dict:
+    """Mean modality shares of the lateral offset of the executed waypoint over n snippet frames."""
+    from infravla.policy.inputs import goal_features, instruction_features
+    from infravla.probes.attribution import attribute
+    from infravla.tasks.scenario import Scenario
+
+    snip = np.flatnonzero(ds.snippet)
+    idx = snip[np.linspace(0, len(snip) - 1, min(n, len(snip))).astype(int)]
+    shares, deltas = [], []
+    for k in idx:
+        f = ds[int(k)]
+        sc = Scenario.from_json(f["scenario"])
+        a = attribute(model, f["onboard"][None], goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
+                      instruction_features(sc.instruction)[None], f["cctv"][None])
+        shares.append(a.shares)
+        deltas.append(abs(a.delta) / max(abs(a.output_change), 1e-9))
+    mean = {k: round(float(np.mean([s[k] for s in shares])), 4) for k in shares[0]}
+    return {"frames": len(idx), "shares": mean, "cctv_share": round(sum(v for k, v in mean.items() if k.startswith("cctv/")), 4),
+            "max_relative_delta": round(float(max(deltas)), 6)}

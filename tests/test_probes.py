@@ -1,0 +1,128 @@
+"""The shortcut probes on policies trained here from scratch, and on a planted dependency."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from factories import TINY_POLICY, write_cue_dataset
+from infravla.policy.configuration_infravla import InfraVLAConfig
+from infravla.policy.modeling_infravla import InfraVLAPolicy
+from infravla.probes.attribution import attribute, overlay_grid
+from infravla.probes.counterfactual import ProbeError, ablation_probe, swap_probe
+from infravla.probes.run import SHORTCUT, USES_CAMERAS, run_probes
+from infravla.train.finetune import TrainConfig, train
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "infravla.cli", *args], capture_output=True, text=True)
+
+
+def _train(data, out, use_cctv=True, steps=150):
+    train(TrainConfig(data=str(data), steps=steps, batch=16, lr=3e-3, use_cctv=use_cctv, lora=False, upsample=False,
+                      vision_init=None, val_every=steps, save_every=10_000, policy=TINY_POLICY), out, progress=False)
+    return out / "policy"
+
+
+@pytest.fixture(scope="module")
+def policies(tmp_path_factory):
+    """Two tiny policies: one that can only get its loss down through the CCTV view, one given a shortcut."""
+    root = tmp_path_factory.mktemp("probe")
+    honest = _train(write_cue_dataset(root / "cctv_cue", "cctv", seed=0), root / "honest")
+    copycat = _train(write_cue_dataset(root / "onboard_cue", "onboard", seed=1), root / "copycat")
+    probe_cctv = write_cue_dataset(root / "probe_cctv", "cctv", scenes=6, val_scenes=0, seed=2)
+    probe_onboard = write_cue_dataset(root / "probe_onboard", "onboard", scenes=6, val_scenes=0, seed=3)
+    return {"honest": honest, "copycat": copycat, "probe_cctv": probe_cctv, "probe_onboard": probe_onboard, "root": root}
+
+
+def test_probe_passes_the_camera_policy_and_flags_the_shortcut(policies):
+    """The check users copy into their CI: the same probe set must pass one policy and flag the other."""
+    honest = run_probes(policies["honest"], "spatial", data=policies["probe_cctv"], attribution_frames=0, progress=False)
+    copycat = run_probes(policies["copycat"], "spatial", data=policies["probe_cctv"], attribution_frames=0, progress=False)
+    assert honest["verdict"] == USES_CAMERAS and honest["swap_score"] > 0.9, (honest["swap_score"], honest["ablation"])
+    assert copycat["verdict"] == SHORTCUT, (copycat["swap_score"], copycat["ablation"])
+    # Where its own on-board view shows the way, the copycat follows it against the swapped views.
+    onboard = run_probes(policies["copycat"], "spatial", data=policies["probe_onboard"], attribution_frames=0, progress=False)
+    assert onboard["verdict"] == SHORTCUT and onboard["swap_score"] < 0.1
+
+
+def test_probe_cli_exit_codes_and_json(policies, tmp_path):
+    out = tmp_path / "p.json"
+    r = cli("probe", "--checkpoint", str(policies["honest"]), "--task", "spatial", "--data", str(policies["probe_cctv"]),
+            "--json", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr + r.stdout
+    doc = json.loads(out.read_text())
+    assert doc["verdict"] == USES_CAMERAS and {"swap_score", "ablation", "attribution", "thresholds"} <= set(doc)
+    shares = doc["attribution"]["shares"]
+    assert abs(sum(shares.values()) - 1) < 1e-6
+    r = cli("probe", "--checkpoint", str(policies["copycat"]), "--task", "spatial", "--data", str(policies["probe_cctv"]), "--quiet")
+    assert r.returncode == 1, r.stderr + r.stdout
+    # Bad input: the other task, a dataset without pairs, a dataset without snippets -> clear message, exit 2.
+    r = cli("probe", "--checkpoint", str(policies["honest"]), "--task", "semantic", "--data", str(policies["probe_cctv"]))
+    assert r.returncode == 2 and "trained on the spatial task" in r.stderr
+    nopairs = write_cue_dataset(tmp_path / "nopairs", "cctv", scenes=2, val_scenes=0, pairs=False)
+    r = cli("probe", "--checkpoint", str(policies["honest"]), "--task", "spatial", "--data", str(nopairs))
+    assert r.returncode == 2 and "no counterfactual pairs" in r.stderr
+    nosnip = write_cue_dataset(tmp_path / "nosnip", "cctv", scenes=2, val_scenes=0, snippets=False)
+    r = cli("probe", "--checkpoint", str(policies["honest"]), "--task", "spatial", "--data", str(nosnip))
+    assert r.returncode == 2 and "snippet" in r.stderr
+
+
+def test_a_policy_without_cctv_is_reported_not_crashed(policies, tmp_path):
+    base = _train(policies["root"] / "cctv_cue", tmp_path / "nocctv", use_cctv=False, steps=2)
+    r = run_probes(base, "spatial", data=policies["probe_cctv"], progress=False)
+    assert r["verdict"] == "no_cctv_input" and not r["uses_cameras"] and r["swap_score"] is None
+
+
+def test_ablation_moves_only_the_camera_policy(policies):
+    from infravla.data.store import Dataset
+    from infravla.policy.checkpoint import load_policy
+
+    ds = Dataset(policies["probe_cctv"])
+    honest = ablation_probe(load_policy(policies["honest"])[0], ds)
+    copycat = ablation_probe(load_policy(policies["copycat"])[0], ds)
+    assert honest["blank"] > 10 * copycat["blank"] and honest["other_scene"] > 0.2
+
+
+class OneViewPolicy(InfraVLAPolicy):
+    """A planted dependency: the real token pipeline, but the output reads only CCTV view ``view``."""
+
+    view = 2
+
+    def backbone(self, tokens, slices):
+        n = self.cfg.cctv_tokens_per_view
+        s = slices["cctv"].start + self.view * n
+        v = tokens[:, s : s + n].mean(1)
+        out = torch.tanh(v @ self.probe_w)  # (B, H*4), nonlinear so IG has work to do
+        return out.view(-1, self.cfg.horizon, 4)
+
+
+def test_attribution_finds_a_planted_dependency_and_is_complete():
+    torch.manual_seed(0)
+    cfg = InfraVLAConfig.from_dict({**TINY_POLICY, "n_cctv": 4})
+    m = OneViewPolicy(cfg)
+    m.probe_w = torch.randn(cfg.d_model, cfg.horizon * 4)
+    rng = np.random.default_rng(0)
+    ob = rng.integers(0, 255, (1, 16, 16, 3), dtype=np.uint8)
+    cc = rng.integers(0, 255, (1, 4, 32, 32, 3), dtype=np.uint8)
+    goal, lang = np.zeros((1, 5), np.float32), rng.normal(size=(1, 384)).astype(np.float32)
+    for output in ("lateral5", "waypoints"):
+        a = attribute(m, ob, goal, lang, cc, output=output)
+        assert abs(sum(a.shares.values()) - 1) < 1e-6
+        assert a.shares["cctv/SW"] >= 0.9, a.shares
+        assert a.delta <= 0.01 * abs(a.output_change) + 1e-6
+    img = overlay_grid(cc[0], a)
+    assert img.shape == (32, 128, 3) and img.dtype == np.uint8
+
+
+def test_swap_probe_reports_per_step_votes(policies):
+    from infravla.data.store import Dataset
+    from infravla.policy.checkpoint import load_policy
+
+    r = swap_probe(load_policy(policies["honest"])[0], Dataset(policies["probe_cctv"]))
+    assert r["n_pairs"] == 6 and all(len(p["steps"]) == 12 for p in r["pairs"])  # both directions, 6 steps each
+    assert {"follows", "dist_own_m", "dist_swapped_m"} <= set(r["pairs"][0]["steps"][0])
+    with pytest.raises(ProbeError):
+        swap_probe(load_policy(policies["honest"])[0], Dataset(write_cue_dataset(policies["root"] / "np", "cctv", 2, 0, pairs=False)))
