@@ -135,8 +135,9 @@ BENCHES["visibility"] = bench_visibility
 
 
 def bench_policy(repeats: int = 30) -> dict:
-    """Policy step latency (batch 1, CPU) with four CCTV views and without, in one run; one closed-loop
-    decision step (render + policy + control); training steps per second at batch 30."""
+    """Policy step latency (batch 1, CPU) with four CCTV views and without, interleaved in one run: along a
+    real rollout (the closed-loop case, CCTV stem incremental) and with every view re-encoded; one
+    closed-loop decision step (render + policy + control); training steps per second at batch 30."""
     import torch
 
     from infravla.eval.rollout import EXECUTED_WAYPOINT, waypoint_to_command
@@ -162,7 +163,29 @@ def bench_policy(repeats: int = 30) -> dict:
                 m(ob, goal, lang, cctv if k else None)
                 lat[k].append(time.perf_counter() - t)
     no, yes = statistics.median(lat[False]), statistics.median(lat[True])
+    # Closed loop: the observations of a real rollout, so only the robot moves in the ceiling views and
+    # the CCTV stem re-encodes just the cells around it (IncrementalStem, exact).
+    from infravla.eval.rollout import PlanFollower
+
     env = WarehouseEnv("semantic")
+    sc = gen.testset("semantic", "test")[0]
+    obs, _ = env.reset(options={"scenario": sc})
+    follower, stream = PlanFollower(sc), []
+    for _ in range(repeats + 3):
+        stream.append(obs)
+        wp = follower(obs)
+        obs, _, term, trunc, _ = env.step(list(waypoint_to_command(float(wp[4, 0]), float(wp[4, 1]), 5 / 3)))
+        if term or trunc:
+            break
+    runners = {k: PolicyRunner(m) for k, m in models.items()}
+    lat_cl = {False: [], True: []}
+    for i, o in enumerate(stream):
+        for k, r in runners.items():
+            t = time.perf_counter()
+            r(o)
+            if i >= 3:
+                lat_cl[k].append(time.perf_counter() - t)
+    no_cl, yes_cl = statistics.median(lat_cl[False]), statistics.median(lat_cl[True])
     runner = PolicyRunner(models[True])
     obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
     runner(obs)
@@ -190,15 +213,86 @@ def bench_policy(repeats: int = 30) -> dict:
         loss.backward()
         opt.step()
     sps = n / (time.perf_counter() - t)
+    # The same step with frozen stems, reading cached cell features (how the shipped runs train).
+    fm = InfraVLAPolicy(InfraVLAConfig(freeze_vision_stem=True))
+    with torch.no_grad():
+        f_ob = fm.onboard.stem(x[0], 1)
+        f_cc = fm.cctv.stem(x[3].flatten(0, 1), fm.cfg.cctv_pool).view(b, 4, -1, f_ob.shape[-1])
+    fm.freeze_stems()
+    fm = wrap_lora(fm)
+    opt = torch.optim.AdamW([p for p in fm.parameters() if p.requires_grad], lr=1e-4)
+    t = time.perf_counter()
+    for _ in range(n):
+        loss = waypoint_loss(fm(f_ob, x[1], x[2], f_cc), target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    sps_frozen = n / (time.perf_counter() - t)
     return {
-        "latency_ms_no_cctv": round(1000 * no, 2),
-        "latency_ms_cctv": round(1000 * yes, 2),
-        "latency_ratio_cctv": round(yes / no, 2),
+        "latency_ms_no_cctv": round(1000 * no_cl, 2),
+        "latency_ms_cctv": round(1000 * yes_cl, 2),
+        "latency_ratio_cctv": round(yes_cl / no_cl, 2),
+        "latency_ms_cctv_all_views_reencoded": round(1000 * yes, 2),
+        "latency_ratio_cctv_all_views_reencoded": round(yes / no, 2),
         "decision_step_ms": round(step_ms, 2),
         "realtime_factor": round((1000 / 3) / step_ms, 1),
         "train_steps_per_s_batch30_lora_cctv": round(sps, 2),
+        "train_steps_per_s_batch30_lora_cctv_frozen_stems": round(sps_frozen, 2),
         "torch_threads": torch.get_num_threads(),
     }
 
 
 BENCHES["policy"] = bench_policy
+
+
+def bench_probes(task: str = "semantic", checkpoint: str | None = None) -> dict:
+    """Attribution time per frame, the swap probe over the task's probe set, and the whole verdict.
+
+    Timed on a shipped checkpoint of the task when there is one (else a fresh default-size policy:
+    the time depends on the architecture, not the weights).
+    """
+    import tempfile
+
+    from infravla.data.store import Dataset
+    from infravla.policy.checkpoint import SHIPPED, load_policy, save_policy
+    from infravla.policy.inputs import goal_features, instruction_features
+    from infravla.policy.modeling_infravla import InfraVLAPolicy
+    from infravla.probes.attribution import attribute
+    from infravla.probes.counterfactual import swap_probe
+    from infravla.probes.run import probe_set, run_probes
+    from infravla.tasks.scenario import Scenario
+
+    ckpt = checkpoint or next((n for n in (f"{task}-stage1", f"{task}-stage2") if (SHIPPED / n / "config.json").exists()), None)
+    tmp = None
+    if ckpt is None:
+        tmp = tempfile.mkdtemp()
+        ckpt = str(save_policy(InfraVLAPolicy(), f"{tmp}/fresh", meta={"task": task}))
+    model, _ = load_policy(ckpt)
+    t = time.perf_counter()
+    root = probe_set(task)
+    t_set = time.perf_counter() - t
+    ds = Dataset(root)
+    snip = np.flatnonzero(ds.snippet)[:5]
+    times = []
+    for k in snip:
+        f = ds[int(k)]
+        sc = Scenario.from_json(f["scenario"])
+        args = (f["onboard"][None], goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
+                instruction_features(sc.instruction)[None], f["cctv"][None])
+        t = time.perf_counter()
+        attribute(model, *args)
+        times.append(time.perf_counter() - t)
+    t = time.perf_counter()
+    swap = swap_probe(model, ds)
+    swap_s = time.perf_counter() - t
+    t = time.perf_counter()
+    run_probes(ckpt, task, progress=False)
+    probe_s = time.perf_counter() - t
+    return {"task": task, "checkpoint": str(ckpt) if tmp is None else "fresh default-size policy",
+            "attribution_s_per_frame": round(float(np.median(times[1:] or times)), 3),
+            "swap_probe_s": round(swap_s, 2), "swap_probe_pairs": swap["n_pairs"], "swap_probe_steps": swap["steps"],
+            "probe_end_to_end_s": round(probe_s, 2), "probe_set_first_use_s": round(t_set, 2),
+            "targets": "attribution <= 1 s/frame, swap probe <= 60 s, infravla probe <= 120 s"}
+
+
+BENCHES["probes"] = bench_probes

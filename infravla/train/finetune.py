@@ -280,7 +280,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     base = model.base_model.model if cfg.lora else model
     if cfg.lora:  # the adapters alone, in peft's own format, before save_policy merges them
         model.save_pretrained(str(out / "adapters"))
-    save_policy(model, out / "policy", meta={"task": ds.task, "train": asdict(cfg), "steps": cfg.steps})
+    task = None if cfg.goals == "base" else ds.task  # the base policy is pretrained for both tasks
+    save_policy(model, out / "policy", meta={"task": task, "train": asdict(cfg), "steps": cfg.steps})
     (out / "curve.json").write_text(json.dumps(curve) + "\n")
     plot_curve(curve, out / "curve.png")
     return {"out": str(out), "steps": cfg.steps, "seconds_this_run": round(time.perf_counter() - t0, 1),
