@@ -189,3 +189,16 @@ def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
     # A demonstration dataset is not recovery data.
     with pytest.raises(ValueError, match="not a recovery dataset"):
         train(TrainConfig(**{**cfg.__dict__, "recovery": str(data)}), tmp_path / "bad", progress=False)
+
+
+def test_table_six_switches_apply_on_top_of_an_initial_checkpoint(tmp_path, data):
+    from infravla.train.finetune import build_policy
+
+    train(TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY, vision_init=None),
+          tmp_path / "b", progress=False)
+    init = str(tmp_path / "b" / "policy")
+    m = build_policy(TrainConfig(init=init, lora=False, policy={"cctv_tokens_per_view": 1, "cctv_first": True}))
+    assert m.cfg.cctv_first and m.cctv_pos.shape[0] == 1
+    assert build_policy(TrainConfig(init=init, lora=False, policy={"shared_cctv_encoder": True})).cctv is None
+    with pytest.raises(ValueError, match="cannot change on an initial checkpoint"):
+        build_policy(TrainConfig(init=init, policy={"d_model": 64}))

@@ -165,10 +165,30 @@ class FrameBatcher:
         return x, torch.from_numpy(np.stack(wp)), np.array(snip)
 
 
+# Fields a fine-tuning config may set on top of an initial checkpoint: how the CCTV branch is added
+# (Table VI switches) and how LoRA adapts it. Anything else would change the pretrained weights' shapes.
+EXTENSION_FIELDS = {"cctv_tokens_per_view", "shared_cctv_encoder", "cctv_first", "n_cctv", "freeze_onboard_encoder",
+                    "freeze_encoder_and_backbone", "freeze_vision_stem", "lora_rank", "lora_alpha", "lora_dropout"}
+STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv"}
+
+
+def _apply_extension_switches(model, overrides: dict) -> None:
+    bad = sorted(set(overrides) - EXTENSION_FIELDS)
+    if bad:
+        raise ValueError(f"policy fields {bad} cannot change on an initial checkpoint (allowed: {sorted(EXTENSION_FIELDS)})")
+    if model.cfg.use_cctv:
+        clash = sorted(k for k in set(overrides) & STRUCTURAL if overrides[k] != getattr(model.cfg, k))
+        if clash:
+            raise ValueError(f"the initial checkpoint already has its CCTV branch: {clash} cannot change")
+    for k, v in overrides.items():
+        setattr(model.cfg, k, v)
+
+
 def build_policy(cfg: TrainConfig):
     if cfg.init:
         model, _ = load_policy(cfg.init)
         model.train()
+        _apply_extension_switches(model, cfg.policy)
         if cfg.use_cctv and not model.cfg.use_cctv:
             model.add_cctv()
     else:
