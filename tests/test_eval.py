@@ -37,6 +37,8 @@ def test_a_perfect_waypoint_policy_succeeds_closed_loop(task, scenarios):
     assert m["clearance_m"] > fp.ROBOT_RADIUS
     if task == "spatial":
         assert m["route_share"] == 1.0
+    else:
+        assert m["decision_share"] == 1.0
     d = recs[0].to_dict()
     assert len(d["poses"]) == d["steps"] + 1 and np.array(d["predictions"]).shape[1:] == (8, 4)
 
@@ -47,3 +49,5 @@ def test_a_policy_that_stands_still_fails():
     r = rollout(env, sc, lambda obs: np.zeros((8, 4)))
     env.close()
     assert not r.success and r.steps == 5 and metrics([r])["sr"] == 0.0
+    # Standing at the start (the hall's centre, facing east) is on no object's side of the hall.
+    assert metrics([r])["decision_share"] == 0.0

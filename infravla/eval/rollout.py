@@ -20,6 +20,7 @@ from infravla.supervisor.pursuit import PurePursuit
 from infravla.tasks.scenario import Scenario
 
 EXECUTED_WAYPOINT = 5  # paper: "its fifth predicted waypoint"
+DECISION_MARGIN_M = 0.5  # semantic decision: the rollout must end this far from the hall's centre lines
 
 
 def waypoint_to_command(x: float, y: float, horizon_s: float) -> tuple[float, float]:
@@ -65,6 +66,7 @@ class RolloutRecord:
             "aisles": self.aisles,
             "astar_aisles": self.astar_aisles,
             "same_route": self.same_route,
+            **({"right_quadrant": right_quadrant(self.scenario, self.poses)} if self.scenario.task == "semantic" else {}),
             "poses": np.round(self.poses, 4).tolist(),
             "predictions": np.round(self.predictions, 4).tolist(),
             **self.extra,
@@ -98,6 +100,16 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None) -> Ro
     )
 
 
+def right_quadrant(scenario: Scenario, poses: np.ndarray) -> bool:
+    """Semantic: the rollout ended on the named object's side of the hall (east/west of the centre and
+    north/south of the middle shelves), i.e. it made the camera decision right, whether or not it then
+    drove to the object without touching anything."""
+    o = scenario.target_object()
+    x, y = float(poses[-1][0]), float(poses[-1][1])
+    away = abs(x) > DECISION_MARGIN_M and abs(y) > DECISION_MARGIN_M  # standing near the start decides nothing
+    return away and (x > 0) == (o.x > 0) and (y > 0) == (o.y > 0)
+
+
 def metrics(records: list[RolloutRecord]) -> dict:
     """SR, mean clearance to the shelves and (spatial) the share of rollouts through the A* aisles."""
     n = len(records)
@@ -107,6 +119,8 @@ def metrics(records: list[RolloutRecord]) -> dict:
         "clearance_m": round(float(np.mean([r.shelf_clearance_m for r in records])), 3) if n else 0.0,
         "collisions": sum(r.collision for r in records),
     }
+    if records and records[0].scenario.task == "semantic":
+        out["decision_share"] = round(sum(right_quadrant(r.scenario, r.poses) for r in records) / n, 4)
     if records and records[0].scenario.task == "spatial":
         out["route_share"] = round(sum(r.same_route for r in records) / n, 4)
     return out
