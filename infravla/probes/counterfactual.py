@@ -7,7 +7,9 @@ A's on-board image, pose, goal and instruction but B's CCTV views. A policy that
 predicts B's way (the views decide); a copycat predicts A's (its own on-board view decides). The
 per-step vote compares the predicted waypoints with both labels in A's robot frame; steps where
 the two labels hardly differ carry no evidence and are skipped. The swap score is the share of
-votes for the swapped views, over both directions of every pair.
+votes for the swapped views, over both directions of every pair, at the steps where A and B still
+stand at the same pose (then the views are the only input that differs); the share after the
+split, where the robot's own view already shows the way it took, is reported beside it.
 
 Ablation: blank the CCTV views, shuffle them across cameras, or replace them with another scene's,
 and report the mean change of the predicted waypoints (metres, over the horizon).
@@ -25,6 +27,7 @@ from infravla.policy.inputs import goal_features, instruction_features
 from infravla.tasks.scenario import Scenario
 
 MIN_LABEL_GAP_M = 0.25  # mean (x, y) distance between the pair's labels below which a step is no evidence
+SAME_POSE_M, SAME_YAW_RAD = 0.05, 0.05  # A and B still at the same pose: the views are the only difference
 
 
 class ProbeError(RuntimeError):
@@ -138,17 +141,27 @@ def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) ->
                     continue
                 da = float(np.linalg.norm(pred[k, :, :2] - la, axis=1).mean())
                 db = float(np.linalg.norm(pred[k, :, :2] - lb, axis=1).mean())
-                pair_votes.append({"t": int(t), "follows": "cctv" if db < da else "onboard",
+                dp = own.poses[t] - other.poses[t]
+                same = bool(np.hypot(dp[0], dp[1]) <= SAME_POSE_M and abs(math.remainder(dp[2], 2 * math.pi)) <= SAME_YAW_RAD)
+                pair_votes.append({"t": int(t), "follows": "cctv" if db < da else "onboard", "before_split": same,
                                    "dist_own_m": round(da, 3), "dist_swapped_m": round(db, 3), "label_gap_m": round(gap, 3)})
         if pair_votes:
             score = sum(v["follows"] == "cctv" for v in pair_votes) / len(pair_votes)
             out_pairs.append({"a": int(a_i), "b": int(b_i), "a_name": traj(a_i).scenario.name,
                               "b_name": traj(b_i).scenario.name, "score": round(score, 4), "steps": pair_votes})
-            votes += [v["follows"] == "cctv" for v in pair_votes]
+            votes += [(v["follows"] == "cctv", v["before_split"]) for v in pair_votes]
     if not votes:
         raise ProbeError(f"{ds.root}: no snippet step where the pair's routes differ: nothing to probe")
-    return {"uses_cctv_input": True, "swap_score": round(float(np.mean(votes)), 4), "pairs": out_pairs,
-            "steps": len(votes), "n_pairs": len(out_pairs)}
+    before = [c for c, b in votes if b]
+    after = [c for c, b in votes if not b]
+    # The score counts the steps where A and B still stand at the same pose, so the ceiling views are
+    # the only thing that differs; once the robot has turned, its own view shows the way it committed
+    # to, and following it there is consistency, not necessarily copying (reported separately).
+    score = before if before else after
+    return {"uses_cctv_input": True, "swap_score": round(float(np.mean(score)), 4),
+            "swap_score_after_split": round(float(np.mean(after)), 4) if after else None,
+            "steps_before_split": len(before), "steps_after_split": len(after),
+            "pairs": out_pairs, "steps": len(votes), "n_pairs": len(out_pairs)}
 
 
 def _ablate(kind: str, cctv: np.ndarray, other: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -199,8 +212,9 @@ def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, ma
     """The swap probe along closed-loop rollouts: drive scenario A while the policy sees B's ceiling views
     (B's scene rendered with the robot where it is in A), and check whose A* route it takes.
 
-    A vote for the cameras is a rollout that enters the aisles of B's route; for its own (A's) route,
-    a vote for the on-board view. Rollouts that take neither count in neither.
+    A vote for the cameras is a rollout that takes B's A* route (semantic: ends on the side of the hall
+    where B's object stands); for A's, a vote for the on-board view. Rollouts that take neither count
+    in neither.
     """
     from tqdm import tqdm
 
@@ -227,9 +241,14 @@ def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, ma
                 return runner({**obs, "cctv": other_world.render_cctv()})
 
             rec = rollout(env, a, swapped, max_steps=max_steps)
-            own, theirs = route_aisles(make_plan(a).path), route_aisles(make_plan(b).path)
-            follows = "cctv" if rec.aisles == theirs else "onboard" if rec.aisles == own else "neither"
-            records.append({"a": a.name, "b": b.name, "aisles": rec.aisles, "own_route": own, "swapped_route": theirs,
+            if a.task == "semantic":  # which object's side of the hall the rollout ends on
+                own, theirs = _side(a.target_object().x, a.target_object().y), _side(b.target_object().x, b.target_object().y)
+                taken = _side(*rec.poses[-1][:2])
+            else:
+                own, theirs = route_aisles(make_plan(a).path), route_aisles(make_plan(b).path)
+                taken = rec.aisles
+            follows = "cctv" if taken == theirs else "onboard" if taken == own else "neither"
+            records.append({"a": a.name, "b": b.name, "taken": taken, "own": own, "swapped": theirs,
                             "follows": follows, "success_in_a": rec.success})
     finally:
         env.close()
@@ -239,3 +258,10 @@ def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, ma
     return {"uses_cctv_input": True, "closed_loop_swap_score": None if score is None else round(score, 4),
             "decided": len(decided), "rollouts": records}
 
+
+
+def _side(x: float, y: float, margin: float = 0.5) -> str | None:
+    """'EN', 'WS', ... : the quarter of the hall a point lies in (None within margin of the centre lines)."""
+    if abs(x) <= margin or abs(y) <= margin:
+        return None
+    return ("E" if x > 0 else "W") + ("N" if y > 0 else "S")
