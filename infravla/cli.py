@@ -249,6 +249,17 @@ def cmd_probe(a) -> int:
         r = run_probes(a.checkpoint, a.task, data=a.data, thresholds=th, closed_loop=a.closed_loop, progress=not a.quiet)
     except ProbeError as e:
         raise CLIError(str(e)) from None
+    first = r["attribution"].pop("_first", None) if r["attribution"] else None
+    if a.attribution_png and first is not None:
+        import cv2
+
+        from infravla.probes.attribution import overlay_grid
+
+        att, cctv = first
+        Path(a.attribution_png).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(a.attribution_png), overlay_grid(cctv, att)[..., ::-1])
+    if first is not None and a.json_file:
+        r["attribution"]["first_frame"] = first[0].to_dict()
     if a.json_file:
         Path(a.json_file).write_text(json.dumps(r, indent=2) + "\n")
     summary = {k: r[k] for k in ("checkpoint", "task", "verdict", "swap_score")}
@@ -436,6 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="least share of swap votes that must follow the swapped CCTV views")
     s.add_argument("--ablation-min-m", type=float, default=_threshold_default("ablation_min_m"),
                    help="least mean waypoint change (m) when another scene's views replace the own")
+    s.add_argument("--attribution-png", help="write the first probed frame's CCTV views with their attribution heat maps")
     s.add_argument("--closed-loop", type=int, default=4, help="pairs also probed along closed-loop rollouts (0: none)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_probe)

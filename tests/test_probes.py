@@ -50,9 +50,13 @@ def test_probe_passes_the_camera_policy_and_flags_the_shortcut(policies):
 
 def test_probe_cli_exit_codes_and_json(policies, tmp_path):
     out = tmp_path / "p.json"
+    png = tmp_path / "attr.png"
     r = cli("probe", "--checkpoint", str(policies["honest"]), "--task", "spatial", "--data", str(policies["probe_cctv"]),
-            "--json", str(out), "--quiet")
+            "--json", str(out), "--attribution-png", str(png), "--quiet")
     assert r.returncode == 0, r.stderr + r.stdout
+    import cv2
+
+    assert cv2.imread(str(png)).shape == (32, 32, 3)  # one camera in this synthetic scene
     doc = json.loads(out.read_text())
     assert doc["verdict"] == USES_CAMERAS and {"swap_score", "ablation", "attribution", "thresholds"} <= set(doc)
     shares = doc["attribution"]["shares"]

@@ -108,14 +108,16 @@ def _attribution_summary(model, ds, n: int) -> dict:
 
     snip = np.flatnonzero(ds.snippet)
     idx = snip[np.linspace(0, len(snip) - 1, min(n, len(snip))).astype(int)]
-    shares, deltas = [], []
+    shares, deltas, first = [], [], None
     for k in idx:
         f = ds[int(k)]
         sc = Scenario.from_json(f["scenario"])
         a = attribute(model, f["onboard"][None], goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
                       instruction_features(sc.instruction)[None], f["cctv"][None])
         shares.append(a.shares)
+        if first is None:
+            first = (a, f["cctv"])
         deltas.append(abs(a.delta) / max(abs(a.output_change), 1e-9))
     mean = {k: round(float(np.mean([s[k] for s in shares])), 4) for k in shares[0]}
-    return {"frames": len(idx), "shares": mean, "cctv_share": round(sum(v for k, v in mean.items() if k.startswith("cctv/")), 4),
+    return {"frames": len(idx), "shares": mean, "_first": first, "cctv_share": round(sum(v for k, v in mean.items() if k.startswith("cctv/")), 4),
             "max_relative_delta": round(float(max(deltas)), 6)}
