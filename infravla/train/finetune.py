@@ -109,12 +109,12 @@ def mixture_weights(groups: list[np.ndarray], shares: list[float]) -> np.ndarray
 
 
 class FrameBatcher:
-    """Collates dataset frames into policy inputs; goal and instruction features cached per trajectory.
+    """Collates the frames of a ``ConcatFrames`` into policy inputs; goal and instruction features cached per frame.
 
     ``stems``: per-frame stem features from ``train.stems.encode_dataset``, used instead of images.
     """
 
-    def __init__(self, ds: Dataset, use_cctv: bool, goals: str = "scenario", stems: dict | None = None):
+    def __init__(self, ds: ConcatFrames, use_cctv: bool, goals: str = "scenario", stems: dict | None = None):
         if goals not in ("scenario", "base"):
             raise ValueError(f"goals must be 'scenario' or 'base', not {goals!r}")
         self.ds, self.use_cctv, self.goals, self.stems = ds, use_cctv, goals, stems
@@ -123,13 +123,13 @@ class FrameBatcher:
         self._goals: dict = {}
 
     def _scenario(self, frame: dict) -> Scenario:
-        key = (frame.get("source"), frame["scene"], frame["traj"])
+        key = (frame["source"], frame["scene"], frame["traj"])
         if key not in self._scenarios:
             self._scenarios[key] = Scenario.from_json(frame["scenario"])
         return self._scenarios[key]
 
     def _goal(self, f: dict, sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-        key = (f.get("source"), f["scene"], f["traj"], f["t"])
+        key = (f["source"], f["scene"], f["traj"], f["t"])
         if key not in self._goals:
             self._goals[key] = self._compute_goal(f, sc)
         return self._goals[key]
@@ -139,10 +139,9 @@ class FrameBatcher:
             return goal_features(f["pose"], sc.goal.as_array() if sc.goal else None), instruction_features(sc.instruction)
         if object_in_view(sc, f["pose"]):
             return goal_features(f["pose"], None), instruction_features(sc.instruction)
-        key = (f.get("source"), f["scene"], f["traj"])
+        key = (f["source"], f["scene"], f["traj"])
         if key not in self._end_pose:
-            args = key if "source" in f else key[1:]
-            self._end_pose[key] = self.ds.trajectory_poses(*args)[-1]
+            self._end_pose[key] = self.ds.trajectory_poses(*key)[-1]
         return goal_features(f["pose"], self._end_pose[key]), instruction_features(None)
 
     def __call__(self, idx) -> tuple:
@@ -274,7 +273,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         stems = {k: torch.cat([e[k] for e in enc]) for k in enc[0]}
         val_stems = encode_dataset(base_model, val, "val", use_cctv, progress=progress) if len(val) else None
     batcher = FrameBatcher(ds, use_cctv, cfg.goals, stems)
-    val_batcher = FrameBatcher(val, use_cctv, cfg.goals, val_stems) if len(val) else None
+    val_batcher = FrameBatcher(ConcatFrames([val]), use_cctv, cfg.goals, val_stems) if len(val) else None
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr)
     start, curve = _load_resume(out, model, opt)
