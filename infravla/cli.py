@@ -244,7 +244,7 @@ def cmd_probe(a) -> int:
     from infravla.probes.counterfactual import ProbeError
     from infravla.probes.run import USES_CAMERAS, Thresholds, run_probes
 
-    th = Thresholds(swap_min=a.swap_min, ablation_min_m=a.ablation_min_m)
+    th = Thresholds(swap_min=a.swap_min, ablation_min_m=a.ablation_min_m, confidence=a.confidence)
     try:
         r = run_probes(a.checkpoint, a.task, data=a.data, thresholds=th, closed_loop=a.closed_loop, progress=not a.quiet)
     except ProbeError as e:
@@ -262,7 +262,7 @@ def cmd_probe(a) -> int:
         r["attribution"]["first_frame"] = first[0].to_dict()
     if a.json_file:
         Path(a.json_file).write_text(json.dumps(r, indent=2) + "\n")
-    summary = {k: r[k] for k in ("checkpoint", "task", "verdict", "swap_score")}
+    summary = {k: r[k] for k in ("checkpoint", "task", "verdict", "swap_score", "swap_score_lower_bound")}
     summary["ablation_other_scene_m"] = r["ablation"].get("other_scene")
     summary["closed_loop_swap_score"] = r["closed_loop_swap_score"]
     if r["attribution"]:
@@ -447,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="least share of swap votes that must follow the swapped CCTV views")
     s.add_argument("--ablation-min-m", type=float, default=_threshold_default("ablation_min_m"),
                    help="least mean waypoint change (m) when another scene's views replace the own")
+    s.add_argument("--confidence", type=float, default=_threshold_default("confidence"),
+                   help="confidence with which the swap score must exceed chance (one-sided Wilson bound)")
     s.add_argument("--attribution-png", help="write the first probed frame's CCTV views with their attribution heat maps")
     s.add_argument("--closed-loop", type=int, default=4, help="pairs also probed along closed-loop rollouts (0: none)")
     s.add_argument("--quiet", action="store_true")

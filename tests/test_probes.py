@@ -74,6 +74,16 @@ def test_probe_cli_exit_codes_and_json(policies, tmp_path):
     assert r.returncode == 2 and "snippet" in r.stderr
 
 
+def test_a_few_lucky_votes_do_not_pass_a_policy():
+    from infravla.probes.run import Thresholds, verdict, wilson_lower
+
+    assert wilson_lower(24, 38, 0.95) < 0.5 < wilson_lower(96, 96, 0.95)
+    abl = {"other_scene": 1.0}
+    few = {"swap_score": 24 / 38, "steps_before_split": 38, "steps_after_split": 0}
+    many = {"swap_score": 0.75, "steps_before_split": 400, "steps_after_split": 0}
+    assert verdict(few, abl, Thresholds()) == SHORTCUT and verdict(many, abl, Thresholds()) == USES_CAMERAS
+
+
 def test_a_policy_without_cctv_is_reported_not_crashed(policies, tmp_path):
     base = _train(policies["root"] / "cctv_cue", tmp_path / "nocctv", use_cctv=False, steps=2)
     r = run_probes(base, "spatial", data=policies["probe_cctv"], progress=False)

@@ -2,8 +2,8 @@
 
 The probe set is a small demonstration dataset generated from a fixed seed disjoint from training
 (``PROBE_SEED``), cached after its first use, so every checkpoint is judged on the same frames.
-A policy passes when the majority of its counterfactual votes follow the swapped CCTV views
-(``swap_min``) and replacing the views with another scene's moves its waypoints by at least
+A policy passes when its counterfactual votes follow the swapped CCTV views (share >= ``swap_min`` and
+above chance with ``confidence``) and replacing the views with another scene's moves its waypoints by at least
 ``ablation_min_m``; thresholds are configuration, their defaults are discussed in docs/probes.md.
 """
 from __future__ import annotations
@@ -29,6 +29,22 @@ USES_CAMERAS, SHORTCUT, NO_CCTV = "uses_cameras", "shortcut", "no_cctv_input"
 class Thresholds:
     swap_min: float = 0.6  # share of swap votes that must follow the swapped CCTV views (0.5: chance)
     ablation_min_m: float = 0.05  # mean waypoint change when another scene's views replace the own
+    # ... and the swap score must be above chance with this confidence (one-sided Wilson bound > 0.5),
+    # so that a handful of lucky votes cannot pass a policy
+    confidence: float = 0.95
+
+
+def wilson_lower(successes: int, n: int, confidence: float) -> float:
+    """One-sided lower Wilson bound of a binomial share."""
+    from statistics import NormalDist
+
+    if n == 0:
+        return 0.0
+    z = NormalDist().inv_cdf(confidence)
+    p = successes / n
+    centre = p + z * z / (2 * n)
+    margin = z * ((p * (1 - p) + z * z / (4 * n)) / n) ** 0.5
+    return (centre - margin) / (1 + z * z / n)
 
 
 def probe_set(task: str, sim=None, scenes: int | None = None, seed: int = PROBE_SEED, progress: bool = True) -> Path:
@@ -49,7 +65,10 @@ def probe_set(task: str, sim=None, scenes: int | None = None, seed: int = PROBE_
 def verdict(swap: dict, ablation: dict, th: Thresholds) -> str:
     if not swap.get("uses_cctv_input", True):
         return NO_CCTV
-    ok = swap["swap_score"] >= th.swap_min and ablation["other_scene"] >= th.ablation_min_m
+    n = swap["steps_before_split"] or swap["steps_after_split"]
+    lower = wilson_lower(round(swap["swap_score"] * n), n, th.confidence)
+    swap["swap_score_lower_bound"] = round(lower, 4)
+    ok = swap["swap_score"] >= th.swap_min and lower > 0.5 and ablation["other_scene"] >= th.ablation_min_m
     return USES_CAMERAS if ok else SHORTCUT
 
 
@@ -93,7 +112,7 @@ def run_probes(checkpoint, task: str, data: str | Path | None = None, thresholds
         closed = closed_loop_swap(model, [(scen(a), scen(b)) for a, b in pairs], progress=progress)
     v = verdict(swap, abl, th)
     return {"checkpoint": str(checkpoint), "task": task, "verdict": v, "uses_cameras": v == USES_CAMERAS,
-            "swap_score": swap["swap_score"], "ablation": abl, "attribution": att, "thresholds": asdict(th),
+            "swap_score": swap["swap_score"], "swap_score_lower_bound": swap.get("swap_score_lower_bound"), "ablation": abl, "attribution": att, "thresholds": asdict(th),
             "closed_loop_swap_score": closed["closed_loop_swap_score"] if closed else None, "closed_loop": closed,
             "swap": swap, "data": str(data),
             "seconds": {"probe_set": round(t1 - t0, 2), "swap": round(t2 - t1, 2),
