@@ -168,3 +168,11 @@ def ceiling_cameras(aim_fraction: float = 0.5) -> list[CameraPose]:
 def wrap_angle(a):
     """Wrap angles to (-pi, pi]."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def hall_quarter(x: float, y: float, margin: float = 0.0) -> str | None:
+    """'EN', 'WS', ...: the quarter of the hall a point lies in, named like the aisles there (None within
+    ``margin`` of the centre lines x = 0, y = 0)."""
+    if abs(x) <= margin or abs(y) <= margin:
+        return None
+    return ("E" if x > 0 else "W") + ("N" if y > 0 else "S")

@@ -105,9 +105,9 @@ def right_quadrant(scenario: Scenario, poses: np.ndarray) -> bool:
     north/south of the middle shelves), i.e. it made the camera decision right, whether or not it then
     drove to the object without touching anything."""
     o = scenario.target_object()
-    x, y = float(poses[-1][0]), float(poses[-1][1])
-    away = abs(x) > DECISION_MARGIN_M and abs(y) > DECISION_MARGIN_M  # standing near the start decides nothing
-    return away and (x > 0) == (o.x > 0) and (y > 0) == (o.y > 0)
+    # within the margin of the centre lines (near the start) the rollout has decided nothing
+    end = fp.hall_quarter(float(poses[-1][0]), float(poses[-1][1]), DECISION_MARGIN_M)
+    return end is not None and end == fp.hall_quarter(o.x, o.y)
 
 
 def metrics(records: list[RolloutRecord]) -> dict:

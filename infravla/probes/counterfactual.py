@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from infravla import floorplan as fp
 from infravla.data.store import Dataset
 from infravla.policy.inputs import goal_features, instruction_features
 from infravla.tasks.scenario import Scenario
@@ -78,8 +79,6 @@ def counterfactual_pairs(ds: Dataset, max_pairs: int | None = None, seed: int = 
     if ds.task == "spatial":
         pairs = list(ds.pairs)
     else:
-        from infravla import floorplan as fp
-
         info = []
         for i, tr in enumerate(ds.trajectories):
             sc = Scenario.from_json(ds._file(tr["scene"])[f"traj_{tr['traj']}"].attrs["scenario"])
@@ -242,8 +241,10 @@ def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, ma
 
             rec = rollout(env, a, swapped, max_steps=max_steps)
             if a.task == "semantic":  # which object's side of the hall the rollout ends on
-                own, theirs = _side(a.target_object().x, a.target_object().y), _side(b.target_object().x, b.target_object().y)
-                taken = _side(*rec.poses[-1][:2])
+                from infravla.eval.rollout import DECISION_MARGIN_M
+
+                own, theirs = (fp.hall_quarter(s.target_object().x, s.target_object().y) for s in (a, b))
+                taken = fp.hall_quarter(*map(float, rec.poses[-1][:2]), DECISION_MARGIN_M)
             else:
                 own, theirs = route_aisles(make_plan(a).path), route_aisles(make_plan(b).path)
                 taken = rec.aisles
@@ -259,9 +260,3 @@ def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, ma
             "decided": len(decided), "rollouts": records}
 
 
-
-def _side(x: float, y: float, margin: float = 0.5) -> str | None:
-    """'EN', 'WS', ... : the quarter of the hall a point lies in (None within margin of the centre lines)."""
-    if abs(x) <= margin or abs(y) <= margin:
-        return None
-    return ("E" if x > 0 else "W") + ("N" if y > 0 else "S")
