@@ -32,15 +32,10 @@ def _load_scenario(path: str):
 def cmd_scenario_sample(a) -> int:
     from infravla.tasks import generators as gen
 
-    if a.task == "semantic":
-        scs = gen.sample_semantic(a.seed, a.index)
-        sc = next((s for s in scs if s.target == a.target), None) if a.target else scs[a.seed % len(scs)]
-        if sc is None:
-            raise CLIError(f"--target {a.target!r} is not an object kind")
-    else:
-        from infravla.data.datagen import DatagenConfig, scene_scenarios
-
-        sc = scene_scenarios(DatagenConfig("spatial", a.index + 1, seed=a.seed), a.index)[0][0]
+    try:
+        sc = gen.sample_scenario(a.task, a.seed, a.index, a.target)
+    except ValueError as e:
+        raise CLIError(f"--target: {e}") from None
     print(sc.to_json())
     return 0
 
@@ -316,6 +311,40 @@ def cmd_eval(a) -> int:
     return 0
 
 
+def cmd_rollout(a) -> int:
+    from tqdm import tqdm
+
+    from infravla.policy.checkpoint import load_policy, resolve
+    from infravla.viz.recording import outcome, record_rollout, verify_recording
+
+    sc = _load_scenario(a.scenario)
+    model, meta = load_policy(a.checkpoint)
+    if meta.get("task") and meta["task"] != sc.task:
+        raise CLIError(f"the checkpoint was trained on the {meta['task']} task; {a.scenario} is a {sc.task} scenario")
+    save = Path(a.save)
+    latest = Path(a.latest) if a.latest else None
+    bar = tqdm(total=a.max_steps, desc=f"rollout {resolve(a.checkpoint).name}", unit="step", disable=a.quiet)
+
+    def step(s):
+        bar.n = s.t
+        bar.refresh()
+
+    try:
+        rec, saved, _ = record_rollout(model, sc, save=save, live_uri=a.live, latest=latest, max_steps=a.max_steps,
+                                       attribution_every=a.attribution_every, on_step=step,
+                                       title=f"{resolve(a.checkpoint).name} on {sc.name or sc.task}")
+    finally:
+        bar.close()
+    verify_recording(saved.path)
+    result = {**outcome(rec), "recording": str(saved.path), **({"latest": str(saved.latest)} if saved.latest and saved.latest != saved.path else {})}
+    if a.json:
+        print(json.dumps(result))
+    else:
+        _emit(result, False)
+        print(f"open it with: rerun {saved.path}")
+    return 0
+
+
 def cmd_checkpoints(a) -> int:
     from infravla.policy.checkpoint import SHIPPED
 
@@ -464,6 +493,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_eval)
 
+    s = sub.add_parser("rollout", help="roll a checkpoint out on one scenario and save it as a Rerun recording")
+    s.add_argument("--checkpoint", required=True, help="a shipped name (infravla checkpoints) or a folder")
+    s.add_argument("--scenario", required=True, help="a scenario JSON file (docs/scenario.md)")
+    s.add_argument("--save", default="recordings/run.rrd", help="the .rrd to write (open it with: rerun FILE)")
+    s.add_argument("--latest", default=None, help="also copy the recording here (the workbench uses recordings/run.rrd)")
+    s.add_argument("--max-steps", type=int, default=150, help="decision steps (3 Hz) before the rollout is cut off")
+    s.add_argument("--attribution-every", type=int, default=0,
+                   help="log integrated-gradients attribution over the tokens every N steps (0: never; about 1 s each)")
+    s.add_argument("--live", default=None, help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_rollout)
     s = sub.add_parser("checkpoints", help="list the checkpoints shipped with the package")
     s.add_argument("--json", action="store_true")
     s.set_defaults(fn=cmd_checkpoints)
@@ -482,7 +523,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     errors = (ScenarioError, DatasetError, CLIError)
-    if args.cmd in ("train", "eval", "mine-recovery", "probe"):
+    if args.cmd in ("train", "eval", "mine-recovery", "probe", "rollout"):
         from infravla.policy.checkpoint import CheckpointError
 
         errors += (CheckpointError,)

@@ -38,6 +38,20 @@ def waypoint_to_command(x: float, y: float, horizon_s: float) -> tuple[float, fl
 
 
 @dataclass
+class Step:
+    """One decision step as the rollout loop saw it. Step 0 is the reset (no prediction yet); step t > 0
+    holds the observation ``seen`` that produced ``waypoints`` and the observation ``obs`` after moving."""
+
+    t: int
+    obs: dict
+    seen: dict | None
+    waypoints: np.ndarray | None  # (H, 4), robot frame of ``seen``
+    pose: tuple[float, float, float]
+    info: dict
+    command: tuple[float, float] | None = None
+
+
+@dataclass
 class RolloutRecord:
     scenario: Scenario
     poses: np.ndarray  # (T, 3)
@@ -73,14 +87,26 @@ class RolloutRecord:
         }
 
 
-def rollout(env, scenario: Scenario, policy, max_steps: int | None = None) -> RolloutRecord:
-    """Run ``policy`` closed loop on ``scenario`` in ``env`` (a WarehouseEnv of the scenario's task)."""
+def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_step=None, stop=None) -> RolloutRecord:
+    """Run ``policy`` closed loop on ``scenario`` in ``env`` (a WarehouseEnv of the scenario's task).
+
+    ``on_step(step)`` is called after every decision step with a ``Step`` (what the policy saw, what it
+    predicted, where the robot went), so recorders and live views share this one loop; ``stop`` (a
+    ``threading.Event``) ends the rollout early, recorded as ``extra["stopped"]``.
+    """
     obs, info = env.reset(options={"scenario": scenario})
+    if on_step is not None:
+        on_step(Step(0, obs, None, None, tuple(env.pose), info))
     horizon_s = EXECUTED_WAYPOINT / fp.DECISION_HZ
     poses, preds, cmds = [tuple(env.pose)], [], []
     shelf = info["shelf_clearance_m"]
     max_steps = max_steps or env.max_steps
-    for _ in range(max_steps):
+    stopped = False
+    for t in range(max_steps):
+        if stop is not None and stop.is_set():
+            stopped = True
+            break
+        seen = obs
         wp = np.asarray(policy(obs), dtype=np.float64)
         x, y = wp[EXECUTED_WAYPOINT - 1, :2]
         v, w = waypoint_to_command(float(x), float(y), horizon_s)
@@ -89,6 +115,8 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None) -> Ro
         cmds.append((v, w))
         poses.append(tuple(env.pose))
         shelf = min(shelf, info["shelf_clearance_m"])
+        if on_step is not None:
+            on_step(Step(t + 1, obs, seen, wp, tuple(env.pose), info, (v, w)))
         if term or trunc:
             break
     poses_a = np.array(poses)
@@ -97,6 +125,7 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None) -> Ro
         success=bool(info["success"]), collision=bool(info["collision"]), steps=len(preds),
         shelf_clearance_m=float(shelf), aisles=route_aisles(poses_a[:, :2]),
         astar_aisles=route_aisles(make_plan(scenario).path),
+        extra={"stopped": True} if stopped else {},
     )
 
 

@@ -88,3 +88,15 @@ def load_policy(name_or_path: str | Path) -> tuple[InfraVLAPolicy, dict]:
             raise CheckpointError(f"{d}: weight {k} has shape {tuple(state[k].shape)}, config.json implies {tuple(v.shape)}")
     model.load_state_dict(state)
     return model.eval(), doc.get("meta", {})
+
+
+def shipped_policies() -> list[dict]:
+    """The policy checkpoints shipped inside the package: name, task and what each is."""
+    rows = []
+    for d in sorted(p for p in SHIPPED.iterdir() if p.is_dir()) if SHIPPED.exists() else []:
+        if (d / "config.json").exists():
+            doc = json.loads((d / "config.json").read_text())
+            meta = doc.get("meta", {})
+            rows.append({"name": d.name, "task": meta.get("task"), "use_cctv": bool(doc.get("policy", {}).get("use_cctv")),
+                         "about": meta.get("description") or meta.get("train", {}).get("about", "")})
+    return rows

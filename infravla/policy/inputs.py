@@ -30,6 +30,14 @@ def to_tensors(onboard, goal, lang, cctv=None) -> tuple:
     return t + ((torch.as_tensor(np.asarray(cctv)),) if cctv is not None else (None,))
 
 
+def policy_inputs(obs, use_cctv: bool = True) -> tuple:
+    """A WarehouseEnv observation as the policy's numpy inputs, batch of one: (onboard, goal, lang, cctv)."""
+    has_goal = bool(np.any(obs["goal"]))
+    g = goal_features(obs["pose"], obs["goal"] if has_goal else None)[None]
+    lang = instruction_features(obs["instruction"])[None]
+    return (np.asarray(obs["onboard"])[None], g, lang, np.asarray(obs["cctv"])[None] if use_cctv else None)
+
+
 class PolicyRunner:
     """``runner(obs) -> (H, 4)`` waypoints for a WarehouseEnv observation (batch of one, no gradients).
 
@@ -60,9 +68,6 @@ class PolicyRunner:
 
     @torch.no_grad()
     def __call__(self, obs) -> np.ndarray:
-        has_goal = bool(np.any(obs["goal"]))
-        g = goal_features(obs["pose"], obs["goal"] if has_goal else None)[None]
-        lang = instruction_features(obs["instruction"])[None]
-        ob, g, lang, _ = to_tensors(obs["onboard"][None], g, lang)
+        ob, g, lang, _ = to_tensors(*policy_inputs(obs, use_cctv=False))
         cctv = self._cctv(np.asarray(obs["cctv"])) if self.use_cctv else None
         return self.model(ob, g, lang, cctv)[0].numpy()

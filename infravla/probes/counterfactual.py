@@ -109,6 +109,41 @@ def predict(model, onboard, goal, lang, cctv) -> np.ndarray:
     return model(*to_tensors(onboard, goal, lang, cctv if model.cfg.use_cctv else None)).numpy()
 
 
+def swap_steps(model, own: Traj, other: Traj, with_predictions: bool = False) -> dict:
+    """The swap on one direction of a pair: at each snippet step of ``own``, predict with ``own``'s on-board
+    view, pose and goal but ``other``'s ceiling views, and vote for the label the prediction is closer to.
+
+    Returns ``{"steps", "votes"}``; with ``with_predictions`` also, per step, the prediction with the
+    swapped views, the prediction with ``own``'s views and both labels, all in ``own``'s robot frame
+    (what the workbench draws).
+    """
+    steps = [int(t) for t in np.flatnonzero(own.snippet) if t < len(other.poses)]
+    out = {"steps": steps, "votes": []}
+    if not steps:
+        return out
+    feats = [own.inputs(t) for t in steps]
+    goal, lang = np.stack([f[0] for f in feats]), np.stack([f[1] for f in feats])
+    pred = predict(model, own.onboard[steps], goal, lang, other.cctv[steps])
+    if with_predictions:
+        out["pred_swapped"] = pred
+        out["pred_own"] = predict(model, own.onboard[steps], goal, lang, own.cctv[steps])
+        out["label_own"] = np.stack([own.waypoints[t][:, :2] for t in steps])
+        out["label_other"] = np.stack([reframe(other.waypoints[t], other.poses[t], own.poses[t]) for t in steps])
+    for k, t in enumerate(steps):
+        la = own.waypoints[t][:, :2]
+        lb = reframe(other.waypoints[t], other.poses[t], own.poses[t])
+        gap = float(np.linalg.norm(la - lb, axis=1).mean())
+        if gap < MIN_LABEL_GAP_M:
+            continue
+        da = float(np.linalg.norm(pred[k, :, :2] - la, axis=1).mean())
+        db = float(np.linalg.norm(pred[k, :, :2] - lb, axis=1).mean())
+        dp = own.poses[t] - other.poses[t]
+        same = bool(np.hypot(dp[0], dp[1]) <= SAME_POSE_M and abs(math.remainder(dp[2], 2 * math.pi)) <= SAME_YAW_RAD)
+        out["votes"].append({"t": t, "follows": "cctv" if db < da else "onboard", "before_split": same,
+                             "dist_own_m": round(da, 3), "dist_swapped_m": round(db, 3), "label_gap_m": round(gap, 3)})
+    return out
+
+
 def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) -> dict:
     """Per-step votes, per-pair scores and the swap score (share of votes for the swapped views)."""
     if not model.cfg.use_cctv:
@@ -124,26 +159,8 @@ def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) ->
 
     out_pairs, votes = [], []
     for a_i, b_i in pairs:
-        pair_votes = []
-        for own, other in ((traj(a_i), traj(b_i)), (traj(b_i), traj(a_i))):
-            steps = [t for t in np.flatnonzero(own.snippet) if t < len(other.poses)]
-            if not steps:
-                continue
-            feats = [own.inputs(t) for t in steps]
-            pred = predict(model, own.onboard[steps], np.stack([f[0] for f in feats]), np.stack([f[1] for f in feats]),
-                           other.cctv[steps])
-            for k, t in enumerate(steps):
-                la = own.waypoints[t][:, :2]
-                lb = reframe(other.waypoints[t], other.poses[t], own.poses[t])
-                gap = float(np.linalg.norm(la - lb, axis=1).mean())
-                if gap < MIN_LABEL_GAP_M:
-                    continue
-                da = float(np.linalg.norm(pred[k, :, :2] - la, axis=1).mean())
-                db = float(np.linalg.norm(pred[k, :, :2] - lb, axis=1).mean())
-                dp = own.poses[t] - other.poses[t]
-                same = bool(np.hypot(dp[0], dp[1]) <= SAME_POSE_M and abs(math.remainder(dp[2], 2 * math.pi)) <= SAME_YAW_RAD)
-                pair_votes.append({"t": int(t), "follows": "cctv" if db < da else "onboard", "before_split": same,
-                                   "dist_own_m": round(da, 3), "dist_swapped_m": round(db, 3), "label_gap_m": round(gap, 3)})
+        pair_votes = [v for own, other in ((traj(a_i), traj(b_i)), (traj(b_i), traj(a_i)))
+                      for v in swap_steps(model, own, other)["votes"]]
         if pair_votes:
             score = sum(v["follows"] == "cctv" for v in pair_votes) / len(pair_votes)
             out_pairs.append({"a": int(a_i), "b": int(b_i), "a_name": traj(a_i).scenario.name,
@@ -206,6 +223,58 @@ def ablation_probe(model, ds: Dataset, max_frames: int = 96, seed: int = 0) -> d
     return out
 
 
+class SwappedViews:
+    """A WarehouseEnv whose observations carry ``other``'s ceiling views, rendered with the robot where it
+    is in the real scene: closed-loop driving of scenario A while the policy sees B's cameras."""
+
+    def __init__(self, env, other: Scenario):
+        from infravla.sim.world import Warehouse
+
+        if other.task != env.task:
+            raise ProbeError(f"cannot swap in a {other.task} scenario's views into a {env.task} rollout")
+        self.env, self.other = env, other
+        self.world = Warehouse(env.config)
+        self.world.load(other)
+
+    def __getattr__(self, name):  # task, max_steps, config, ... come from the wrapped environment
+        return getattr(self.env, name)
+
+    @property
+    def pose(self):
+        return self.env.pose
+
+    def _swap(self, obs: dict) -> dict:
+        self.world.set_robot_pose(*self.env.pose)
+        return {**obs, "cctv": self.world.render_cctv()}
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        return self._swap(obs), info
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        return self._swap(obs), r, term, trunc, info
+
+    def close(self) -> None:  # the wrapped environment belongs to the caller
+        self.world.close()
+
+
+def swap_follows(a: Scenario, b: Scenario, rec) -> dict:
+    """Whose way a rollout of A driven with B's views went: ``follows`` is "cctv" (B's A* route; semantic:
+    the side of the hall where B's object stands), "onboard" (A's) or "neither"."""
+    from infravla.eval.rollout import DECISION_MARGIN_M
+    from infravla.supervisor.planner import plan as make_plan, route_aisles
+
+    if a.task == "semantic":
+        own, theirs = (fp.hall_quarter(s.target_object().x, s.target_object().y) for s in (a, b))
+        taken = fp.hall_quarter(*map(float, rec.poses[-1][:2]), DECISION_MARGIN_M)
+    else:
+        own, theirs = route_aisles(make_plan(a).path), route_aisles(make_plan(b).path)
+        taken = rec.aisles
+    follows = "cctv" if taken == theirs else "onboard" if taken == own else "neither"
+    return {"taken": taken, "own": own, "swapped": theirs, "follows": follows}
+
+
 def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, max_steps: int = 150,
                      progress: bool = False) -> dict:
     """The swap probe along closed-loop rollouts: drive scenario A while the policy sees B's ceiling views
@@ -221,39 +290,23 @@ def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, ma
     from infravla.policy.inputs import PolicyRunner
     from infravla.sim.config import SimConfig
     from infravla.sim.env import WarehouseEnv
-    from infravla.sim.world import Warehouse
-    from infravla.supervisor.planner import plan as make_plan, route_aisles
 
     if not model.cfg.use_cctv:
         return {"uses_cctv_input": False, "closed_loop_swap_score": None, "rollouts": []}
     sim = sim or SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size)
     runner = PolicyRunner(model)
     env = WarehouseEnv(pairs[0][0].task, sim, max_steps=max_steps)
-    other_world = Warehouse(sim)
     records = []
     try:
         for a, b in tqdm(pairs, desc="closed-loop swap", disable=not progress):
-            other_world.load(b)
-
-            def swapped(obs):
-                other_world.set_robot_pose(*map(float, obs["pose"]))
-                return runner({**obs, "cctv": other_world.render_cctv()})
-
-            rec = rollout(env, a, swapped, max_steps=max_steps)
-            if a.task == "semantic":  # which object's side of the hall the rollout ends on
-                from infravla.eval.rollout import DECISION_MARGIN_M
-
-                own, theirs = (fp.hall_quarter(s.target_object().x, s.target_object().y) for s in (a, b))
-                taken = fp.hall_quarter(*map(float, rec.poses[-1][:2]), DECISION_MARGIN_M)
-            else:
-                own, theirs = route_aisles(make_plan(a).path), route_aisles(make_plan(b).path)
-                taken = rec.aisles
-            follows = "cctv" if taken == theirs else "onboard" if taken == own else "neither"
-            records.append({"a": a.name, "b": b.name, "taken": taken, "own": own, "swapped": theirs,
-                            "follows": follows, "success_in_a": rec.success})
+            swapped = SwappedViews(env, b)
+            try:
+                rec = rollout(swapped, a, runner, max_steps=max_steps)
+            finally:
+                swapped.close()
+            records.append({"a": a.name, "b": b.name, **swap_follows(a, b, rec), "success_in_a": rec.success})
     finally:
         env.close()
-        other_world.close()
     decided = [r for r in records if r["follows"] != "neither"]
     score = sum(r["follows"] == "cctv" for r in decided) / len(decided) if decided else None
     return {"uses_cctv_input": True, "closed_loop_swap_score": None if score is None else round(score, 4),

@@ -113,6 +113,14 @@ class WarehouseEnv(gym.Env):
     def close(self):
         self.world.close()
 
+    def observe_at(self, x: float, y: float, yaw: float) -> dict:
+        """The observation with the robot placed at (x, y, yaw) in the loaded scenario (re-rendering a
+        recorded step: the scene is static, so this is the frame the policy saw there)."""
+        if self.scenario is None:
+            raise RuntimeError("reset the environment with a scenario first")
+        self._pose = (float(x), float(y), float(yaw))
+        return self._observe()
+
     # --- helpers -------------------------------------------------------------------------
     @property
     def pose(self) -> tuple[float, float, float]:

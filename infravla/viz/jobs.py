@@ -1,0 +1,133 @@
+"""Rollouts in the background, for the workbench and its benchmark: progress, a stop button, first-frame time.
+
+The worker threads never touch the UI; the UI polls ``RolloutJob`` (the pattern Streamlit needs, since a
+blocking loop in the script is aborted by any widget interaction). Environments are pooled, because
+building the pybullet hall costs more than the first frame is allowed to take.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from infravla.tasks.scenario import Scenario
+
+
+def rss_mb(pid: int | str = "self") -> float:
+    """Resident memory of a process in MiB (Linux /proc)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+class EnvPool:
+    """Reusable WarehouseEnvs keyed by (task, image sizes); one env is used by one rollout at a time."""
+
+    def __init__(self):
+        self._free: dict[tuple, queue.SimpleQueue] = {}
+        self._lock = threading.Lock()
+
+    def acquire(self, task: str, cctv_size: int, onboard_size: int):
+        from infravla.sim.config import SimConfig
+        from infravla.sim.env import WarehouseEnv
+
+        key = (task, cctv_size, onboard_size)
+        with self._lock:
+            q = self._free.setdefault(key, queue.SimpleQueue())
+        try:
+            return key, q.get_nowait()
+        except queue.Empty:
+            return key, WarehouseEnv(task, SimConfig(cctv_size=cctv_size, onboard_size=onboard_size))
+
+    def release(self, key, env) -> None:
+        self._free[key].put(env)
+
+    def warm(self, task: str, cctv_size: int, onboard_size: int) -> None:
+        self.release(*self.acquire(task, cctv_size, onboard_size))
+
+
+@dataclass
+class RunSpec:
+    label: str  # shown in the UI and the recording's title, e.g. the checkpoint's name
+    model: object
+    scenario: Scenario
+    save: Path | None = None  # the .rrd to write
+    latest: Path | None = None  # also copied here (recordings/run.rrd)
+    live_uri: str | None = None  # a LiveViewer to stream to
+    swap_with: Scenario | None = None  # drive ``scenario`` seeing this scenario's ceiling views
+
+
+@dataclass
+class RunState:
+    step: int = 0
+    done: bool = False
+    first_frame_s: float | None = None  # from start() to the first frame flushed to the viewer/file
+    seconds: float | None = None
+    record: object = None
+    saved: object = None
+    recorder: object = None
+    error: str | None = None
+    waypoints: list = field(default_factory=list)
+
+
+class RolloutJob:
+    """One rollout per ``RunSpec``, each in its own thread (two checkpoints side by side on one scenario)."""
+
+    def __init__(self, runs: list[RunSpec], max_steps: int = 150, attribution_every: int = 0, pool: EnvPool | None = None):
+        self.runs = runs
+        self.max_steps = max_steps
+        self.attribution_every = attribution_every
+        self.pool = pool or EnvPool()
+        self.stop = threading.Event()
+        self.states = [RunState() for _ in runs]
+        self._threads = [threading.Thread(target=self._run, args=(i,), daemon=True, name=f"rollout-{r.label}")
+                         for i, r in enumerate(runs)]
+        self.started: float | None = None
+
+    def start(self) -> "RolloutJob":
+        self.started = time.perf_counter()
+        for t in self._threads:
+            t.start()
+        return self
+
+    @property
+    def done(self) -> bool:
+        return all(s.done for s in self.states)
+
+    def wait(self, timeout: float | None = None) -> bool:
+        for t in self._threads:
+            t.join(timeout)
+        return self.done
+
+    def _run(self, i: int) -> None:
+        from infravla.viz.recording import record_rollout
+
+        spec, st = self.runs[i], self.states[i]
+        cfg = spec.model.cfg
+        key, env = self.pool.acquire(spec.scenario.task, cfg.cctv_size, cfg.onboard_size)
+        env.max_steps = self.max_steps
+
+        def on_step(s):
+            st.step = s.t
+            if st.first_frame_s is None:
+                st.first_frame_s = time.perf_counter() - self.started
+
+        try:
+            st.record, st.saved, st.recorder = record_rollout(
+                spec.model, spec.scenario, save=spec.save, live_uri=spec.live_uri, latest=spec.latest,
+                max_steps=self.max_steps, attribution_every=self.attribution_every, stop=self.stop,
+                on_step=on_step, env=env, title=spec.label, swap_with=spec.swap_with)
+        except Exception as e:  # shown in the UI; the recorder has already removed its partial file
+            st.error = f"{type(e).__name__}: {e}"
+            traceback.print_exc()
+        finally:
+            self.pool.release(key, env)
+            st.seconds = time.perf_counter() - self.started
+            st.done = True

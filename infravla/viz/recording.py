@@ -1,0 +1,392 @@
+"""Rollouts as Rerun recordings: one recording per rollout, written to a ``.rrd`` file and, optionally,
+streamed live to a viewer at the same time.
+
+Entity paths mirror the scene::
+
+    cctv/NW, cctv/NE, cctv/SW, cctv/SE   the ceiling views (JPEG)
+    robot/onboard                        the on-board view (JPEG)
+    plan/shelves, plan/objects, plan/blockers, plan/cameras, plan/goal, plan/astar   (static)
+    plan/robot, plan/heading, plan/executed, plan/waypoints   (per step)
+    metrics/speed_mps, metrics/turn_rate_radps, metrics/goal_distance_m, metrics/clearance_m
+    attribution/shares/<modality>, attribution/heatmaps   (on the steps where attribution was computed)
+    outcome                              (a text document when the rollout ends)
+
+Timelines: ``step`` (decision index; the images of step t and the waypoints predicted from them share
+t) and ``sim_time``. The plan view is drawn in a 2D view whose y axis points down, so world (x, y) is
+logged as (x, -y): north stays up.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import subprocess
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from infravla import floorplan as fp
+from infravla import geometry as geo
+from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
+from infravla.tasks.scenario import Scenario
+
+APP_ID = "infravla"
+JPEG_QUALITY = 85
+CAMERAS = tuple(fp.CAMERA_NAMES)
+
+
+def _plan(points) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return np.stack([p[:, 0], -p[:, 1]], 1)
+
+
+def _outline(sh: geo.Shape) -> np.ndarray:
+    if sh.kind == "disc":
+        a = np.linspace(0, 2 * np.pi, 25)
+        pts = np.stack([sh.cx + sh.hx * np.cos(a), sh.cy + sh.hx * np.sin(a)], 1)
+    else:
+        c = sh.corners()
+        pts = np.concatenate([c, c[:1]])
+    return _plan(pts)
+
+
+def _rgb(rgba) -> list[int]:
+    return [int(255 * c) for c in rgba[:3]]
+
+
+def _jpeg(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(img[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def waypoints_world(pose, wp: np.ndarray) -> np.ndarray:
+    """(H, 2) world positions of waypoints given in the robot frame of ``pose``."""
+    x, y, yaw = (float(v) for v in pose)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.stack([x + c * wp[:, 0] - s * wp[:, 1], y + s * wp[:, 0] + c * wp[:, 1]], 1)
+
+
+def blueprint(title: str = "rollout"):
+    """Four ceiling views and the on-board view on the left; plan view and time series on the right."""
+    import rerun.blueprint as rrb
+
+    cams = [rrb.Spatial2DView(origin=f"cctv/{n}", name=f"ceiling {n}") for n in CAMERAS]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(rrb.Grid(*cams), rrb.Horizontal(
+                rrb.Spatial2DView(origin="robot/onboard", name="on-board"),
+                rrb.Spatial2DView(origin="attribution/heatmaps", name="attribution over CCTV tokens")),
+                row_shares=[2, 1]),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="plan", name=f"plan view: {title}"),
+                rrb.TimeSeriesView(origin="metrics", name="speed, distance to goal, clearance"),
+                rrb.TimeSeriesView(origin="attribution/shares", name="attribution shares"),
+                row_shares=[2, 1, 1]),
+            column_shares=[1, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
+@dataclass
+class Saved:
+    path: Path | None  # the finished .rrd, or None when nothing was saved
+    latest: Path | None  # the copy at recordings/run.rrd (or wherever asked)
+
+
+class RolloutRecorder:
+    """Log one rollout into its own Rerun recording: ``on_step`` plugs into ``eval.rollout.rollout``.
+
+    The file is written under a temporary name and renamed when ``close`` is called, so an interrupted
+    rollout never leaves a half-written ``.rrd`` behind under the real name.
+    """
+
+    def __init__(self, scenario: Scenario, save: str | Path | None = None, live_uri: str | None = None,
+                 title: str | None = None, model=None, attribution_every: int = 0, latest: str | Path | None = None):
+        import rerun as rr
+
+        self.rr = rr
+        self.scenario = scenario
+        self.title = title or scenario.name or scenario.task
+        self.model = model
+        self.attribution_every = int(attribution_every)
+        self.attributions: dict[int, object] = {}
+        self.save = Path(save) if save else None
+        self.latest = Path(latest) if latest else None
+        self.recording_id = str(uuid.uuid4())
+        self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
+        sinks = []
+        self._tmp = None
+        if self.save is not None:
+            self.save.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = self.save.with_name(f".{self.save.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.tmp")
+            sinks.append(rr.FileSink(str(self._tmp)))
+        if live_uri:
+            sinks.append(rr.GrpcSink(live_uri))
+        if not sinks:
+            raise ValueError("a recorder needs a file to save to or a live viewer to stream to")
+        self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.title))
+        self._executed: list[tuple[float, float]] = []
+        self.first_frame_logged = False
+        self._log_static()
+
+    # --- static geometry, logged once ---------------------------------------------------------
+    def _log_static(self) -> None:
+        rr, rec, sc = self.rr, self.rec, self.scenario
+        from infravla.supervisor.planner import plan as make_plan
+
+        hall = _plan([[fp.X_MIN, fp.Y_MIN], [fp.X_MAX, fp.Y_MIN], [fp.X_MAX, fp.Y_MAX], [fp.X_MIN, fp.Y_MAX], [fp.X_MIN, fp.Y_MIN]])
+        rec.log("plan/hall", rr.LineStrips2D([hall], colors=[[120, 120, 120]], draw_order=0.0), static=True)
+        shelves = [_outline(geo.rect_shape(r, n)) for n, r in fp.SHELVES.items()]
+        rec.log("plan/shelves", rr.LineStrips2D(shelves, colors=[[90, 90, 90]], radii=0.08), static=True)
+        if sc.objects:
+            rec.log("plan/objects", rr.LineStrips2D(
+                [_outline(o.shape()) for o in sc.objects], radii=0.1,
+                colors=[_rgb(geo.OBJECT_SPECS[o.kind].rgba) for o in sc.objects],
+                labels=[geo.OBJECT_NAMES[o.kind] + (" (target)" if o.kind == sc.target else "") for o in sc.objects]),
+                static=True)
+        if sc.blockers:
+            strips, colors, labels = [], [], []
+            for b in sc.blockers:
+                barrier, forklift = b.shapes()
+                strips += [_outline(barrier), _outline(forklift)]
+                colors += [_rgb(geo.BLOCKER_BARRIER_RGBA), _rgb(geo.OBJECT_SPECS["forklift"].rgba)]
+                labels += [f"blocked {b.aisle}", ""]
+            rec.log("plan/blockers", rr.LineStrips2D(strips, colors=colors, labels=labels, radii=0.1), static=True)
+        cams = fp.ceiling_cameras()
+        rec.log("plan/cameras", rr.Points2D(_plan([c.eye[:2] for c in cams]), labels=list(CAMERAS),
+                                            colors=[[160, 60, 160]], radii=0.3), static=True)
+        gx, gy = goal_point(sc)
+        rec.log("plan/goal", rr.Points2D(_plan([[gx, gy]]), radii=SUCCESS_RADIUS if sc.task == "spatial" else 0.3,
+                                         colors=[[40, 160, 40, 90]], labels=["goal"] if sc.task == "spatial" else None),
+                static=True)
+        rec.log("plan/astar", rr.LineStrips2D([_plan(make_plan(sc).path[:, :2])], colors=[[255, 140, 0]], radii=0.06),
+                static=True)
+        desc = (f"**{self.title}**: {sc.task} task; " + (f"instruction *{sc.instruction}*" if sc.task == "semantic"
+                else f"goal ({sc.goal.x:.1f}, {sc.goal.y:.1f}), blocked: {', '.join(sc.blocked_aisles) or 'none'}"))
+        rec.log("scenario", rr.TextDocument(desc + "\n\n```json\n" + sc.to_json() + "\n```", media_type="text/markdown"), static=True)
+
+    # --- per step -------------------------------------------------------------------------
+    def _time(self, t: int) -> None:
+        self.rec.set_time("step", sequence=t)
+        self.rec.set_time("sim_time", duration=t / fp.DECISION_HZ)
+
+    def _log_frame(self, t: int, obs: dict, pose, info: dict) -> None:
+        rr, rec = self.rr, self.rec
+        self._time(t)
+        for name, img in zip(CAMERAS, obs["cctv"]):
+            rec.log(f"cctv/{name}", rr.EncodedImage(contents=_jpeg(img), media_type="image/jpeg"))
+        rec.log("robot/onboard", rr.EncodedImage(contents=_jpeg(obs["onboard"]), media_type="image/jpeg"))
+        x, y, yaw = pose
+        self._executed.append((x, y))
+        rec.log("plan/robot", rr.Points2D(_plan([[x, y]]), radii=fp.ROBOT_RADIUS, colors=[[20, 20, 20]]))
+        rec.log("plan/heading", rr.Arrows2D(origins=_plan([[x, y]]), vectors=[[0.9 * math.cos(yaw), -0.9 * math.sin(yaw)]],
+                                            colors=[[20, 20, 20]]))
+        rec.log("plan/executed", rr.LineStrips2D([_plan(self._executed)], colors=[[200, 0, 0]], radii=0.05))
+        rec.log("metrics/goal_distance_m", rr.Scalars(info["goal_distance_m"]))
+        rec.log("metrics/clearance_m", rr.Scalars(info["clearance_m"]))
+
+    def _log_prediction(self, t: int, seen: dict, wp: np.ndarray, command) -> None:
+        rr, rec = self.rr, self.rec
+        from infravla.eval.rollout import EXECUTED_WAYPOINT
+
+        self._time(t)
+        pts = _plan(waypoints_world(seen["pose"], wp))
+        colors = [[0, 120, 255]] * len(pts)
+        colors[EXECUTED_WAYPOINT - 1] = [255, 0, 200]  # the executed (5th) waypoint
+        rec.log("plan/waypoints", rr.Points2D(pts, radii=0.12, colors=colors))
+        rec.log("metrics/speed_mps", rr.Scalars(command[0]))
+        rec.log("metrics/turn_rate_radps", rr.Scalars(command[1]))
+        if self.model is not None and self.attribution_every > 0 and t % self.attribution_every == 0 and self.model.cfg.use_cctv:
+            self.log_attribution(t, seen)
+
+    def log_attribution(self, t: int, seen: dict, output: str = "lateral5"):
+        """Attribute step ``t``'s prediction over its tokens and log the shares and heat maps at ``t``."""
+        from infravla.policy.inputs import policy_inputs
+        from infravla.probes.attribution import attribute
+
+        att = attribute(self.model, *policy_inputs(seen, self.model.cfg.use_cctv), output=output)
+        self.attributions[t] = att
+        self._time(t)
+        for k, v in att.shares.items():
+            self.rec.log(f"attribution/shares/{k.replace('/', '_')}", self.rr.Scalars(v))
+        if att.token_maps:
+            self.rec.log("attribution/heatmaps", self.rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att)),
+                                                                      media_type="image/jpeg"))
+        return att
+
+    def on_step(self, step) -> None:
+        if step.waypoints is not None:
+            self._log_prediction(step.t - 1, step.seen, step.waypoints, step.command)
+        self._log_frame(step.t, step.obs, step.pose, step.info)
+        if not self.first_frame_logged:
+            self._flush(5.0)  # the first frame reaches the viewer at once, not after the batcher's delay
+            self.first_frame_logged = True
+
+    def _flush(self, timeout_s: float) -> None:
+        try:
+            self.rec.flush(timeout_sec=timeout_s)
+        except Exception as e:  # a slow or vanished live viewer must not end the rollout or lose the file
+            import warnings
+
+            warnings.warn(f"rerun flush did not finish in {timeout_s:.0f} s: {e}", RuntimeWarning, stacklevel=2)
+
+    def log_outcome(self, record) -> None:
+        d = outcome(record)
+        lines = [f"**{'success' if d['success'] else 'stopped' if d['stopped'] else 'collision' if d['collision'] else 'failure'}**"
+                 f" after {d['steps']} steps ({d['steps'] / fp.DECISION_HZ:.1f} s)",
+                 f"- closest distance to a shelf: {d['shelf_clearance_m']:.2f} m",
+                 f"- aisles taken: {', '.join(d['aisles']) or 'none'}; A*: {', '.join(d['astar_aisles']) or 'none'}"
+                 f" ({'same route' if d['same_route'] else 'different route'})"]
+        self.rec.log("outcome", self.rr.TextDocument("\n".join(lines), media_type="text/markdown"))
+
+    def close(self) -> Saved:
+        """Flush, finish the file under its real name and copy it to ``latest``."""
+        self._flush(60.0)
+        self.rec.disconnect()
+        if self._tmp is None:
+            return Saved(None, None)
+        os.replace(self._tmp, self.save)
+        latest = None
+        if self.latest is not None and self.latest.resolve() != self.save.resolve():
+            tmp = self.latest.with_name(f".{self.latest.name}.{os.getpid()}.tmp")
+            shutil.copyfile(self.save, tmp)
+            os.replace(tmp, self.latest)
+            latest = self.latest
+        return Saved(self.save, latest or (self.save if self.latest else None))
+
+    def abort(self) -> None:
+        """Drop the half-written file (an error ended the rollout)."""
+        try:
+            self.rec.disconnect()
+        finally:
+            if self._tmp is not None and self._tmp.exists():
+                self._tmp.unlink()
+
+
+def heatmap_grid(cctv: np.ndarray, att) -> np.ndarray:
+    """The four ceiling views with their attribution heat maps in a 2x2 grid (NW NE / SW SE, as on the
+    floor plan), one colour scale for all."""
+    from infravla.probes.attribution import heatmap_overlay
+
+    vmax = max((float(v.max()) for v in att.token_maps.values()), default=1.0)
+    tiles = []
+    for i, n in enumerate(CAMERAS):
+        m = att.token_maps.get(f"cctv/{n}")
+        tile = heatmap_overlay(cctv[i], m, vmax) if m is not None else cctv[i].copy()
+        cv2.putText(tile, n, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    return np.concatenate([np.concatenate(tiles[:2], 1), np.concatenate(tiles[2:], 1)], 0)
+
+
+def append_attribution(recording_id: str, t: int, seen: dict, att, save: str | Path | None = None,
+                       live_uri: str | None = None) -> Path | None:
+    """Log one step's attribution into an existing recording (same recording id: the viewer merges it, and
+    ``rerun run.rrd run.attribution.rrd`` shows both); saved atomically to ``save``."""
+    import rerun as rr
+
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    sinks, tmp = [], None
+    if save is not None:
+        save = Path(save)
+        save.parent.mkdir(parents=True, exist_ok=True)
+        tmp = save.with_name(f".{save.name}.{os.getpid()}.tmp")
+        sinks.append(rr.FileSink(str(tmp)))
+    if live_uri:
+        sinks.append(rr.GrpcSink(live_uri))
+    if not sinks:
+        return None
+    rec.set_sinks(*sinks)
+    rec.set_time("step", sequence=t)
+    rec.set_time("sim_time", duration=t / fp.DECISION_HZ)
+    for k, v in att.shares.items():
+        rec.log(f"attribution/shares/{k.replace('/', '_')}", rr.Scalars(v))
+    if att.token_maps:
+        rec.log("attribution/heatmaps", rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att)), media_type="image/jpeg"))
+    rec.flush(timeout_sec=30.0)
+    rec.disconnect()
+    if tmp is not None:
+        os.replace(tmp, save)
+    return save
+
+
+def outcome(record) -> dict:
+    return {"success": record.success, "collision": record.collision, "stopped": bool(record.extra.get("stopped")),
+            "steps": record.steps, "shelf_clearance_m": round(record.shelf_clearance_m, 3), "aisles": record.aisles,
+            "astar_aisles": record.astar_aisles, "same_route": record.same_route}
+
+
+def record_rollout(model, scenario: Scenario, save: str | Path | None = None, live_uri: str | None = None,
+                   latest: str | Path | None = None, max_steps: int | None = None, attribution_every: int = 0,
+                   stop=None, on_step=None, env=None, title: str | None = None, swap_with: Scenario | None = None):
+    """Roll ``model`` out on ``scenario`` closed loop, logging every step into a new recording.
+
+    Returns ``(RolloutRecord, Saved, recorder)``. ``on_step`` is called after the recorder with each
+    ``Step`` (progress bars, the workbench's live state); ``env`` reuses a WarehouseEnv. With
+    ``swap_with`` the policy drives ``scenario`` while seeing that scenario's ceiling views (the
+    counterfactual swap, closed loop); the recording shows the views the policy saw.
+    """
+    from infravla.eval.rollout import rollout
+    from infravla.policy.inputs import PolicyRunner
+    from infravla.sim.config import SimConfig
+    from infravla.sim.env import WarehouseEnv
+
+    own_env = env is None
+    if own_env:
+        env = WarehouseEnv(scenario.task, SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size))
+    recorder = RolloutRecorder(scenario, save=save, live_uri=live_uri, title=title, model=model,
+                               attribution_every=attribution_every, latest=latest)
+    run_env = env
+    if swap_with is not None:
+        from infravla.probes.counterfactual import SwappedViews
+
+        run_env = SwappedViews(env, swap_with)
+
+    def step(s):
+        recorder.on_step(s)
+        if on_step is not None:
+            on_step(s)
+
+    try:
+        rec = rollout(run_env, scenario, PolicyRunner(model), max_steps=max_steps, on_step=step, stop=stop)
+        recorder.log_outcome(rec)
+    except BaseException:
+        recorder.abort()
+        raise
+    finally:
+        if run_env is not env:
+            run_env.close()
+        if own_env:
+            env.close()
+    return rec, recorder.close(), recorder
+
+
+class RecordingError(RuntimeError):
+    pass
+
+
+def _rerun(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    from infravla.viz.viewer import _rerun_cli
+
+    return subprocess.run(_rerun_cli() + list(args), capture_output=True, text=True, timeout=timeout)
+
+
+def verify_recording(path: str | Path) -> None:
+    """``rerun rrd verify``: raise ``RecordingError`` with Rerun's message unless the file loads cleanly."""
+    r = _rerun("rrd", "verify", str(path))
+    if r.returncode != 0:
+        raise RecordingError(f"{path} does not verify: {(r.stderr or r.stdout).strip()[-500:]}")
+
+
+def recording_entities(path: str | Path) -> set[str]:
+    """The entity paths a ``.rrd`` holds (read back with ``rerun rrd print``, as a user would)."""
+    r = _rerun("rrd", "print", str(path))
+    if r.returncode != 0:
+        raise RecordingError(f"cannot read {path}: {r.stderr.strip()[-500:]}")
+    return set(re.findall(r"(?<![\w/])(/(?:cctv|robot|plan|metrics|attribution|outcome|scenario)[\w/]*)", r.stdout))

@@ -1,0 +1,106 @@
+"""A live Rerun viewer for the workbench: the ``rerun`` CLI's gRPC server and web viewer, in a child process.
+
+Why a child process and not ``rr.serve_web_viewer``: the CLI takes a bind address (the Python helpers
+listen on every interface), a memory limit for the server's buffer, and dies with its parent's handle
+instead of with a garbage-collected stream object. Both servers bind to 127.0.0.1 unless the caller
+deliberately passes another host.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from urllib.parse import quote
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_MEMORY_LIMIT = "512MiB"  # the server's buffer for late-joining viewers; older messages are dropped
+
+
+def free_port(host: str = DEFAULT_HOST) -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def port_in_use(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host if host != "0.0.0.0" else "127.0.0.1", port)) == 0
+
+
+def _rerun_cli() -> list[str]:
+    exe = Path(sys.executable).parent / "rerun"
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("rerun")
+    if found:
+        return [found]
+    return [sys.executable, "-m", "rerun"]
+
+
+class ViewerError(RuntimeError):
+    pass
+
+
+class LiveViewer:
+    """``rerun --serve-web`` bound to ``host``; SDKs stream to ``uri``, browsers open ``url``."""
+
+    def __init__(self, host: str = DEFAULT_HOST, grpc_port: int = 0, web_port: int = 0,
+                 memory_limit: str = DEFAULT_MEMORY_LIMIT, public_host: str | None = None, timeout_s: float = 30.0):
+        self.host = host
+        self.public_host = public_host or (host if host != "0.0.0.0" else "127.0.0.1")
+        self.grpc_port = grpc_port or free_port(host)
+        self.web_port = web_port or free_port(host)
+        for p in (self.grpc_port, self.web_port):
+            if port_in_use(host, p):  # the CLI would fail on a background thread; say it here
+                raise ViewerError(f"port {p} on {host} is already in use: pick another port")
+        self._log = tempfile.NamedTemporaryFile(prefix="infravla-rerun-", suffix=".log", delete=False)
+        env = {**os.environ, "RERUN_ANALYTICS": "0"}
+        self.proc = subprocess.Popen(
+            _rerun_cli() + ["--serve-web", "--bind", host, "--port", str(self.grpc_port),
+                            "--web-viewer-port", str(self.web_port), "--server-memory-limit", memory_limit],
+            stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        deadline = time.monotonic() + timeout_s
+        while not (port_in_use(host, self.grpc_port) and port_in_use(host, self.web_port)):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.close()
+                raise ViewerError(f"the Rerun viewer did not start: {Path(self._log.name).read_text()[-800:]}")
+            time.sleep(0.1)
+
+    @property
+    def uri(self) -> str:
+        """Where SDKs stream to (``rr.GrpcSink(uri)``)."""
+        return f"rerun+http://{self.public_host}:{self.grpc_port}/proxy"
+
+    @property
+    def url(self) -> str:
+        """The web viewer page, already connected to this server."""
+        return f"http://{self.public_host}:{self.web_port}/?url={quote(self.uri, safe='')}"
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def rss_mb(self) -> float:
+        from infravla.viz.jobs import rss_mb
+
+        return rss_mb(self.proc.pid)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self._log.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass

@@ -1,0 +1,90 @@
+"""End to end in a real headless Chromium: open the running workbench, start a rollout of the shipped
+InfraVLA checkpoint, wait until the embedded Rerun viewer shows its camera frames, save a screenshot.
+
+Skipped when no chromium is installed (``apt-get install -y chromium``), unless
+INFRAVLA_REQUIRE_BROWSER=1 (CI sets it), where a missing browser is a failure.
+"""
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from browser import Browser, chromium, wait_http
+from infravla.viz.recording import recording_entities, verify_recording
+from infravla.viz.viewer import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+if chromium() is None:
+    if os.environ.get("INFRAVLA_REQUIRE_BROWSER") == "1":
+        raise RuntimeError("INFRAVLA_REQUIRE_BROWSER=1 but no chromium is installed (apt-get install -y chromium)")
+    pytest.skip("no chromium installed (apt-get install -y chromium)", allow_module_level=True)
+
+
+def _viewer_shows_frames(png: bytes) -> float:
+    """Share of the viewer's pixels in saturated colour. The viewer's own screens (welcome, waiting) are
+    grey; the rollout's ceiling views and plan view carry the coloured objects, paths and waypoints."""
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    return float(((hsv[..., 1] > 80) & (hsv[..., 2] > 60)).mean())
+
+
+def test_workbench_in_a_real_browser(tmp_path):
+    port, cdp = free_port(), free_port()
+    rec_dir = tmp_path / "recordings"
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")}
+    app = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "workbench/app.py", "--server.headless", "true",
+                            "--server.port", str(port), "--", "--recordings", str(rec_dir)],
+                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    browser = None
+    try:
+        wait_http(f"http://127.0.0.1:{port}/_stcore/health", 60, "the workbench")
+        browser = Browser(cdp)
+        browser.send("Page.enable")
+        browser.send("Page.navigate", url=f"http://127.0.0.1:{port}/")
+        browser.wait_js("document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app to load")
+        browser.wait_js("""(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
+                           if (l) { l.click(); return true; } return false; })()""", 60, "the Rollout page entry")
+        browser.wait_js("""(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Run' && !e.disabled);
+                           if (b) { b.click(); return true; } return false; })()""", 90, "the Run button")
+        rect_js = """(() => { const f = [...document.querySelectorAll('iframe')].find(e => e.src.includes('url=rerun'));
+                     if (!f) return null; f.scrollIntoView(); const r = f.getBoundingClientRect();
+                     return {x: r.x, y: r.y, width: r.width, height: r.height}; })()"""
+        rect = browser.wait_js(rect_js, 60, "the embedded Rerun viewer")
+        browser.wait_js("document.body.innerText.includes('step ')", 60, "the rollout to start")
+        bright, png = 0.0, b""
+        deadline = time.monotonic() + 150  # software WebGL: the JPEG panels can take 10-25 s to appear
+        while time.monotonic() < deadline:
+            rect = browser.js(rect_js) or rect
+            png = browser.screenshot(clip=rect)
+            bright = _viewer_shows_frames(png)
+            if bright > 0.01:
+                break
+            time.sleep(1.0)
+        (tmp_path / "viewer.png").write_bytes(png)
+        shot = browser.screenshot()
+        (tmp_path / "workbench.png").write_bytes(shot)
+        out = os.environ.get("INFRAVLA_SCREENSHOT_DIR")
+        if out:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            (Path(out) / "workbench.png").write_bytes(shot)
+        assert bright > 0.01, f"the viewer never showed the rollout's frames (colour share {bright:.4f}); see {tmp_path}"
+        browser.wait_js("document.body.innerText.includes('saved:')", 240, "the rollout to finish and be saved")
+        latest = rec_dir / "run.rrd"
+        verify_recording(latest)
+        assert {"/cctv/NW", "/plan/waypoints", "/plan/shelves"} <= recording_entities(latest)
+    finally:
+        if browser is not None:
+            browser.close()
+        app.terminate()
+        try:
+            log, _ = app.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            app.kill()
+            log = ""
+        (tmp_path / "streamlit.log").write_text(log or "")

@@ -1,0 +1,85 @@
+"""Rollouts as Rerun recordings: what a saved .rrd holds, live streaming, and no half-written files."""
+import numpy as np
+import pytest
+
+from infravla.policy.checkpoint import load_policy
+from infravla.tasks import generators as gen
+from infravla.viz.recording import RecordingError, record_rollout, recording_entities, verify_recording, waypoints_world
+
+
+@pytest.fixture(scope="module")
+def semantic_policy():
+    return load_policy("semantic-stage1")[0]
+
+
+def test_a_saved_rollout_holds_the_views_waypoints_and_plan(semantic_policy, tmp_path):
+    sc = gen.testset("semantic", "test")[1]
+    rec, saved, recorder = record_rollout(semantic_policy, sc, save=tmp_path / "a.rrd", latest=tmp_path / "run.rrd",
+                                          max_steps=6, attribution_every=3)
+    assert saved.path == tmp_path / "a.rrd" and saved.latest == tmp_path / "run.rrd"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.rrd", "run.rrd"]  # no temporary file left
+    verify_recording(saved.path)
+    ents = recording_entities(saved.latest)
+    for e in ["/cctv/NW", "/cctv/NE", "/cctv/SW", "/cctv/SE", "/robot/onboard", "/plan/waypoints", "/plan/shelves",
+              "/plan/objects", "/plan/astar", "/plan/robot", "/plan/executed", "/metrics/goal_distance_m",
+              "/attribution/heatmaps", "/attribution/shares/cctv_NW", "/outcome"]:
+        assert e in ents, e
+    assert rec.steps == 6 and sorted(recorder.attributions) == [0, 3]
+    for att in recorder.attributions.values():
+        assert sum(att.shares.values()) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_an_interrupted_rollout_leaves_no_file(semantic_policy, tmp_path):
+    sc = gen.testset("semantic", "test")[0]
+
+    def boom(step):
+        if step.t == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        record_rollout(semantic_policy, sc, save=tmp_path / "b.rrd", max_steps=10, on_step=boom)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_stopped_rollout_is_saved_and_marked(semantic_policy, tmp_path):
+    import threading
+
+    stop = threading.Event()
+    sc = gen.testset("semantic", "test")[0]
+
+    def halt(step):
+        if step.t == 2:
+            stop.set()
+
+    rec, saved, _ = record_rollout(semantic_policy, sc, save=tmp_path / "c.rrd", max_steps=50, on_step=halt, stop=stop)
+    assert rec.steps == 2 and rec.extra["stopped"]
+    verify_recording(saved.path)
+
+
+def test_verify_rejects_a_corrupt_recording(tmp_path):
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(b"RRF2" + bytes(64))
+    with pytest.raises(RecordingError, match="bad.rrd"):
+        verify_recording(bad)
+
+
+def test_waypoints_world_frame():
+    wp = np.array([[1.0, 0.0], [0.0, 2.0]])
+    out = waypoints_world((1.0, 2.0, np.pi / 2), wp)
+    assert out == pytest.approx(np.array([[1.0, 3.0], [-1.0, 2.0]]))
+
+
+def test_rollout_cli_writes_a_recording(tmp_path, capsys):
+    from infravla.cli import main
+
+    sc = gen.testset("spatial", "test")[0]
+    f = tmp_path / "s.json"
+    f.write_text(sc.to_json())
+    out = tmp_path / "rec" / "run.rrd"
+    assert main(["rollout", "--checkpoint", "spatial-stage1", "--scenario", str(f), "--save", str(out),
+                 "--max-steps", "5", "--quiet", "--json"]) == 0
+    verify_recording(out)
+    # the wrong task's checkpoint is a clear error, and nothing is written
+    bad = tmp_path / "x.rrd"
+    assert main(["rollout", "--checkpoint", "semantic-stage1", "--scenario", str(f), "--save", str(bad), "--quiet"]) == 2
+    assert "semantic task" in capsys.readouterr().err and not bad.exists()

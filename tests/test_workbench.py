@@ -1,0 +1,123 @@
+"""The Streamlit workbench under streamlit.testing: every page, invalid edits, a rollout, the 3D sync."""
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from streamlit.testing.v1 import AppTest
+
+from infravla.viz.recording import recording_entities, verify_recording
+
+APP = str(Path(__file__).resolve().parents[1] / "workbench" / "app.py")
+PAGES = ["Scenario", "Rollout", "Counterfactual swap", "Attribution"]
+
+
+def _app(tmp_path) -> AppTest:
+    at = AppTest.from_file(APP, default_timeout=180)
+    sys.argv = ["app.py", "--recordings", str(tmp_path / "recordings")]  # the app's own options
+    at.run()
+    assert not at.exception, at.exception
+    return at
+
+
+def _key(at, name: str) -> str:
+    return f"r{at.session_state['rev']}:{name}"
+
+
+def _errors(at) -> list[str]:
+    return [e.value for e in at.error]
+
+
+@pytest.fixture
+def at(tmp_path):
+    return _app(tmp_path)
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_every_page_renders(at, page):
+    at.sidebar.radio(key="page").set_value(page).run()
+    assert not at.exception, at.exception
+    assert not _errors(at)
+    assert at.header[0].value.startswith(page.split()[0])
+    assert len(at.caption) >= 2  # each page explains itself
+
+
+def test_an_invalid_semantic_edit_is_explained_and_loses_nothing(at):
+    before = at.session_state["scenario"]
+    barrel_aisle = at.selectbox(key=_key(at, "obj_barrel_aisle")).value
+    at.selectbox(key=_key(at, "obj_box_aisle")).set_value(barrel_aisle).run()  # two objects in one aisle
+    errs = _errors(at)
+    assert errs and "both in aisle" in errs[0] and "last valid scenario is kept" in errs[0]
+    assert at.session_state["scenario"] == before
+    at.text_input(key=_key(at, "instruction")).set_value("   ").run()  # the box error still shows first
+    assert at.session_state["scenario"] == before
+
+
+def test_an_invalid_spatial_edit_is_explained(at):
+    at.segmented_control(key=_key(at, "task")).set_value("spatial").run()
+    sc = at.session_state["scenario"]
+    assert sc.task == "spatial"
+    at.number_input(key=_key(at, "start_y")).set_value(0.0).run()  # still in the west end area: valid
+    at.number_input(key=_key(at, "start_x")).set_value(-17.0).run()  # inside the middle shelf of the west row
+    errs = _errors(at)
+    assert errs and errs[0].startswith("start:") and "inside an obstacle" in errs[0]
+    assert at.session_state["scenario"].start.x == pytest.approx(sc.start.x, abs=1e-3)
+    at.number_input(key=_key(at, "start_x")).set_value(sc.start.x).run()
+    # sealing both aisles of a row leaves no way through: the supervisor's reachability check says so
+    at.checkbox(key=_key(at, "blk_EN_on")).check().run()
+    at.checkbox(key=_key(at, "blk_ES_on")).check().run()
+    errs = _errors(at)
+    assert errs and "goal" in errs[0]
+    assert set(at.session_state["scenario"].blocked_aisles) != {"EN", "ES"}
+
+
+def test_a_valid_edit_becomes_the_scenario(at):
+    at.selectbox(key=_key(at, "target")).set_value("box").run()
+    sc = at.session_state["scenario"]
+    assert sc.target == "box" and sc.instruction == "move toward the box"  # the default instruction follows
+    at.text_input(key=_key(at, "instruction")).set_value("go to the carton").run()
+    assert at.session_state["scenario"].instruction == "go to the carton"
+
+
+def test_sampling_and_test_sets(at):
+    at.number_input(key="src_seed").set_value(7).run()
+    at.button(key="src_sample").click().run()
+    from infravla.tasks import generators as gen
+
+    assert at.session_state["scenario"] == gen.sample_scenario("semantic", 7)
+    at.selectbox(key="src_split").set_value("synonyms").run()
+    at.button(key="src_use").click().run()
+    assert at.session_state["scenario"].instruction == "move toward the lift truck"  # a synonym scenario
+    assert not at.exception
+
+
+def test_a_drag_in_the_3d_scene_reaches_the_form(at):
+    sys.path.insert(0, str(Path(APP).parent))
+    import common
+
+    editor = common.scene_editor()  # the app's cached instance
+    sc = at.session_state["scenario"]
+    start = sc.start
+    assert editor.apply("start", start.x + 1.0, start.y)
+    at.run()  # the polling fragment picks it up
+    assert at.session_state["scenario"].start.x == pytest.approx(start.x + 1.0)
+    assert at.number_input(key=_key(at, "start_x")).value == pytest.approx(start.x + 1.0)
+
+
+def test_a_rollout_runs_streams_and_is_saved(at, tmp_path):
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    at.slider(key="max_steps").set_value(12).run()
+    at.button(key="run").click().run()
+    job = at.session_state["job"]
+    deadline = time.monotonic() + 120
+    while not job.done and time.monotonic() < deadline:
+        time.sleep(0.3)
+    assert job.done and job.states[0].error is None
+    at.run()
+    assert not at.exception
+    latest = tmp_path / "recordings" / "run.rrd"
+    verify_recording(latest)
+    assert {"/cctv/SE", "/plan/waypoints", "/plan/astar"} <= recording_entities(latest)
+    assert any("after 12 steps" in w.value for w in list(at.warning) + list(at.success))
+    at.sidebar.radio(key="page").set_value("Attribution").run()  # the attribution view offers the rollout's steps
+    assert not at.exception and at.slider(key="attr_step").max == 11

@@ -1,0 +1,38 @@
+"""InfraVLA Workbench: `streamlit run workbench/app.py` (from the repository root).
+
+Pages: scenario editor (form + 3D scene), rollouts streamed to Rerun, the counterfactual swap and
+attribution over CCTV tokens. All logic lives in the `infravla` package; this folder is only UI.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import streamlit as st
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # `common` and `panels` beside this file
+
+st.set_page_config(page_title="InfraVLA Workbench", page_icon="🤖", layout="wide")
+
+import common  # noqa: E402
+from panels import attribution, rollout, scenario, swap  # noqa: E402
+
+PAGES = {
+    "Scenario": (scenario, "set object placements, blocked aisles, start and goal"),
+    "Rollout": (rollout, "run checkpoints closed loop, live in Rerun"),
+    "Counterfactual swap": (swap, "does the policy follow the cameras or copy its own view?"),
+    "Attribution": (attribution, "which tokens a prediction depends on"),
+}
+
+with st.sidebar:
+    st.title("InfraVLA Workbench")
+    st.caption("Navigation policies that see a warehouse through the robot's own camera and the building's four "
+               "ceiling (CCTV) cameras. Find out whether a policy really looks at the cameras.")
+    page = st.radio("View", list(PAGES), key="page", captions=[d for _, d in PAGES.values()])
+    sc = common.scenario()
+    st.divider()
+    st.markdown(f"**Current scenario**: `{sc.name or sc.task}`")
+    st.caption(common.ed_summary(sc))
+    st.caption(f"Recordings: `{common.recordings()}/` · servers on `{common.options().host}`")
+
+PAGES[page][0].render()

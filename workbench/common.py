@@ -1,0 +1,115 @@
+"""Shared state of the workbench: options, cached resources (models, viewers, the 3D editor) and the
+current scenario. UI only; every computation is in ``infravla``."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import streamlit as st
+
+from infravla.policy.checkpoint import shipped_policies
+from infravla.tasks import generators as gen
+from infravla.tasks.scenario import Scenario
+
+DEFAULTS = {"semantic": ("semantic-stage1",), "spatial": ("spatial-stage2", "spatial-stage1")}
+
+
+def options() -> argparse.Namespace:
+    """``streamlit run workbench/app.py -- --host 0.0.0.0`` exposes the viewers (deliberately)."""
+    p = argparse.ArgumentParser(prog="workbench")
+    p.add_argument("--host", default="127.0.0.1", help="where the Rerun and viser servers listen")
+    p.add_argument("--public-host", default=None, help="the host name browsers use to reach them")
+    p.add_argument("--recordings", default="recordings", help="where every rollout's .rrd is written")
+    return p.parse_known_args(sys.argv[1:])[0]
+
+
+def recordings() -> Path:
+    return Path(options().recordings)
+
+
+def policies(task: str, cctv_only: bool = False) -> list[str]:
+    return [r["name"] for r in shipped_policies() if r["task"] == task and (r["use_cctv"] or not cctv_only)]
+
+
+def default_checkpoint(task: str, names: list[str]) -> int:
+    for d in DEFAULTS[task]:
+        if d in names:
+            return names.index(d)
+    return 0
+
+
+@st.cache_resource(show_spinner="loading the checkpoint ...")
+def policy(name: str):
+    from infravla.policy import language
+    from infravla.policy.checkpoint import load_policy
+
+    language.embed("move toward the box")  # load the sentence encoder now, not inside the first step
+    return load_policy(name)
+
+
+@st.cache_resource(show_spinner="starting the Rerun viewer ...", validate=lambda v: v.alive())
+def viewer(slot: int):
+    from infravla.viz.viewer import LiveViewer
+
+    return LiveViewer(host=options().host, public_host=options().public_host)
+
+
+@st.cache_resource
+def env_pool():
+    from infravla.viz.jobs import EnvPool
+
+    return EnvPool()
+
+
+@st.cache_resource(show_spinner="starting the 3D scene ...")
+def scene_editor():
+    from infravla.viz.scene3d import SceneEditor
+
+    return SceneEditor(default_scenario("semantic"), host=options().host)
+
+
+@st.cache_data
+def testset_names(task: str, split: str) -> list[str]:
+    return [s.name for s in gen.testset(task, split)]
+
+
+def testset_scenario(task: str, split: str, name: str) -> Scenario:
+    return next(s for s in gen.testset(task, split) if s.name == name)
+
+
+def default_scenario(task: str) -> Scenario:
+    return gen.testset(task, "test")[0]
+
+
+def scenario() -> Scenario:
+    if "scenario" not in st.session_state:
+        set_scenario(default_scenario("semantic"))
+    return st.session_state["scenario"]
+
+
+def set_scenario(sc: Scenario, external: bool = True) -> None:
+    """Make ``sc`` the current scenario. ``external`` (loaded, sampled, dragged in 3D) rebuilds the form's
+    widgets from it; an edit made in the form itself keeps them."""
+    st.session_state["scenario"] = sc
+    if external:
+        st.session_state["rev"] = st.session_state.get("rev", 0) + 1
+        st.session_state["base"] = sc
+    try:
+        scene_editor().set_scenario(sc)
+    except Exception as e:  # the 3D view is a convenience; the form works without it
+        st.session_state["editor_error"] = str(e)
+
+
+def rev() -> int:
+    return st.session_state.get("rev", 0)
+
+
+def base() -> Scenario:
+    return st.session_state.get("base", scenario())
+
+
+def ed_summary(sc: Scenario) -> str:
+    from infravla.tasks.editing import summary
+
+    return summary(sc)

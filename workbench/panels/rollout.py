@@ -1,0 +1,105 @@
+"""Rollouts streamed live to embedded Rerun viewers, one or two checkpoints side by side."""
+from __future__ import annotations
+
+import time
+
+import streamlit as st
+
+import common
+from infravla.tasks import editing as ed
+from infravla.viz.jobs import RolloutJob, RunSpec
+
+
+def start_job(names: list[str], sc, max_steps: int, attribution_every: int, swap_with=None) -> RolloutJob:
+    """Start one rollout per checkpoint on ``sc``, each streamed to its own viewer and saved."""
+    common.recordings().mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    runs = []
+    for i, name in enumerate(names):
+        model, _ = common.policy(name)
+        tag = "swap-" if swap_with is not None else ""
+        runs.append(RunSpec(
+            label=f"{name} on {sc.name or sc.task}" + (f" seeing {swap_with.name or 'B'}'s cameras" if swap_with is not None else ""),
+            model=model, scenario=sc, save=common.recordings() / f"{stamp}-{tag}{name}-{sc.name or sc.task}.rrd",
+            latest=common.recordings() / ("run.rrd" if i == 0 else "run-compare.rrd"),
+            live_uri=common.viewer(i).uri, swap_with=swap_with))
+    job = RolloutJob(runs, max_steps=max_steps, attribution_every=attribution_every, pool=common.env_pool()).start()
+    st.session_state["job"] = job
+    return job
+
+
+def show_outcome(state, spec) -> None:
+    if state.error:
+        st.error(f"the rollout failed: {state.error}")
+        return
+    from infravla.viz.recording import outcome
+
+    d = outcome(state.record)
+    verdict = "success" if d["success"] else "stopped" if d["stopped"] else "collision" if d["collision"] else "did not arrive"
+    (st.success if d["success"] else st.warning)(
+        f"**{verdict}** after {d['steps']} steps ({d['steps'] / 3:.1f} s)")
+    c1, c2, c3 = st.columns(3)
+    c1.metric("closest to a shelf", f"{d['shelf_clearance_m']:.2f} m")
+    c2.metric("aisles taken", " → ".join(d["aisles"]) or "none")
+    c3.metric("A* route", " → ".join(d["astar_aisles"]) or "none", "same route" if d["same_route"] else "different route",
+              delta_color="normal" if d["same_route"] else "inverse")
+    if state.saved and state.saved.path:
+        st.caption(f"saved: `{state.saved.path}` (replay: `rerun {state.saved.latest or state.saved.path}`)")
+
+
+def progress() -> None:
+    """Polled every half second while a job runs (the worker threads never call Streamlit)."""
+    job = st.session_state.get("job")
+    if job is None:
+        st.info("Press **Run** to start a rollout; it streams into the viewer as it runs.")
+        return
+    cols = st.columns(len(job.runs))
+    for col, spec, state in zip(cols, job.runs, job.states):
+        with col:
+            st.progress(min(state.step / job.max_steps, 1.0), text=f"{spec.label}: step {state.step} / {job.max_steps}")
+            if state.done:
+                show_outcome(state, spec)
+    if job.done and not st.session_state.get("job_reported"):
+        st.session_state["job_reported"] = True
+        st.session_state["last_rollout"] = {"runs": job.runs, "states": job.states}
+        st.rerun()  # the whole page: the Run button comes back, the attribution view sees the rollout
+
+
+def render() -> None:
+    sc = common.scenario()
+    st.header("Rollout")
+    st.caption("The policy drives the robot closed loop at 3 Hz on the current scenario: each step it predicts 8 "
+               "waypoints from the on-board view, the four ceiling views, its goal and the instruction, and the 5th "
+               "waypoint is executed. The viewer shows the ceiling views, the on-board view, the plan view with the "
+               "A* path, the executed path and the predicted waypoints (5th in magenta), and time series. Every "
+               f"rollout is also saved to `{common.recordings()}/` (the latest as `run.rrd`).")
+    st.markdown(f"Scenario: {ed.summary(sc)}")
+    names = common.policies(sc.task)
+    if not names:
+        st.error(f"no shipped checkpoint for the {sc.task} task")
+        return
+    c1, c2, c3, c4 = st.columns([2, 2, 1.5, 1.5])
+    ckpt = c1.selectbox("Checkpoint", names, common.default_checkpoint(sc.task, names), key=f"ckpt_{sc.task}",
+                        help="`infravla checkpoints` says what each one is")
+    others = ["none"] + [n for n in names if n != ckpt]
+    other = c2.selectbox("Compare with (side by side)", others, 0, key=f"cmp_{sc.task}",
+                         help="e.g. the baseline without cameras next to InfraVLA, on the same scenario")
+    max_steps = c3.slider("Max decision steps", 10, 400, 150 if sc.task == "semantic" else 300, 10, key="max_steps",
+                          help="3 steps per second of robot time")
+    attr = c4.slider("Attribution every N steps", 0, 30, 0, 1, key="attr_every",
+                     help="integrated gradients over the tokens, logged into the recording (about 1 s each; 0 = off)")
+    job = st.session_state.get("job")
+    running = job is not None and not job.done
+    b1, b2, _ = st.columns([1, 1, 4])
+    if b1.button("Run", type="primary", disabled=running, key="run"):
+        st.session_state["job_reported"] = False
+        start_job([ckpt] + ([other] if other != "none" else []), sc, max_steps, attr)
+        st.rerun()
+    if b2.button("Stop", disabled=not running, key="stop"):
+        job.stop.set()
+    n = len(job.runs) if job is not None else (2 if other != "none" else 1)
+    cols = st.columns(n)
+    for i, col in enumerate(cols):
+        with col:
+            st.iframe(common.viewer(i).url, height=720)
+    st.fragment(progress, run_every=0.5 if running else None)()

@@ -1,0 +1,221 @@
+"""Scenario editor: the form, load / save / sample / test set, the plan view and the 3D scene (viser)."""
+from __future__ import annotations
+
+import math
+
+import streamlit as st
+
+import common
+from infravla import floorplan as fp
+from infravla import geometry as geo
+from infravla.tasks import editing as ed
+from infravla.tasks import generators as gen
+from infravla.tasks.scenario import Scenario, ScenarioError, default_instruction
+
+SPLITS = {"semantic": ("test", "ood", "synonyms"), "spatial": ("test", "ood")}
+
+
+def _k(name: str) -> str:
+    return f"r{common.rev()}:{name}"  # a new revision (external change) rebuilds every widget from the scenario
+
+
+def _touched() -> set:
+    """The form groups the user changed in this revision: untouched ones keep the scenario's exact values
+    (the widgets' steps would otherwise round a loaded scenario by a few centimetres)."""
+    t = st.session_state.setdefault("touched", {})
+    return t.setdefault(common.rev(), set())
+
+
+def _touch(group: str) -> None:
+    _touched().add(group)
+
+
+def _errors(owner: str) -> None:
+    err = st.session_state.get("form_error")
+    if err and err[0] == owner:
+        st.error(err[1], icon="⚠️")
+
+
+def _sources(sc: Scenario) -> None:
+    with st.expander("Load, save, sample or pick a test scenario", expanded=False):
+        c1, c2, c3 = st.columns([1, 2, 1])
+        split = c1.selectbox("Test split", SPLITS[sc.task], key="src_split",
+                             help="the fixed evaluation scenarios of `infravla eval --split`")
+        name = c2.selectbox("Test scenario", common.testset_names(sc.task, split), key=f"src_name_{sc.task}_{split}")
+        if c3.button("Use it", key="src_use", help="replace the current scenario with this test scenario"):
+            common.set_scenario(common.testset_scenario(sc.task, split, name))
+            st.rerun()
+        c1, c2 = st.columns([1, 1])
+        seed = c1.number_input("Seed", min_value=0, max_value=2**31 - 1, value=0, step=1, key="src_seed",
+                               help="the same seed always draws the same scenario")
+        if c2.button("Sample a random scenario", key="src_sample", help="drawn like the training data"):
+            common.set_scenario(gen.sample_scenario(sc.task, int(seed)))
+            st.rerun()
+        up = st.file_uploader("Load a scenario JSON (docs/scenario.md)", type=["json"], key="src_upload")
+        if up is not None and st.session_state.get("src_upload_done") != up.file_id:
+            st.session_state["src_upload_done"] = up.file_id
+            try:
+                common.set_scenario(Scenario.from_json(up.getvalue().decode("utf-8", errors="replace")))
+                st.session_state.pop("load_error", None)
+                st.rerun()
+            except ScenarioError as e:
+                st.session_state["load_error"] = f"{up.name}: {e}"
+        if st.session_state.get("load_error"):
+            st.error(st.session_state["load_error"], icon="⚠️")
+        st.download_button("Save the scenario as JSON", sc.to_json() + "\n", file_name=f"{sc.name or sc.task}.json",
+                           mime="application/json", key="src_save")
+
+
+def _pose_inputs(label: str, pose, key: str, yaw: bool = True) -> dict:
+    c1, c2, c3 = st.columns(3)
+    x = c1.number_input(f"{label} x (m, east)", fp.X_MIN, fp.X_MAX, float(pose.x), 0.5, key=_k(f"{key}_x"), on_change=_touch, args=(key,))
+    y = c2.number_input(f"{label} y (m, north)", fp.Y_MIN, fp.Y_MAX, float(pose.y), 0.5, key=_k(f"{key}_y"), on_change=_touch, args=(key,))
+    out = {"x": round(x, 3), "y": round(y, 3), "yaw": float(pose.yaw)}
+    if yaw:
+        deg = c3.slider(f"{label} heading (deg, 0 = east)", -180, 180, int(round(math.degrees(pose.yaw))), 5, key=_k(f"{key}_yaw"),
+                        on_change=_touch, args=(key,))
+        out["yaw"] = round(math.radians(deg), 4)
+    return out if key in _touched() else pose.to_dict()
+
+
+def _semantic_form(b: Scenario, doc: dict) -> dict:
+    st.markdown("**Objects**: one per aisle (the task's rule); where each stands along its aisle.")
+    placements = {}
+    length = ed.aisle_length()
+    for kind in geo.OBJECT_KINDS:
+        o = next((o for o in b.objects if o.kind == kind), None)
+        aisle0, along0, off0 = ed.object_slot(o.x, o.y) if o else (ed.ELSEWHERE, 0.0, 0.0)
+        c1, c2, c3, c4 = st.columns([1.1, 2, 2, 1.5])
+        choices = list(fp.AISLE_NAMES) + [ed.ELSEWHERE]
+        aisle = c1.selectbox(geo.OBJECT_NAMES[kind], choices, choices.index(aisle0), key=_k(f"obj_{kind}_aisle"), on_change=_touch, args=(kind,),
+                             help="the aisle it stands in (or 'elsewhere' for a free x, y)")
+        same = aisle == aisle0
+        if aisle == ed.ELSEWHERE:
+            along = c2.number_input("x (m)", fp.X_MIN, fp.X_MAX, float(o.x if o else 0.0), 0.5, key=_k(f"obj_{kind}_x"), on_change=_touch, args=(kind,))
+            off = c3.number_input("y (m)", fp.Y_MIN, fp.Y_MAX, float(o.y if o else 0.0), 0.5, key=_k(f"obj_{kind}_y"), on_change=_touch, args=(kind,))
+        else:
+            # a different aisle than the scenario's starts in its outer half (where the task places objects)
+            default_along = along0 if same else (0.25 * length if aisle[0] == "W" else 0.75 * length)
+            along = c2.slider("along the aisle (m from its west end)", 0.0, round(length, 2), round(float(default_along), 2), 0.1,
+                              key=_k(f"obj_{kind}_along_{aisle}"), on_change=_touch, args=(kind,))
+            off = c3.slider("north of the centre line (m)", -ed.MAX_OFFSET_M, ed.MAX_OFFSET_M,
+                            round(float(off0 if same else 0.0), 2), 0.05, key=_k(f"obj_{kind}_off_{aisle}"), on_change=_touch, args=(kind,))
+        yaw = c4.slider("yaw (deg)", -180, 180, int(round(math.degrees(o.yaw if o else 0.0))), 5, key=_k(f"obj_{kind}_yaw"), on_change=_touch, args=(kind,))
+        placements[kind] = (aisle, along, off, math.radians(yaw))
+        _errors(f"object:{kind}")
+    touched = _touched()
+    doc = ed.with_objects(doc, placements)
+    placed = {o["kind"]: o for o in doc["objects"]}
+    order = [o.kind for o in b.objects] + [k for k in placed if k not in {o.kind for o in b.objects}]
+    doc["objects"] = [placed[k] if k in touched or k not in {o.kind for o in b.objects}
+                      else next(o.to_dict() for o in b.objects if o.kind == k) for k in order]
+    st.markdown("**Goal**: the object to reach and the instruction the robot is given.")
+    c1, c2 = st.columns([1, 2])
+    target = c1.selectbox("Target object", geo.OBJECT_KINDS, geo.OBJECT_KINDS.index(b.target),
+                          format_func=geo.OBJECT_NAMES.get, key=_k("target"), on_change=_touch, args=("target",))
+    text = c2.text_input("Instruction (free text: try a synonym, paper Table III)", b.instruction, key=_k("instruction"), on_change=_touch, args=("instruction",))
+    if target != b.target and text == default_instruction(b.target):
+        text = default_instruction(target)  # an untouched default instruction follows the target
+    _errors("target")
+    _errors("instruction")
+    st.markdown("**Start** (the paper's semantic start is the hall's centre, facing east)")
+    start = _pose_inputs("start", b.start, "start")
+    _errors("start")
+    return {**doc, "target": target, "instruction": text, "start": start}
+
+
+def _spatial_form(b: Scenario, doc: dict) -> dict:
+    st.markdown("**Blocked aisles**: a barrier with a forklift in front seals the aisle at x.")
+    blocked = {}
+    current = {bl.aisle: bl.x for bl in b.blockers}
+    for aisle in fp.AISLE_NAMES:
+        lo, hi = ed.blocker_limits(aisle)
+        far = gen.blocker_x_range(aisle)
+        c1, c2 = st.columns([1, 3])
+        on = c1.checkbox(f"{aisle} blocked", aisle in current, key=_k(f"blk_{aisle}_on"), on_change=_touch, args=(aisle,))
+        x = c2.slider(f"{aisle} barrier x (m)", round(lo, 2), round(hi, 2), round(float(current.get(aisle, (far[0] + far[1]) / 2)), 2),
+                      0.1, key=_k(f"blk_{aisle}_x"), disabled=not on, on_change=_touch, args=(aisle,),
+                      help=f"the task places blockers in the far third, x in [{far[0]:.1f}, {far[1]:.1f}], out of the on-board camera's reach")
+        if on:
+            blocked[aisle] = x if aisle in _touched() or aisle not in current else current[aisle]
+        _errors(f"blocker:{aisle}")
+    doc = ed.with_blockers(doc, blocked)
+    st.markdown("**Start** (west end) and **goal** (east end)")
+    start = _pose_inputs("start", b.start, "start")
+    _errors("start")
+    goal = _pose_inputs("goal", b.goal, "goal", yaw=False)
+    _errors("goal")
+    return {**doc, "start": start, "goal": goal}
+
+
+def _sync_from_3d() -> None:
+    """Pick up drags and clicks made in the 3D scene (polled; the viser callbacks run on its thread)."""
+    try:
+        ed3 = common.scene_editor()
+    except Exception:
+        return
+    seen = st.session_state.get("editor_seen")
+    if seen is None:
+        st.session_state["editor_seen"] = ed3.version
+    elif ed3.version != seen:
+        st.session_state["editor_seen"] = ed3.version
+        common.set_scenario(ed3.scenario)
+        st.rerun()
+
+
+def render() -> None:
+    sc = common.scenario()
+    st.header("Scenario")
+    st.caption("What the robot faces: the objects (semantic task) or the blocked aisles (spatial task), the start and "
+               "the goal. Every change is checked at once; an invalid one is explained next to its field and the "
+               "last valid scenario is kept. Edits here and drags in the 3D scene are the same scenario.")
+    task = st.segmented_control("Task", ["semantic", "spatial"], default=sc.task, key=_k("task"),
+                                help="semantic: reach a named object; spatial: reach a goal around blocked aisles")
+    if task and task != sc.task:
+        common.set_scenario(common.default_scenario(task))
+        st.rerun()
+    _sources(sc)
+    left, right = st.columns([1, 1.2], gap="large")
+    with left:
+        b = common.base()
+        doc = {k: v for k, v in b.to_dict().items() if k not in ("objects", "blockers")}
+        doc["objects"] = [o.to_dict() for o in b.objects]
+        doc["blockers"] = [bl.to_dict() for bl in b.blockers]
+        cand = _semantic_form(b, doc) if b.task == "semantic" else _spatial_form(b, doc)
+        try:
+            new = Scenario.from_dict(cand)
+            from infravla.supervisor.planner import check_reachable
+
+            check_reachable(new)
+            st.session_state.pop("form_error", None)
+            if new.to_dict() != sc.to_dict():
+                common.set_scenario(new, external=False)
+                st.rerun()
+        except ScenarioError as e:
+            owner = ed.field_owner(e.field, cand)
+            prev = st.session_state.get("form_error")
+            st.session_state["form_error"] = (owner, f"{e.field}: {e.reason}. The last valid scenario is kept.")
+            if prev != st.session_state["form_error"]:
+                st.rerun()  # draw the message next to its field
+            if owner == "document":
+                st.error(st.session_state["form_error"][1], icon="⚠️")
+    with right:
+        sc = common.scenario()
+        st.markdown(f"**Plan view**: {ed.summary(sc)}. Orange: the A* supervisor's path.")
+        st.image(_plan_png(sc.to_json()), width="stretch")
+        st.markdown("**3D scene**: drag the gizmos to move objects, blockers (along their aisle), the start or the goal; "
+                    "click the floor to set the goal (spatial) or an object to make it the target (semantic).")
+        try:
+            st.iframe(common.scene_editor().url, height=460)
+        except Exception as e:
+            st.warning(f"the 3D scene is unavailable: {e}")
+        st.fragment(_sync_from_3d, run_every=1.0)()
+
+
+@st.cache_data(max_entries=64)
+def _plan_png(scenario_json: str):
+    from infravla.supervisor.planner import plan
+    from infravla.viz.plan import plan_view
+
+    sc = Scenario.from_json(scenario_json)
+    return plan_view(sc, astar_path=plan(sc).path)

@@ -1,0 +1,132 @@
+"""Counterfactual swap: give the policy one rollout's robot and the other rollout's ceiling views."""
+from __future__ import annotations
+
+import numpy as np
+import streamlit as st
+
+import common
+from infravla.viz.recording import waypoints_world
+
+
+@st.cache_resource(show_spinner="preparing the task's probe set (first use only: about half a minute) ...")
+def probe_data(task: str):
+    from infravla.data.store import Dataset
+    from infravla.probes.counterfactual import counterfactual_pairs
+    from infravla.probes.run import probe_set
+
+    ds = Dataset(probe_set(task, progress=False))
+    return ds, counterfactual_pairs(ds)
+
+
+@st.cache_resource(max_entries=8)
+def _traj(task: str, index: int):
+    from infravla.probes.counterfactual import Traj
+
+    return Traj.load(probe_data(task)[0], index)
+
+
+@st.cache_data(max_entries=32, show_spinner="running the swap ...")
+def swap(ckpt: str, task: str, own: int, other: int) -> dict:
+    from infravla.probes.counterfactual import swap_steps
+
+    model, _ = common.policy(ckpt)
+    return swap_steps(model, _traj(task, own), _traj(task, other), with_predictions=True)
+
+
+def _robot_frame_to_world(pose, pts):
+    return waypoints_world(pose, np.asarray(pts))
+
+
+def plan_image(own, other, res: dict, k: int):
+    """The plan view of the robot's own scenario with both labels and both predictions at step k."""
+    from infravla.viz.plan import plan_view
+
+    t = res["steps"][k]
+    pose = own.poses[t]
+    paths = [(_robot_frame_to_world(pose, res["label_own"][k]), (40, 160, 40)),
+             (_robot_frame_to_world(pose, res["label_other"][k]), (200, 120, 0)),
+             (_robot_frame_to_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
+             (_robot_frame_to_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200))]
+    return plan_view(own.scenario, executed=own.poses[: t + 1], extra_paths=[(p, c[::-1]) for p, c in paths])
+
+
+def render() -> None:
+    sc = common.scenario()
+    task = sc.task
+    st.header("Counterfactual swap")
+    st.caption("A counterfactual pair: two rollouts from the same start whose scenes differ only in what the ceiling "
+               "cameras show, so their routes split (the paper's §IV-C). Give the policy rollout A's robot (on-board "
+               "view, pose, goal, instruction) but B's ceiling views. A policy that reads the cameras follows B's way; "
+               "a copycat follows its own on-board view (A's way). The swap score is the share of steps that follow "
+               "the cameras; `infravla probe` computes it over the whole probe set.")
+    names = common.policies(task, cctv_only=True)
+    if not names:
+        st.error(f"no shipped {task} checkpoint with ceiling cameras")
+        return
+    c1, c2 = st.columns([1, 2])
+    ckpt = c1.selectbox("Checkpoint", names, common.default_checkpoint(task, names), key=f"swap_ckpt_{task}")
+    ds, pairs = probe_data(task)
+    labels = [f"pair {i}: A = {_traj(task, a).scenario.name}, B = {_traj(task, b).scenario.name}" for i, (a, b) in enumerate(pairs[:40])]
+    pi = c2.selectbox(f"Counterfactual pair ({task} probe set)", range(len(labels)), format_func=labels.__getitem__, key=f"pair_{task}")
+    a, b = pairs[pi]
+    direction = st.radio("Which robot, whose cameras", ["A's robot with B's ceiling views", "B's robot with A's ceiling views"],
+                         horizontal=True, key="swap_dir")
+    own_i, other_i = (a, b) if direction.startswith("A") else (b, a)
+    own, other = _traj(task, own_i), _traj(task, other_i)
+    res = swap(ckpt, task, own_i, other_i)
+    if not res["steps"]:
+        st.warning("this trajectory has no snippet steps to swap")
+        return
+    votes = res["votes"]
+    cams = sum(v["follows"] == "cctv" for v in votes)
+    c1, c2, c3 = st.columns(3)
+    c1.metric("swap score (this direction)", f"{cams / len(votes):.2f}" if votes else "n/a",
+              help="share of decisive steps whose prediction is closer to the swapped views' label")
+    c2.metric("decisive steps", len(votes), help="steps where the two labels differ by at least 0.25 m")
+    c3.metric("before the routes split", sum(v["before_split"] for v in votes),
+              help="A and B still stand at the same pose: the ceiling views are the only input that differs")
+    k = st.slider("Snippet step", 0, len(res["steps"]) - 1, 0, key=f"swap_step_{ckpt}_{pi}_{own_i}")
+    st.image(plan_image(own, other, res, k), width="stretch",
+             caption="green: the robot's own label; orange: the swapped scene's label; grey: prediction with its own "
+                     "ceiling views; magenta: prediction with the swapped views; red: the path so far")
+    t = res["steps"][k]
+    vote = next((v for v in votes if v["t"] == t), None)
+    if vote is None:
+        st.caption("at this step the two labels nearly agree: no evidence either way")
+    else:
+        st.markdown(f"Step {t}: the prediction with the swapped views follows **{'the cameras (B)' if vote['follows'] == 'cctv' else 'its own on-board view (A)'}** "
+                    f"(distance to own label {vote['dist_own_m']:.2f} m, to the swapped label {vote['dist_swapped_m']:.2f} m).")
+    with st.expander("every step"):
+        st.dataframe(votes, width="stretch")
+    st.subheader("Closed loop")
+    st.caption("Drive A's scenario while the policy sees B's scene (rendered with the robot where it really is), "
+               "streamed to the viewer and saved like any rollout. The outcome says whose way it went.")
+    if st.button("Drive A with B's cameras", key="swap_drive"):
+        from panels.rollout import start_job
+
+        st.session_state["job_reported"] = False
+        st.session_state["swap_pair"] = (own.scenario, other.scenario)
+        start_job([ckpt], own.scenario, 150 if task == "semantic" else 300, 0, swap_with=other.scenario)
+    job = st.session_state.get("job")
+    st.iframe(common.viewer(0).url, height=640)
+    st.fragment(_closed_loop_progress, run_every=0.5 if job is not None and not job.done else None)()
+
+
+def _closed_loop_progress() -> None:
+    job = st.session_state.get("job")
+    pair = st.session_state.get("swap_pair")
+    if job is None or pair is None or job.runs[0].swap_with is None:
+        return
+    state = job.states[0]
+    st.progress(min(state.step / job.max_steps, 1.0), text=f"step {state.step} / {job.max_steps}")
+    if state.done and state.record is not None:
+        from infravla.probes.counterfactual import swap_follows
+
+        f = swap_follows(pair[0], pair[1], state.record)
+        msg = {"cctv": "followed **the cameras** (B's way)", "onboard": "followed **its own on-board view** (A's way): a copycat",
+               "neither": "took **neither** route"}[f["follows"]]
+        st.markdown(f"The rollout {msg}; taken: `{f['taken']}`, A's: `{f['own']}`, B's: `{f['swapped']}`.")
+        if state.saved and state.saved.path:
+            st.caption(f"saved: `{state.saved.path}`")
+    elif state.error:
+        st.error(state.error)
