@@ -296,3 +296,73 @@ def bench_probes(task: str = "semantic", checkpoint: str | None = None) -> dict:
 
 
 BENCHES["probes"] = bench_probes
+
+
+RSS_GROWTH_BOUND_MB = 64  # the app process after its first rollout, over the next 19 (measured: 24 MB)
+
+
+def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spatial-stage1") -> dict:
+    """The workbench's rollout path (the same RolloutJob, recorder and live viewer the app uses, without
+    the browser): time from "Run" to the first frame flushed to the viewer's server, a 60-step rollout
+    streamed with all four ceiling views, and memory over 20 rollouts in a row.
+
+    Memory: the process that runs the rollouts (the Streamlit server, in the app) and the Rerun server
+    (``--server-memory-limit``, 512 MiB by default), sampled after every rollout. Spatial scenarios, so
+    that every rollout runs its full 60 steps (the goal is 45 m away).
+    """
+    import gc
+
+    from infravla.policy import language
+    from infravla.policy.checkpoint import load_policy
+    from infravla.tasks import generators as gen
+    from infravla.viz.jobs import EnvPool, RolloutJob, RunSpec, rss_mb
+    from infravla.viz.viewer import DEFAULT_MEMORY_LIMIT, LiveViewer
+
+    tmp = Path(tempfile.mkdtemp(prefix="infravla-bench-wb-"))
+    viewer = LiveViewer()
+    try:
+        model, meta = load_policy(checkpoint)
+        scenarios = gen.testset(meta["task"], "test")
+        language.embed([s.instruction for s in scenarios if s.instruction])  # the app loads these with the checkpoint
+        pool = EnvPool()
+        pool.warm(meta["task"], model.cfg.cctv_size, model.cfg.onboard_size)  # the app's pool is warm after its first rollout
+
+        def run(sc, n):
+            job = RolloutJob([RunSpec("bench", model, sc, save=tmp / "run.rrd", live_uri=viewer.uri)],
+                             max_steps=n, pool=pool).start()
+            job.wait()
+            st = job.states[0]
+            if st.error:
+                raise RuntimeError(st.error)
+            return st
+
+        first = [run(scenarios[i], 3).first_frame_s for i in range(3)]
+        long_runs = []
+        rss, viewer_rss = [rss_mb()], [viewer.rss_mb()]
+        for i in range(rollouts):
+            st = run(scenarios[i % len(scenarios)], steps)
+            long_runs.append((st.record.steps, st.seconds))
+            gc.collect()
+            rss.append(rss_mb())
+            viewer_rss.append(viewer.rss_mb())
+        full = [s for n, s in long_runs if n == steps]
+        return {
+            "checkpoint": checkpoint,
+            "first_frame_s": round(float(np.median(first)), 3),
+            "rollout_60_s": round(float(np.median(full)), 2) if full and steps == 60 else None,
+            "rollout_steps_s": round(float(np.median([s / n for n, s in long_runs])), 4),
+            "rollouts_of_full_length": len(full),
+            "rollouts": rollouts,
+            "rss_mb_after_first": round(rss[1], 1), "rss_mb_after_last": round(rss[-1], 1),
+            "rss_growth_mb_after_first": round(rss[-1] - rss[1], 1), "rss_mb_max": round(max(rss), 1),
+            "viewer_rss_mb_max": round(max(viewer_rss), 1), "viewer_memory_limit": DEFAULT_MEMORY_LIMIT,
+            "rss_growth_bound_mb": RSS_GROWTH_BOUND_MB,
+            "memory_within_bound": bool(rss[-1] - rss[1] <= RSS_GROWTH_BOUND_MB),
+            "targets": f"first frame <= 2 s, 60-step rollout <= 10 s, app growth over {rollouts} rollouts <= {RSS_GROWTH_BOUND_MB} MB",
+        }
+    finally:
+        viewer.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+BENCHES["workbench"] = bench_workbench

@@ -38,6 +38,8 @@ def embed(texts: list[str] | str) -> np.ndarray:
     """(N, 384) float32 unit-norm embeddings (or (384,) for one string)."""
     single = isinstance(texts, str)
     items = [texts] if single else list(texts)
+    if not items:
+        return np.zeros((0, DIM), np.float32)
     missing = [t for t in dict.fromkeys(items) if t not in _cache]
     if missing:
         vecs = _load().encode(missing, normalize_embeddings=True, convert_to_numpy=True, show_progress_bar=False)

@@ -6,6 +6,7 @@ building the pybullet hall costs more than the first frame is allowed to take.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import queue
 import threading
 import time
@@ -25,6 +26,21 @@ def rss_mb(pid: int | str = "self") -> float:
     except OSError:
         pass
     return float("nan")
+
+
+_EXECUTOR: concurrent.futures.ThreadPoolExecutor | None = None
+_EXECUTOR_LOCK = threading.Lock()
+MAX_PARALLEL_ROLLOUTS = 2  # two checkpoints side by side
+
+
+def _executor() -> concurrent.futures.ThreadPoolExecutor:
+    """Rollout threads are reused: every new thread that runs torch and pybullet gets its own malloc
+    arena, and 20 rollouts in fresh threads grew the process by about 190 MB (measured); reused, 25."""
+    global _EXECUTOR
+    with _EXECUTOR_LOCK:
+        if _EXECUTOR is None:
+            _EXECUTOR = concurrent.futures.ThreadPoolExecutor(MAX_PARALLEL_ROLLOUTS, thread_name_prefix="rollout")
+        return _EXECUTOR
 
 
 class EnvPool:
@@ -62,6 +78,7 @@ class RunSpec:
     latest: Path | None = None  # also copied here (recordings/run.rrd)
     live_uri: str | None = None  # a LiveViewer to stream to
     swap_with: Scenario | None = None  # drive ``scenario`` seeing this scenario's ceiling views
+    checkpoint: str | None = None  # the shipped name or folder the model came from
 
 
 @dataclass
@@ -87,14 +104,12 @@ class RolloutJob:
         self.pool = pool or EnvPool()
         self.stop = threading.Event()
         self.states = [RunState() for _ in runs]
-        self._threads = [threading.Thread(target=self._run, args=(i,), daemon=True, name=f"rollout-{r.label}")
-                         for i, r in enumerate(runs)]
+        self._futures: list = []
         self.started: float | None = None
 
     def start(self) -> "RolloutJob":
         self.started = time.perf_counter()
-        for t in self._threads:
-            t.start()
+        self._futures = [_executor().submit(self._run, i) for i in range(len(self.runs))]
         return self
 
     @property
@@ -102,8 +117,7 @@ class RolloutJob:
         return all(s.done for s in self.states)
 
     def wait(self, timeout: float | None = None) -> bool:
-        for t in self._threads:
-            t.join(timeout)
+        concurrent.futures.wait(self._futures, timeout)
         return self.done
 
     def _run(self, i: int) -> None:

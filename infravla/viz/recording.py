@@ -249,7 +249,7 @@ class RolloutRecorder:
     def close(self) -> Saved:
         """Flush, finish the file under its real name and copy it to ``latest``."""
         self._flush(60.0)
-        self.rec.disconnect()
+        self._release()
         if self._tmp is None:
             return Saved(None, None)
         os.replace(self._tmp, self.save)
@@ -264,10 +264,24 @@ class RolloutRecorder:
     def abort(self) -> None:
         """Drop the half-written file (an error ended the rollout)."""
         try:
-            self.rec.disconnect()
+            self._release()
         finally:
             if self._tmp is not None and self._tmp.exists():
                 self._tmp.unlink()
+
+    def _release(self) -> None:
+        """Disconnect and drop the stream: Rerun frees a recording's buffers only once no Python object
+        refers to it (the workbench keeps recorders around for their attributions; 20 rollouts in a row
+        otherwise grow the app by about 10 MB each)."""
+        if self.rec is not None:
+            self.rec.disconnect()
+            self.rec = None
+            try:  # the sweep rr.init does; a dropped stream alone is not always swept
+                import rerun_bindings
+
+                rerun_bindings.flush_and_cleanup_orphaned_recordings()
+            except (ImportError, AttributeError):
+                pass
 
 
 def heatmap_grid(cctv: np.ndarray, att) -> np.ndarray:

@@ -7,12 +7,15 @@ deliberately passes another host.
 """
 from __future__ import annotations
 
+import atexit
 import os
+import queue
 import shutil
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from urllib.parse import quote
@@ -34,6 +37,16 @@ def port_in_use(host: str, port: int) -> bool:
 
 
 def _rerun_cli() -> list[str]:
+    """The rerun binary itself (the ``rerun`` script is a Python wrapper whose child would outlive a
+    terminate), else whatever ``rerun`` is on the path."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.exists():
+            return [str(exe)]
+    except ImportError:
+        pass
     exe = Path(sys.executable).parent / "rerun"
     if exe.exists():
         return [str(exe)]
@@ -41,6 +54,46 @@ def _rerun_cli() -> list[str]:
     if found:
         return [found]
     return [sys.executable, "-m", "rerun"]
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the parent dies, so a killed app leaves no server behind (Linux)."""
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+_spawn_requests: queue.Queue = queue.Queue()
+_spawner: threading.Thread | None = None
+_spawner_lock = threading.Lock()
+
+
+def _spawn_loop() -> None:
+    while True:
+        args, kwargs, box, done = _spawn_requests.get()
+        try:
+            box.append(subprocess.Popen(*args, **kwargs))
+        except Exception as e:  # handed back to the caller
+            box.append(e)
+        done.set()
+
+
+def _popen(*args, **kwargs) -> subprocess.Popen:
+    """Popen from one permanent thread: PR_SET_PDEATHSIG fires when the *thread* that forked the child
+    ends, and Streamlit runs every script rerun in a new thread."""
+    global _spawner
+    with _spawner_lock:
+        if _spawner is None:
+            _spawner = threading.Thread(target=_spawn_loop, name="infravla-spawner", daemon=True)
+            _spawner.start()
+    box, done = [], threading.Event()
+    _spawn_requests.put((args, kwargs, box, done))
+    done.wait()
+    if isinstance(box[0], Exception):
+        raise box[0]
+    return box[0]
 
 
 class ViewerError(RuntimeError):
@@ -61,10 +114,12 @@ class LiveViewer:
                 raise ViewerError(f"port {p} on {host} is already in use: pick another port")
         self._log = tempfile.NamedTemporaryFile(prefix="infravla-rerun-", suffix=".log", delete=False)
         env = {**os.environ, "RERUN_ANALYTICS": "0"}
-        self.proc = subprocess.Popen(
+        self.proc = _popen(
             _rerun_cli() + ["--serve-web", "--bind", host, "--port", str(self.grpc_port),
                             "--web-viewer-port", str(self.web_port), "--server-memory-limit", memory_limit],
-            stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+            stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        atexit.register(self.close)
         deadline = time.monotonic() + timeout_s
         while not (port_in_use(host, self.grpc_port) and port_in_use(host, self.web_port)):
             if self.proc.poll() is not None or time.monotonic() > deadline:
