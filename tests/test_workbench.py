@@ -107,17 +107,28 @@ def test_a_drag_in_the_3d_scene_reaches_the_form(at):
 def test_a_rollout_runs_streams_and_is_saved(at, tmp_path):
     at.sidebar.radio(key="page").set_value("Rollout").run()
     at.slider(key="max_steps").set_value(12).run()
+    at.selectbox(key="cmp_semantic").set_value("semantic-baseline").run()  # side by side with the baseline
     at.button(key="run").click().run()
     job = at.session_state["job"]
-    deadline = time.monotonic() + 120
+    assert [r.checkpoint for r in job.runs] == ["semantic-stage1", "semantic-baseline"]
+    deadline = time.monotonic() + 180
     while not job.done and time.monotonic() < deadline:
         time.sleep(0.3)
-    assert job.done and job.states[0].error is None
+    assert job.done and [s.error for s in job.states] == [None, None]
     at.run()
     assert not at.exception
-    latest = tmp_path / "recordings" / "run.rrd"
-    verify_recording(latest)
-    assert {"/cctv/SE", "/plan/waypoints", "/plan/astar"} <= recording_entities(latest)
-    assert any("after 12 steps" in w.value for w in list(at.warning) + list(at.success))
-    at.sidebar.radio(key="page").set_value("Attribution").run()  # the attribution view offers the rollout's steps
+    rec = tmp_path / "recordings"
+    for latest in (rec / "run.rrd", rec / "run-compare.rrd"):
+        verify_recording(latest)
+        assert {"/cctv/SE", "/plan/waypoints", "/plan/astar"} <= recording_entities(latest)
+    assert len(list(rec.glob("*-semantic-stage1-*.rrd"))) == 1 and len(list(rec.glob("*-semantic-baseline-*.rrd"))) == 1
+    assert sum("after 12 steps" in w.value for w in list(at.warning) + list(at.success)) == 2
+    # the attribution view offers the rollout's steps and logs one into its recording
+    at.sidebar.radio(key="page").set_value("Attribution").run()
     assert not at.exception and at.slider(key="attr_step").max == 11
+    at.slider(key="attr_step").set_value(4).run()
+    at.button(key="attr_log").click().run()
+    assert not at.exception
+    side = next(rec.glob("*-semantic-stage1-*.attribution.rrd"))
+    verify_recording(side)
+    assert {"/attribution/heatmaps", "/attribution/shares/cctv_NW"} <= recording_entities(side)

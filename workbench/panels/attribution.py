@@ -32,16 +32,16 @@ def render() -> None:
     sc = common.scenario()
     if last and last["states"][0].record is not None:
         spec, state = last["runs"][0], last["states"][0]
-        rec, ckpt = state.record, spec.label.split(" on ")[0]
+        rec, ckpt = state.record, spec.checkpoint
         src = st.radio("Frames from", [f"the last rollout ({spec.label})", "the current scenario's start"], key="attr_src",
                        horizontal=True)
         use_rollout = src.startswith("the last")
     else:
         use_rollout = False
         st.info("Run a rollout to attribute any of its steps; until then this shows the current scenario's start.")
-    names = common.policies((rec.scenario if use_rollout else sc).task, cctv_only=True)
+    names = common.policies((rec.scenario if use_rollout else sc).task)
     if not names:
-        st.error("no shipped checkpoint with ceiling cameras for this task")
+        st.error("no shipped checkpoint for this task")
         return
     c1, c2, c3 = st.columns([2, 2, 2])
     if use_rollout:
@@ -56,6 +56,9 @@ def render() -> None:
     model, _ = common.policy(ckpt)
     seen = _frame(scenario, pose, model.cfg)
     att = _attribute(ckpt, scenario.to_json(), tuple(float(v) for v in pose), output)
+    if not model.cfg.use_cctv:
+        st.info(f"{ckpt} has no ceiling-camera input (the baseline): its attribution is over the on-board view, "
+                "the goal and the instruction only.")
     from infravla.viz.recording import heatmap_grid
 
     left, right = st.columns([1.6, 1])

@@ -22,7 +22,7 @@ def start_job(names: list[str], sc, max_steps: int, attribution_every: int, swap
             label=f"{name} on {sc.name or sc.task}" + (f" seeing {swap_with.name or 'B'}'s cameras" if swap_with is not None else ""),
             model=model, scenario=sc, save=common.recordings() / f"{stamp}-{tag}{name}-{sc.name or sc.task}.rrd",
             latest=common.recordings() / ("run.rrd" if i == 0 else "run-compare.rrd"),
-            live_uri=common.viewer(i).uri, swap_with=swap_with))
+            live_uri=common.viewer(i).uri, swap_with=swap_with, checkpoint=name))
     job = RolloutJob(runs, max_steps=max_steps, attribution_every=attribution_every, pool=common.env_pool()).start()
     st.session_state["job"] = job
     return job

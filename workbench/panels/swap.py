@@ -8,7 +8,7 @@ import common
 from infravla.viz.recording import waypoints_world
 
 
-@st.cache_resource(show_spinner="preparing the task's probe set (first use only: about half a minute) ...")
+@st.cache_resource(show_spinner="preparing the task's probe set (first use only: up to a minute or two) ...")
 def probe_data(task: str):
     from infravla.data.store import Dataset
     from infravla.probes.counterfactual import counterfactual_pairs
