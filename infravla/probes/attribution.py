@@ -2,9 +2,9 @@
 
 Why IG on the assembled token sequence: it attributes the chosen output to every token of every
 modality in one pass, satisfies completeness (the attributions sum to the output change from the
-baseline; captum's convergence delta measures the gap), and costs one batched backward per
-integration step (about 0.3 s per frame here at n_steps=32). Occlusion per token would cost a
-forward per token (several seconds); attention rollout is not tied to an output at all.
+baseline; the convergence delta measures the gap), and costs one batched backward per integration
+step (about 0.7 s per frame here). Occlusion per token would cost a forward per token
+(354 tokens: several seconds); attention rollout is not tied to an output at all.
 
 Baseline: the all-zero token sequence (the action tokens: their value without an instruction). Shares use |attribution| summed over each token's features,
 so they lie in [0, 1] and sum to 1; the signed sums are reported beside them.
@@ -19,6 +19,9 @@ import torch
 from infravla.eval.rollout import EXECUTED_WAYPOINT
 
 OUTPUTS = ("lateral5", "waypoints")
+SEGMENTS = (0.0, 1e-3, 1e-2, 1e-1, 1.0)  # the integration path's pieces (see ``attribute``)
+DELTA_TOL = 0.05  # |convergence delta| / |output change| that stops the step doubling
+MAX_STEPS = 192
 
 
 @dataclass
@@ -29,9 +32,10 @@ class Attribution:
     output_change: float  # f(input) - f(baseline)
     token_maps: dict[str, np.ndarray]  # "cctv/NW" ... -> (side, side) |attribution| per CCTV token
     output: str
+    n_steps: int = 48  # integration steps that were needed (all pieces of the path together)
 
     def to_dict(self) -> dict:
-        return {"output": self.output, "shares": self.shares, "signed": self.signed,
+        return {"output": self.output, "shares": self.shares, "signed": self.signed, "n_steps": self.n_steps,
                 "convergence_delta": self.delta, "output_change": self.output_change,
                 "token_maps": {k: np.round(v, 6).tolist() for k, v in self.token_maps.items()}}
 
@@ -44,7 +48,7 @@ def _target(pred: torch.Tensor, output: str) -> torch.Tensor:
     raise ValueError(f"output must be one of {OUTPUTS}, not {output!r}")
 
 
-def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n_steps: int = 32,
+def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n_steps: int | None = None,
               camera_names=("NW", "NE", "SW", "SE")) -> Attribution:
     """Attribute one frame's chosen output (numpy inputs of a batch of one) to its input tokens."""
     from captum.attr import IntegratedGradients
@@ -65,9 +69,28 @@ def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n
     inner = model.base_model.model if hasattr(model, "base_model") else model
     with torch.no_grad():
         base[:, slices["action"]] = inner.action_pos + inner.type_emb[4]
+    # The straight path is integrated piecewise on a log scale. Near the zero baseline every LayerNorm
+    # sees inputs whose norm is comparable to its eps, so the output moves sharply within the first
+    # percent of the path (measured on semantic-stage1: 0.80 at alpha = 0, 0.41 at 0.003, then gently);
+    # one 32-point rule over [0, 1] missed that and broke completeness by up to 4.5x the output change.
+    # IG is additive along the path, so summing IG over [0, 1e-3], [1e-3, 1e-2], [1e-2, 0.1], [0.1, 1]
+    # is the same IG, integrated accurately. Steps are doubled (up to MAX_STEPS) while the completeness
+    # gap exceeds DELTA_TOL of the output change: a frame whose output barely moves from the baseline
+    # needs more for the gap to be small *relative* to it.
+    steps = n_steps or 48
     ig = IntegratedGradients(f)
-    attr, delta = ig.attribute(tokens, baselines=base, n_steps=n_steps,
-                               internal_batch_size=16, return_convergence_delta=True)
+    with torch.no_grad():
+        change_t = (f(tokens) - f(base)).sum()
+    while True:
+        per = max(4, steps // (len(SEGMENTS) - 1))
+        attr = 0
+        for a0, a1 in zip(SEGMENTS[:-1], SEGMENTS[1:]):
+            attr = attr + ig.attribute(base + a1 * (tokens - base), baselines=base + a0 * (tokens - base),
+                                       n_steps=per, internal_batch_size=per)
+        delta = (attr.sum() - change_t).abs()
+        if n_steps is not None or steps >= MAX_STEPS or float(delta) <= DELTA_TOL * max(abs(float(change_t)), 1e-6):
+            break
+        steps *= 2
     per_token = attr[0].sum(-1).detach()
     mag = per_token.abs()
     total = float(mag.sum()) or 1.0
@@ -86,11 +109,10 @@ def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n
 
     shares = {k: gsum(mag, g) / total for k, g in groups.items()}
     signed = {k: gsum(per_token, g) for k, g in groups.items()}
-    with torch.no_grad():
-        change = float(f(tokens) - f(base))
+    change = float(change_t)
     side = int(round(model.cfg.cctv_tokens_per_view ** 0.5))
     maps = {k: mag[g].numpy().reshape(side, side) for k, g in groups.items() if k.startswith("cctv/")}
-    return Attribution(shares, signed, float(delta.abs().max()), change, maps, output)
+    return Attribution(shares, signed, float(delta), change, maps, output, steps)
 
 
 def heatmap_overlay(image: np.ndarray, token_map: np.ndarray, vmax: float | None = None, alpha: float = 0.5) -> np.ndarray:

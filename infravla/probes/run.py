@@ -20,7 +20,7 @@ import numpy as np
 from infravla.probes.counterfactual import ProbeError, ablation_probe, swap_probe
 
 PROBE_SEED = 4242
-PROBE_SCENES = {"semantic": 12, "spatial": 12}
+PROBE_SCENES = {"semantic": 12, "spatial": 48}  # spatial: 1 pair per scene, about 3 votes before the split each
 
 USES_CAMERAS, SHORTCUT, NO_CCTV = "uses_cameras", "shortcut", "no_cctv_input"
 
@@ -58,7 +58,7 @@ def probe_set(task: str, sim=None, scenes: int | None = None, seed: int = PROBE_
     cfg = DatagenConfig(task, scenes or PROBE_SCENES[task], seed=seed, sim=sim)
     key = hashlib.sha256(json.dumps(cfg.to_meta(), sort_keys=True).encode()).hexdigest()[:12]
     root = Path(os.environ.get("INFRAVLA_CACHE", Path.home() / ".cache" / "infravla")) / "probe_sets" / f"{task}-{key}"
-    generate(cfg, root, workers=1, progress=progress)  # resumes / no-ops when complete
+    generate(cfg, root, workers=min(2, os.cpu_count() or 1), progress=progress)  # resumes / no-ops when complete
     return root
 
 
@@ -137,6 +137,6 @@ def _attribution_summary(model, ds, n: int) -> dict:
         if first is None:
             first = (a, f["cctv"])
         deltas.append(abs(a.delta) / max(abs(a.output_change), 1e-9))
-    mean = {k: round(float(np.mean([s[k] for s in shares])), 4) for k in shares[0]}
+    mean = {k: round(float(np.mean([s[k] for s in shares])), 8) for k in shares[0]}  # still sums to 1 within 1e-6
     return {"frames": len(idx), "shares": mean, "_first": first, "cctv_share": round(sum(v for k, v in mean.items() if k.startswith("cctv/")), 4),
             "max_relative_delta": round(float(max(deltas)), 6)}
