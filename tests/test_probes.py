@@ -140,3 +140,24 @@ def test_swap_probe_reports_per_step_votes(policies):
     assert {"follows", "dist_own_m", "dist_swapped_m"} <= set(r["pairs"][0]["steps"][0])
     with pytest.raises(ProbeError):
         swap_probe(load_policy(policies["honest"])[0], Dataset(write_cue_dataset(policies["root"] / "np", "cctv", 2, 0, pairs=False)))
+
+
+def test_counterfactual_of_changes_only_the_camera_evidence():
+    from infravla import floorplan as fp
+    from infravla.policy.checkpoint import load_policy
+    from infravla.probes.counterfactual import counterfactual_of, swap_along
+    from infravla.tasks import generators as gen
+
+    sem = gen.testset("semantic", "test")[0]
+    cf = counterfactual_of(sem)
+    a, b = sem.target_object(), cf.target_object()
+    assert (cf.start, cf.instruction, cf.target) == (sem.start, sem.instruction, sem.target)
+    assert fp.hall_quarter(a.x, a.y) != fp.hall_quarter(b.x, b.y)
+    spa = next(s for s in gen.testset("spatial", "test") if s.blocked_aisles == ("WN",))
+    cf = counterfactual_of(spa)
+    assert cf.blocked_aisles == ("WS",) and (cf.start, cf.goal) == (spa.start, spa.goal)
+    model, _ = load_policy("semantic-stage1")
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.3, 0.2]])
+    r = swap_along(model, sem, counterfactual_of(sem), poses)
+    assert r["pred_own"].shape == r["pred_swapped"].shape == (2, model.cfg.horizon, 4)
+    assert (r["gap_m"] > 0).all()  # a camera reader's predictions move when the views change

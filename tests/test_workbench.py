@@ -132,3 +132,7 @@ def test_a_rollout_runs_streams_and_is_saved(at, tmp_path):
     side = next(rec.glob("*-semantic-stage1-*.attribution.rrd"))
     verify_recording(side)
     assert {"/attribution/heatmaps", "/attribution/shares/cctv_NW"} <= recording_entities(side)
+    # the swap view replays the rollout's poses with a counterfactual scene's views
+    at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
+    assert not at.exception and at.slider(key="along_step").max == 11
+    assert any("Mean gap between the two predictions" in m.value for m in at.markdown)

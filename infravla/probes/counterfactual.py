@@ -313,3 +313,78 @@ def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, ma
             "decided": len(decided), "rollouts": records}
 
 
+
+
+def counterfactual_of(scenario: Scenario) -> Scenario:
+    """A counterfactual partner of ``scenario``: same start, goal and instruction, different camera
+    evidence, so the right route differs. Semantic: the named object trades places with an object in
+    another quarter of the hall; spatial: each blocker moves to the other aisle of its row (an open
+    scenario gets its first route's aisle blocked). Raises ProbeError when no valid partner exists."""
+    from infravla.supervisor.planner import check_reachable, plan as make_plan, route_aisles
+    from infravla.tasks.scenario import ScenarioError
+
+    doc = scenario.to_dict()
+    candidates = []
+    if scenario.task == "semantic":
+        t = scenario.target_object()
+        for o in scenario.objects:
+            if o.kind != t.kind and fp.hall_quarter(o.x, o.y) != fp.hall_quarter(t.x, t.y):
+                objs = [{**p, "x": (o.x if p["kind"] == t.kind else t.x), "y": (o.y if p["kind"] == t.kind else t.y)}
+                        if p["kind"] in (t.kind, o.kind) else p for p in doc["objects"]]
+                candidates.append({**doc, "objects": objs, "name": f"{scenario.name or 'scenario'}-cf-{o.kind}"})
+    else:
+        other = {"WN": "WS", "WS": "WN", "EN": "ES", "ES": "EN"}
+        if scenario.blockers:
+            moved = [{"aisle": other[b.aisle], "x": b.x} for b in scenario.blockers]
+        else:
+            first = route_aisles(make_plan(scenario).path)[:1]
+            moved = [{"aisle": a, "x": float(np.mean(_far_third(a)))} for a in first]
+        candidates.append({**doc, "blockers": moved, "name": f"{scenario.name or 'scenario'}-cf"})
+    for c in candidates:
+        try:
+            sc = Scenario.from_dict(c)
+            check_reachable(sc)
+            return sc
+        except ScenarioError:
+            continue
+    raise ProbeError(f"no valid counterfactual of {scenario.name or 'this scenario'}: the trade or move is blocked")
+
+
+def _far_third(aisle: str) -> tuple[float, float]:
+    from infravla.tasks.generators import blocker_x_range
+
+    return blocker_x_range(aisle)
+
+
+def swap_along(model, scenario: Scenario, other: Scenario, poses: np.ndarray, sim=None) -> dict:
+    """The swap along a recorded trajectory: at each pose, the prediction with the scenario's own ceiling
+    views and with ``other``'s (rendered with the robot at that pose), and how far apart they are (mean
+    metres over the horizon). A camera reader's two predictions part where the views disagree."""
+    from infravla.policy.inputs import policy_inputs
+    from infravla.sim.config import SimConfig
+    from infravla.sim.world import Warehouse
+
+    if not model.cfg.use_cctv:
+        raise ProbeError("the policy has no CCTV input: there is nothing to swap")
+    sim = sim or SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size)
+    own_w, other_w = Warehouse(sim), Warehouse(sim)
+    try:
+        own_w.load(scenario)
+        other_w.load(other)
+        goal = scenario.goal.as_array().astype(np.float32) if scenario.goal else np.zeros(3, np.float32)
+        frames_own, frames_other = [], []
+        for x, y, yaw in np.asarray(poses, dtype=np.float64):
+            own_w.set_robot_pose(x, y, yaw)
+            other_w.set_robot_pose(x, y, yaw)
+            obs = {"onboard": own_w.render_onboard(), "cctv": own_w.render_cctv(), "goal": goal,
+                   "pose": np.array([x, y, yaw], np.float32), "instruction": scenario.instruction or ""}
+            frames_own.append(policy_inputs(obs))
+            frames_other.append(other_w.render_cctv())
+    finally:
+        own_w.close()
+        other_w.close()
+    cat = [np.concatenate([f[i] for f in frames_own]) for i in range(4)]
+    own = predict(model, *cat)
+    swapped = predict(model, cat[0], cat[1], cat[2], np.stack(frames_other))
+    gap = np.linalg.norm(own[..., :2] - swapped[..., :2], axis=-1).mean(-1)
+    return {"pred_own": own, "pred_swapped": swapped, "gap_m": gap}

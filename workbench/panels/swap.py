@@ -110,6 +110,54 @@ def render() -> None:
     job = st.session_state.get("job")
     st.iframe(common.viewer(0).url, height=640)
     st.fragment(_closed_loop_progress, run_every=0.5 if job is not None and not job.done else None)()
+    _from_recording()
+
+
+@st.cache_data(max_entries=8, show_spinner="re-rendering the rollout's steps with both scenes' views ...")
+def _along(ckpt: str, scenario_json: str, other_json: str, poses: tuple) -> dict:
+    from infravla.probes.counterfactual import swap_along
+    from infravla.tasks.scenario import Scenario
+
+    model, _ = common.policy(ckpt)
+    return swap_along(model, Scenario.from_json(scenario_json), Scenario.from_json(other_json), np.array(poses))
+
+
+def _from_recording() -> None:
+    """The swap along the last rollout: its recorded poses, its own views against a counterfactual's."""
+    from infravla.probes.counterfactual import ProbeError, counterfactual_of
+    from infravla.viz.plan import plan_view
+
+    st.subheader("Along the last rollout")
+    st.caption("Replay the last rollout's recorded poses and, at each, predict with its own ceiling views and "
+               "with the views of a counterfactual scene (semantic: the named object trades places with one "
+               "in another quarter of the hall; spatial: each blocker moves to the other aisle of its row). "
+               "Where the two predictions part, the views decide; where they agree, the cameras are ignored.")
+    last = st.session_state.get("last_rollout")
+    if not last or last["states"][0].record is None:
+        st.info("Run a rollout on the Rollout page first.")
+        return
+    spec, rec = last["runs"][0], last["states"][0].record
+    model, _ = common.policy(spec.checkpoint)
+    if not model.cfg.use_cctv:
+        st.info(f"{spec.checkpoint} has no ceiling-camera input: there is nothing to swap.")
+        return
+    try:
+        other = counterfactual_of(rec.scenario)
+    except ProbeError as e:
+        st.warning(str(e))
+        return
+    poses = tuple(tuple(float(v) for v in p) for p in rec.poses[:-1])
+    res = _along(spec.checkpoint, rec.scenario.to_json(), other.to_json(), poses)
+    st.markdown(f"Rollout: **{spec.label}**; counterfactual: `{other.name}`. Mean gap between the two predictions: "
+                f"**{float(np.mean(res['gap_m'])):.2f} m**.")
+    st.line_chart({"gap between own-view and swapped-view predictions (m)": res["gap_m"]}, x_label="step", height=180)
+    k = st.slider("Step of the rollout", 0, len(poses) - 1, 0, key="along_step")
+    pose = rec.poses[k]
+    paths = [(_robot_frame_to_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
+             (_robot_frame_to_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200))]
+    st.image(plan_view(rec.scenario, executed=rec.poses[: k + 1], extra_paths=[(p, c[::-1]) for p, c in paths]),
+             width="stretch", caption="grey: prediction with the rollout's own ceiling views; magenta: with the "
+                                      "counterfactual's; red: the path so far")
 
 
 def _closed_loop_progress() -> None:
