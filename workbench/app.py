@@ -34,5 +34,9 @@ with st.sidebar:
     st.markdown(f"**Current scenario**: `{sc.name or sc.task}`")
     st.caption(common.ed_summary(sc))
     st.caption(f"Recordings: `{common.recordings()}/` · servers on `{common.options().host}`")
+    address = st.get_option("server.address")
+    if address not in ("127.0.0.1", "localhost", "::1") and common.options().host == "127.0.0.1":
+        st.warning(f"Streamlit listens on `{address or 'every interface'}`. Started outside the repository root? Its "
+                   "`.streamlit/config.toml` binds 127.0.0.1; or pass `--server.address 127.0.0.1`.")
 
 PAGES[page][0].render()
