@@ -15,6 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # `common` and `panels
 st.set_page_config(page_title="InfraVLA Workbench", page_icon="🤖", layout="wide")
 
 import common  # noqa: E402
+from infravla.tasks.editing import summary  # noqa: E402
 from panels import attribution, rollout, scenario, swap  # noqa: E402
 
 PAGES = {
@@ -32,7 +33,7 @@ with st.sidebar:
     sc = common.scenario()
     st.divider()
     st.markdown(f"**Current scenario**: `{sc.name or sc.task}`")
-    st.caption(common.ed_summary(sc))
+    st.caption(summary(sc))
     st.caption(f"Recordings: `{common.recordings()}/` · servers on `{common.options().host}`")
     address = st.get_option("server.address")
     if address not in ("127.0.0.1", "localhost", "::1") and common.options().host == "127.0.0.1":

@@ -107,9 +107,3 @@ def rev() -> int:
 
 def base() -> Scenario:
     return st.session_state.get("base", scenario())
-
-
-def ed_summary(sc: Scenario) -> str:
-    from infravla.tasks.editing import summary
-
-    return summary(sc)

@@ -321,6 +321,7 @@ def counterfactual_of(scenario: Scenario) -> Scenario:
     another quarter of the hall; spatial: each blocker moves to the other aisle of its row (an open
     scenario gets its first route's aisle blocked). Raises ProbeError when no valid partner exists."""
     from infravla.supervisor.planner import check_reachable, plan as make_plan, route_aisles
+    from infravla.tasks.generators import blocker_x_range
     from infravla.tasks.scenario import ScenarioError
 
     doc = scenario.to_dict()
@@ -338,7 +339,7 @@ def counterfactual_of(scenario: Scenario) -> Scenario:
             moved = [{"aisle": other[b.aisle], "x": b.x} for b in scenario.blockers]
         else:
             first = route_aisles(make_plan(scenario).path)[:1]
-            moved = [{"aisle": a, "x": float(np.mean(_far_third(a)))} for a in first]
+            moved = [{"aisle": a, "x": float(np.mean(blocker_x_range(a)))} for a in first]
         candidates.append({**doc, "blockers": moved, "name": f"{scenario.name or 'scenario'}-cf"})
     for c in candidates:
         try:
@@ -348,12 +349,6 @@ def counterfactual_of(scenario: Scenario) -> Scenario:
         except ScenarioError:
             continue
     raise ProbeError(f"no valid counterfactual of {scenario.name or 'this scenario'}: the trade or move is blocked")
-
-
-def _far_third(aisle: str) -> tuple[float, float]:
-    from infravla.tasks.generators import blocker_x_range
-
-    return blocker_x_range(aisle)
 
 
 def swap_along(model, scenario: Scenario, other: Scenario, poses: np.ndarray, sim=None) -> dict:

@@ -33,20 +33,16 @@ def swap(ckpt: str, task: str, own: int, other: int) -> dict:
     return swap_steps(model, _traj(task, own), _traj(task, other), with_predictions=True)
 
 
-def _robot_frame_to_world(pose, pts):
-    return waypoints_world(pose, np.asarray(pts))
-
-
 def plan_image(own, other, res: dict, k: int):
     """The plan view of the robot's own scenario with both labels and both predictions at step k."""
     from infravla.viz.plan import plan_view
 
     t = res["steps"][k]
     pose = own.poses[t]
-    paths = [(_robot_frame_to_world(pose, res["label_own"][k]), (40, 160, 40)),
-             (_robot_frame_to_world(pose, res["label_other"][k]), (200, 120, 0)),
-             (_robot_frame_to_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
-             (_robot_frame_to_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200))]
+    paths = [(waypoints_world(pose, res["label_own"][k]), (40, 160, 40)),
+             (waypoints_world(pose, res["label_other"][k]), (200, 120, 0)),
+             (waypoints_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
+             (waypoints_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200))]
     return plan_view(own.scenario, executed=own.poses[: t + 1], extra_paths=[(p, c[::-1]) for p, c in paths])
 
 
@@ -153,8 +149,8 @@ def _from_recording() -> None:
     st.line_chart({"gap between own-view and swapped-view predictions (m)": res["gap_m"]}, x_label="step", height=180)
     k = st.slider("Step of the rollout", 0, len(poses) - 1, 0, key="along_step")
     pose = rec.poses[k]
-    paths = [(_robot_frame_to_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
-             (_robot_frame_to_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200))]
+    paths = [(waypoints_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
+             (waypoints_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200))]
     st.image(plan_view(rec.scenario, executed=rec.poses[: k + 1], extra_paths=[(p, c[::-1]) for p, c in paths]),
              width="stretch", caption="grey: prediction with the rollout's own ceiling views; magenta: with the "
                                       "counterfactual's; red: the path so far")
