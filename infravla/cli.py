@@ -321,9 +321,10 @@ def cmd_rollout(a) -> int:
     model, meta = load_policy(a.checkpoint)
     if meta.get("task") and meta["task"] != sc.task:
         raise CLIError(f"the checkpoint was trained on the {meta['task']} task; {a.scenario} is a {sc.task} scenario")
+    name = resolve(a.checkpoint).name
     save = Path(a.save)
     latest = Path(a.latest) if a.latest else None
-    bar = tqdm(total=a.max_steps, desc=f"rollout {resolve(a.checkpoint).name}", unit="step", disable=a.quiet)
+    bar = tqdm(total=a.max_steps, desc=f"rollout {name}", unit="step", disable=a.quiet)
 
     def step(s):
         bar.n = s.t
@@ -332,7 +333,7 @@ def cmd_rollout(a) -> int:
     try:
         rec, saved, _ = record_rollout(model, sc, save=save, live_uri=a.live, latest=latest, max_steps=a.max_steps,
                                        attribution_every=a.attribution_every, on_step=step,
-                                       title=f"{resolve(a.checkpoint).name} on {sc.name or sc.task}")
+                                       title=f"{name} on {sc.name or sc.task}")
     finally:
         bar.close()
     verify_recording(saved.path)

@@ -124,14 +124,14 @@ def swap_steps(model, own: Traj, other: Traj, with_predictions: bool = False) ->
     feats = [own.inputs(t) for t in steps]
     goal, lang = np.stack([f[0] for f in feats]), np.stack([f[1] for f in feats])
     pred = predict(model, own.onboard[steps], goal, lang, other.cctv[steps])
+    labels_own = np.stack([own.waypoints[t][:, :2] for t in steps])
+    labels_other = np.stack([reframe(other.waypoints[t], other.poses[t], own.poses[t]) for t in steps])
     if with_predictions:
         out["pred_swapped"] = pred
         out["pred_own"] = predict(model, own.onboard[steps], goal, lang, own.cctv[steps])
-        out["label_own"] = np.stack([own.waypoints[t][:, :2] for t in steps])
-        out["label_other"] = np.stack([reframe(other.waypoints[t], other.poses[t], own.poses[t]) for t in steps])
+        out["label_own"], out["label_other"] = labels_own, labels_other
     for k, t in enumerate(steps):
-        la = own.waypoints[t][:, :2]
-        lb = reframe(other.waypoints[t], other.poses[t], own.poses[t])
+        la, lb = labels_own[k], labels_other[k]
         gap = float(np.linalg.norm(la - lb, axis=1).mean())
         if gap < MIN_LABEL_GAP_M:
             continue

@@ -11,7 +11,7 @@ import queue
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from infravla.tasks.scenario import Scenario
@@ -91,7 +91,6 @@ class RunState:
     saved: object = None
     recorder: object = None
     error: str | None = None
-    waypoints: list = field(default_factory=list)
 
 
 class RolloutJob:
