@@ -35,7 +35,7 @@ MAX_PARALLEL_ROLLOUTS = 2  # two checkpoints side by side
 
 def _executor() -> concurrent.futures.ThreadPoolExecutor:
     """Rollout threads are reused: every new thread that runs torch and pybullet gets its own malloc
-    arena, and 20 rollouts in fresh threads grew the process by about 190 MB (measured); reused, 25."""
+    arena: `infravla bench workbench` grew by 86 MB over 20 rollouts in fresh threads, 24 MB with reused ones."""
     global _EXECUTOR
     with _EXECUTOR_LOCK:
         if _EXECUTOR is None:
