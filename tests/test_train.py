@@ -10,7 +10,7 @@ import torch
 from infravla.data.datagen import DatagenConfig, generate
 from infravla.policy.checkpoint import CheckpointError, load_policy
 from infravla.sim.config import SimConfig
-from infravla.train.finetune import TrainConfig, sampling_weights, train
+from infravla.train.finetune import TrainConfig, learning_rate, sampling_weights, train
 
 SIM = SimConfig(cctv_size=32, onboard_size=16)  # 4 CCTV tokens per view after 2x2 pooling
 POLICY = {"d_model": 32, "n_layers": 2, "n_heads": 2, "vision": {"width": 16, "text_dim": 384},
@@ -36,12 +36,26 @@ def test_upsampling_weights_give_the_table_one_share():
     assert sampling_weights(snip, None)[snip].sum() == pytest.approx(0.06)
 
 
+def test_cosine_schedule_warms_up_then_decays_to_zero():
+    cfg = TrainConfig(steps=110, lr=1e-3, schedule="cosine", warmup=10)
+    rates = [learning_rate(cfg, s) for s in range(110)]
+    assert rates[0] == pytest.approx(1e-4) and rates[9] == pytest.approx(1e-3)
+    assert rates[60] == pytest.approx(5e-4) and rates[-1] < 1e-6
+    assert all(a >= b for a, b in zip(rates[9:], rates[10:]))
+    assert learning_rate(TrainConfig(lr=3e-4), 500) == 3e-4
+    with pytest.raises(ValueError, match="schedule"):
+        TrainConfig(schedule="linear")
+    with pytest.raises(ValueError, match="warmup"):
+        TrainConfig(steps=10, warmup=10)
+
+
 def test_base_then_infravla_then_eval(tmp_path, data):
     base = train(TrainConfig(data=str(data), steps=6, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=POLICY,
                              val_every=3, save_every=100, vision_init=None), tmp_path / "base", progress=False)
     assert not base["use_cctv"]
+    # A cosine schedule, so the resume check below also covers a rate that changes with the step.
     cfg = json.dumps({"data": str(data), "steps": 6, "batch": 4, "lr": 1e-3, "init": str(tmp_path / "base" / "policy"),
-                      "use_cctv": True, "lora": True, "val_every": 3, "save_every": 3})
+                      "use_cctv": True, "lora": True, "val_every": 3, "save_every": 3, "schedule": "cosine", "warmup": 2})
     (tmp_path / "stage1.json").write_text(cfg)
     r = cli("train", "--config", str(tmp_path / "stage1.json"), "--out", str(tmp_path / "s1"), "--quiet", "--json")
     assert r.returncode == 0, r.stderr

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -36,7 +37,11 @@ class TrainConfig:
     data: str = ""
     steps: int = 1000
     batch: int = 30  # paper
-    lr: float = 1e-4  # paper
+    lr: float = 1e-4  # paper (the peak when a schedule decays it)
+    # "constant", or "cosine": linear warm-up over ``warmup`` steps, then cosine decay to zero at ``steps``.
+    # A constant rate left our 1500-step runs still halving their loss every few hundred steps.
+    schedule: str = "constant"
+    warmup: int = 0
     seed: int = 0
     upsample: bool = True
     snippet_share: float | None = None  # None: Table I's share for the dataset's task
@@ -59,12 +64,30 @@ class TrainConfig:
     recovery: str | None = None
     mix: list[float] | None = None
 
+    def __post_init__(self):
+        if self.schedule not in ("constant", "cosine"):
+            raise ValueError(f"schedule: {self.schedule!r} is not one of 'constant', 'cosine'")
+        if not 0 <= self.warmup < max(1, self.steps):
+            raise ValueError(f"warmup: {self.warmup} must lie in [0, steps = {self.steps})")
+
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         unknown = sorted(set(d) - set(cls.__dataclass_fields__))
         if unknown:
             raise ValueError(f"unknown training config fields: {unknown}")
         return cls(**d)
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """The rate of (0-based) ``step``: a pure function of the step, so resuming needs no scheduler state."""
+    if cfg.schedule == "constant":
+        return cfg.lr
+    if cfg.schedule != "cosine":
+        raise ValueError(f"unknown schedule {cfg.schedule!r}: use 'constant' or 'cosine'")
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    span = max(1, cfg.steps - cfg.warmup)
+    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - cfg.warmup) / span)))
 
 
 def sampling_weights(snippet: np.ndarray, share: float | None) -> np.ndarray:
@@ -284,6 +307,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         step_rng = np.random.default_rng([cfg.seed, step])  # resumable: step k draws the same batch
         idx = step_rng.choice(len(ds), cfg.batch, p=weights)
         x, target, _ = batcher(idx)
+        for g in opt.param_groups:
+            g["lr"] = learning_rate(cfg, step)
         model.train()
         loss = waypoint_loss(model(*x), target, cfg.smooth_weight)
         opt.zero_grad()
