@@ -177,15 +177,18 @@ def bench_policy(repeats: int = 30) -> dict:
         obs, _, term, trunc, _ = env.step(list(waypoint_to_command(float(wp[4, 0]), float(wp[4, 1]), 5 / 3)))
         if term or trunc:
             break
+    # The Table VI layout with 16 tokens per view (pooled 4x4) runs beside them: the backbone's sequence
+    # (354 tokens against 98 without CCTV) is most of the cost the default layout adds.
     runners = {k: PolicyRunner(m) for k, m in models.items()}
-    lat_cl = {False: [], True: []}
+    runners["t16"] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(cctv_tokens_per_view=16)).eval())
+    lat_cl = {k: [] for k in runners}
     for i, o in enumerate(stream):
         for k, r in runners.items():
             t = time.perf_counter()
             r(o)
             if i >= 3:
                 lat_cl[k].append(time.perf_counter() - t)
-    no_cl, yes_cl = statistics.median(lat_cl[False]), statistics.median(lat_cl[True])
+    no_cl, yes_cl, t16_cl = (statistics.median(lat_cl[k]) for k in (False, True, "t16"))
     runner = PolicyRunner(models[True])
     obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
     runner(obs)
@@ -232,6 +235,8 @@ def bench_policy(repeats: int = 30) -> dict:
         "latency_ms_no_cctv": round(1000 * no_cl, 2),
         "latency_ms_cctv": round(1000 * yes_cl, 2),
         "latency_ratio_cctv": round(yes_cl / no_cl, 2),
+        "latency_ms_cctv_16_tokens_per_view": round(1000 * t16_cl, 2),
+        "latency_ratio_cctv_16_tokens_per_view": round(t16_cl / no_cl, 2),
         "latency_ms_cctv_all_views_reencoded": round(1000 * yes, 2),
         "latency_ratio_cctv_all_views_reencoded": round(yes / no, 2),
         "decision_step_ms": round(step_ms, 2),

@@ -26,12 +26,16 @@ class Attention(nn.Module):
         self.heads = heads
         self.q, self.k, self.v, self.o = (nn.Linear(d, d) for _ in range(4))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, queries: slice | None = None) -> torch.Tensor:
+        """Self-attention over ``x``; with ``queries``, only those tokens' outputs (keys and values still
+        come from every token)."""
         b, n, d = x.shape
         h = self.heads
-        q, k, v = (m(x).view(b, n, h, d // h).transpose(1, 2) for m in (self.q, self.k, self.v))
+        xq = x if queries is None else x[:, queries]
+        q = self.q(xq).view(b, xq.shape[1], h, d // h).transpose(1, 2)
+        k, v = (m(x).view(b, n, h, d // h).transpose(1, 2) for m in (self.k, self.v))
         y = F.scaled_dot_product_attention(q, k, v)
-        return self.o(y.transpose(1, 2).reshape(b, n, d))
+        return self.o(y.transpose(1, 2).reshape(b, xq.shape[1], d))
 
 
 class Block(nn.Module):
@@ -42,8 +46,9 @@ class Block(nn.Module):
         hidden = int(d * mlp_ratio)
         self.fc1, self.fc2 = nn.Linear(d, hidden), nn.Linear(hidden, d)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + self.attn(self.ln1(x))
+    def forward(self, x: torch.Tensor, queries: slice | None = None) -> torch.Tensor:
+        h = self.attn(self.ln1(x), queries)
+        x = (x if queries is None else x[:, queries]) + h
         return x + self.fc2(F.gelu(self.fc1(self.ln2(x))))
 
 
@@ -180,9 +185,12 @@ class InfraVLAPolicy(nn.Module):
 
     def backbone(self, tokens: torch.Tensor, slices: dict) -> torch.Tensor:
         x = tokens
-        for blk in self.blocks:
+        for blk in self.blocks[:-1]:
             x = blk(x)
-        a = self.head(self.ln_f(x[:, slices["action"]])).squeeze(-1)  # (B, 4H)
+        # Only the action tokens are read out, so the last block computes just their outputs: the same
+        # result for a fraction of that block's cost (the CCTV tokens make up most of the sequence).
+        x = self.blocks[-1](x, slices["action"])
+        a = self.head(self.ln_f(x)).squeeze(-1)  # (B, 4H)
         return a.view(-1, self.cfg.horizon, 4)
 
     def forward(self, onboard, goal, lang, cctv=None) -> torch.Tensor:

@@ -94,49 +94,79 @@ def load_vision_state(path: str | Path = SHIPPED_VISION) -> tuple[dict, dict]:
 
 
 class IncrementalStem:
-    """Cell features of a stream of fixed-camera views, recomputing only the cells whose receptive field
-    saw a pixel change since the previous call (in closed loop, only the robot moves in a ceiling view).
+    """Cell features of a stream of fixed-camera views, recomputing only what a changed pixel reaches
+    (in closed loop, only the robot moves in a ceiling view).
 
-    Exact: a cell's feature depends only on the pixels of its receptive field (31 px for this stem),
-    and each recomputed region is encoded with enough surrounding context that zero padding at the
-    crop's border never reaches a kept cell. A test checks equality with the full computation.
+    Every layer's activations are kept; a change is propagated layer by layer, each convolution
+    recomputing just the outputs whose window overlaps the changed region of its input, from the cached
+    input around it (zero-padded where the image ends, as the full convolution pads). So the costly
+    early, high-resolution layers touch only the pixels around the robot, and each later layer only the
+    region that grew from them. Exact up to float rounding; a test checks it against the full computation.
     """
-
-    REACH = 3  # cells: a changed pixel affects cells up to 2 cells away (15 px); one more for safety
-    CONTEXT = 3  # cells of context around a recomputed region (padding effects reach 2 cells in)
 
     def __init__(self, encoder: PatchEncoder):
         self.encoder = encoder
         self.prev: np.ndarray | None = None
-        self.feats: torch.Tensor | None = None  # (N, C, h, w)
-        self.recomputed_share = 1.0
+        self.acts: list[torch.Tensor] = []  # the stem's input (RGB + coordinates), then each layer's output
+        self.recomputed_share = 1.0  # share of the output cells recomputed by the last call
+
+    @property
+    def feats(self) -> torch.Tensor:
+        return self.acts[-1]
+
+    @torch.no_grad()
+    def _full(self, images: np.ndarray) -> torch.Tensor:
+        x = images_to_tensor(images)
+        n, _, h, w = x.shape
+        x = torch.cat([x, _coords(h, w, x.device).expand(n, -1, -1, -1)], 1)
+        self.acts = [x]
+        convs = self.encoder.convs
+        for i, conv in enumerate(convs):
+            y = conv(x)
+            x = F.gelu(y) if i < len(convs) - 1 else y
+            self.acts.append(x)
+        return x
 
     @torch.no_grad()
     def __call__(self, images: np.ndarray) -> torch.Tensor:
         """(N, H, W, 3) uint8 -> (N, C, H/8, W/8)."""
         if self.prev is None or self.prev.shape != images.shape:
-            self.feats = self.encoder(images_to_tensor(images))
+            out = self._full(images)
             self.prev = images.copy()
             self.recomputed_share = 1.0
-            return self.feats
-        n, h, w = images.shape[:3]
-        ch, cw = h // PATCH, w // PATCH
-        coords = _coords(h, w, self.feats.device)
+            return out
+        convs = self.encoder.convs
+        n, _, w_px = images.shape[:3]
+        changed = (images != self.prev).reshape(n, -1)
         done = 0
         for v in range(n):
-            diff = np.any(images[v] != self.prev[v], axis=-1)
-            if not diff.any():
+            idx = np.flatnonzero(changed[v])  # few: the robot's pixels (faster than reducing the mask)
+            if not len(idx):
                 continue
-            rows, cols = np.flatnonzero(diff.any(1)), np.flatnonzero(diff.any(0))
-            k0 = max(0, rows[0] // PATCH - self.REACH), min(ch, rows[-1] // PATCH + 1 + self.REACH)
-            l0 = max(0, cols[0] // PATCH - self.REACH), min(cw, cols[-1] // PATCH + 1 + self.REACH)
-            c0 = max(0, k0[0] - self.CONTEXT), min(ch, k0[1] + self.CONTEXT)
-            d0 = max(0, l0[0] - self.CONTEXT), min(cw, l0[1] + self.CONTEXT)
-            ys, xs = slice(c0[0] * PATCH, c0[1] * PATCH), slice(d0[0] * PATCH, d0[1] * PATCH)
-            crop = images_to_tensor(images[v, ys, xs])
-            f = self.encoder(crop, coords[:, :, ys, xs])
-            self.feats[v, :, k0[0]:k0[1], l0[0]:l0[1]] = f[0, :, k0[0] - c0[0]:k0[1] - c0[0], l0[0] - d0[0]:l0[1] - d0[0]]
-            done += (c0[1] - c0[0]) * (d0[1] - d0[0])
+            rows, cols = idx // (3 * w_px), idx // 3 % w_px
+            r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols.min()), int(cols.max()) + 1
+            self.acts[0][v, :3, r0:r1, c0:c1] = images_to_tensor(images[v, r0:r1, c0:c1])[0]
+            for i, conv in enumerate(convs):
+                (r0, r1, ri0, ri1), (c0, c1, ci0, ci1) = (
+                    _affected(a0, a1, conv.kernel_size[d], conv.stride[d], conv.padding[d], self.acts[i + 1].shape[2 + d])
+                    for d, (a0, a1) in enumerate(((r0, r1), (c0, c1))))
+                x, (h, w) = self.acts[i], self.acts[i].shape[2:]
+                crop = x[v : v + 1, :, max(0, ri0) : min(h, ri1), max(0, ci0) : min(w, ci1)]
+                pads = (max(0, -ci0), max(0, ci1 - w), max(0, -ri0), max(0, ri1 - h))
+                if any(pads):  # at the image's border: the zeros the full convolution pads with
+                    crop = F.pad(crop, pads)
+                y = F.conv2d(crop, conv.weight, conv.bias, stride=conv.stride)
+                self.acts[i + 1][v, :, r0:r1, c0:c1] = (F.gelu(y) if i < len(convs) - 1 else y)[0]
+            done += (r1 - r0) * (c1 - c0)
         self.prev = images.copy()
-        self.recomputed_share = done / (n * ch * cw)
-        return self.feats
+        out = self.acts[-1]
+        self.recomputed_share = done / (out.shape[0] * out.shape[2] * out.shape[3])
+        return out
+
+
+def _affected(a0: int, a1: int, k: int, s: int, p: int, n_out: int) -> tuple[int, int, int, int]:
+    """Outputs [o0, o1) of a convolution (kernel k, stride s, padding p) whose window overlaps inputs
+    [a0, a1), and the input span [i0, i1) they read (may reach past the image: zero padding)."""
+    o0 = max(0, -(-(a0 + p - k + 1) // s))  # ceil division
+    o1 = min(n_out, (a1 - 1 + p) // s + 1)
+    return o0, o1, o0 * s - p, (o1 - 1) * s - p + k
