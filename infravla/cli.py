@@ -268,7 +268,7 @@ def cmd_probe(a) -> int:
 
 
 def cmd_eval(a) -> int:
-    from infravla.eval.rollout import metrics, rollout
+    from infravla.eval.rollout import jittered, repeated_metrics, rollout
     from infravla.policy.checkpoint import load_policy
     from infravla.policy.inputs import PolicyRunner
     from infravla.sim.env import WarehouseEnv
@@ -302,11 +302,22 @@ def cmd_eval(a) -> int:
     runner = PolicyRunner(model)
     from tqdm import tqdm
 
-    records = [rollout(env, sc, runner) for sc in tqdm(scenarios, desc="eval", disable=a.quiet)]
+    if a.repeats < 1:
+        raise CLIError(f"--repeats {a.repeats}: need at least 1")
+    runs = [(r, jittered(sc, r)) for r in range(a.repeats) for sc in scenarios]
+    records = []
+    for r, sc in tqdm(runs, desc="eval", disable=a.quiet):
+        rec = rollout(env, sc, runner)
+        if a.repeats > 1:
+            rec.extra["repeat"] = r
+        records.append(rec)
     env.close()
-    result = {**metrics(records), "checkpoint": str(a.checkpoint)}
+    result = {**repeated_metrics(records, a.repeats), "checkpoint": str(a.checkpoint)}
     if a.json_file:
-        Path(a.json_file).write_text(json.dumps({**result, "records": [r.to_dict() for r in records]}) + "\n")
+        out = Path(a.json_file)
+        tmp = out.with_name(f".{out.name}.partial")
+        tmp.write_text(json.dumps({**result, "records": [r.to_dict() for r in records]}) + "\n")
+        tmp.replace(out)  # a finished report or none: never half of one
     _emit(result, False)
     return 0
 
@@ -491,6 +502,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenarios", help="evaluate every scenario JSON file in this folder instead")
     s.add_argument("--json", dest="json_file", help="write metrics and one record per rollout to this file")
     s.add_argument("--max-steps", type=int, default=300)
+    s.add_argument("--repeats", type=int, default=1,
+                   help="passes over the scenarios; after the first, each start moves by a seeded <= 1 mm / 0.1 deg "
+                        "(closed loop is chaotic: the spread of SR over passes is the evaluation's noise)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_eval)
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from infravla import floorplan as fp
-from infravla.eval.rollout import PlanFollower, metrics, rollout, waypoint_to_command
+from infravla.eval.rollout import START_JITTER_M, PlanFollower, jittered, metrics, repeated_metrics, rollout, waypoint_to_command
 from infravla.sim.env import WarehouseEnv
 from infravla.tasks import generators as gen
 
@@ -51,3 +51,23 @@ def test_a_policy_that_stands_still_fails():
     assert not r.success and r.steps == 5 and metrics([r])["sr"] == 0.0
     # Standing at the start (the hall's centre, facing east) is on no object's side of the hall.
     assert metrics([r])["decision_share"] == 0.0
+
+
+def test_repeats_jitter_the_start_by_a_seeded_millimetre():
+    sc = gen.testset("semantic", "test")[0]
+    assert jittered(sc, 0) is sc
+    a, b = jittered(sc, 1), jittered(sc, 2)
+    assert a == jittered(sc, 1) and a.start != b.start and a.name == sc.name and a.objects == sc.objects
+    assert 0 < math.hypot(a.start.x - sc.start.x, a.start.y - sc.start.y) <= math.sqrt(2) * START_JITTER_M
+
+
+def test_repeated_metrics_give_each_pass_and_the_spread():
+    env = WarehouseEnv("semantic", TINY_SIM, max_steps=3)
+    scs = gen.testset("semantic", "test")[:2]
+    recs = [rollout(env, jittered(sc, r), PlanFollower(sc)) for r in range(2) for sc in scs]
+    env.close()
+    recs[0].success, recs[1].success, recs[2].success, recs[3].success = True, True, True, False
+    m = repeated_metrics(recs, 2)
+    assert m["rollouts"] == 4 and m["sr"] == 0.75 and m["sr_per_repeat"] == [1.0, 0.5]
+    assert m["sr_std"] == pytest.approx(0.3536, abs=1e-4) and m["repeats"] == 2
+    assert "sr_per_repeat" not in repeated_metrics(recs, 1)

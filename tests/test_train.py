@@ -76,10 +76,11 @@ def test_base_then_infravla_then_eval(tmp_path, data):
         assert torch.allclose(a, b, atol=1e-6), k
     # Closed loop on two test scenarios, records saved.
     r = cli("eval", "--checkpoint", str(tmp_path / "s1" / "policy"), "--scenarios", str(_two_scenarios(tmp_path)),
-            "--json", str(tmp_path / "eval.json"), "--max-steps", "4", "--quiet")
+            "--json", str(tmp_path / "eval.json"), "--max-steps", "4", "--repeats", "2", "--quiet")
     assert r.returncode == 0, r.stderr
     ev = json.loads((tmp_path / "eval.json").read_text())
-    assert ev["rollouts"] == 2 and len(ev["records"]) == 2 and "sr" in ev and "clearance_m" in ev
+    assert ev["rollouts"] == 4 and len(ev["records"]) == 4 and "sr" in ev and "clearance_m" in ev
+    assert len(ev["sr_per_repeat"]) == 2 and [rec["repeat"] for rec in ev["records"]] == [0, 0, 1, 1]
     assert np.array(ev["records"][0]["predictions"]).shape[1:] == (8, 4)
 
 

@@ -8,6 +8,7 @@ cos, sin), so checkpoints, the supervisor and test doubles all run through the s
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,7 +18,7 @@ from infravla.data.demos import to_robot_frame
 from infravla.sim.robot import clip_command
 from infravla.supervisor.planner import plan as make_plan, route_aisles
 from infravla.supervisor.pursuit import PurePursuit
-from infravla.tasks.scenario import Scenario
+from infravla.tasks.scenario import Pose2D, Scenario
 
 EXECUTED_WAYPOINT = 5  # paper: "its fifth predicted waypoint"
 DECISION_MARGIN_M = 0.5  # semantic decision: the rollout must end this far from the hall's centre lines
@@ -129,6 +130,24 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_st
     )
 
 
+START_JITTER_M = 0.001  # repeats of an evaluation move each start this far at most (and 0.1 degree)
+START_JITTER_RAD = math.radians(0.1)
+
+
+def jittered(scenario: Scenario, repeat: int, seed: int = 0) -> Scenario:
+    """The scenario itself for repeat 0; for later repeats, its start moved by a seeded sub-millimetre
+    amount. Closed loop is chaotic here (a rendered pixel flips with the pose, a waypoint near the robot
+    switches between turning on the spot and driving an arc), so one pass over a test set measures one
+    draw of a noisy outcome; repeats measure the spread."""
+    if repeat == 0:
+        return scenario
+    rng = np.random.default_rng([seed, repeat, zlib.crc32(scenario.name.encode())])
+    dx, dy = rng.uniform(-START_JITTER_M, START_JITTER_M, 2)
+    st = scenario.start
+    start = Pose2D(st.x + float(dx), st.y + float(dy), st.yaw + float(rng.uniform(-START_JITTER_RAD, START_JITTER_RAD)))
+    return Scenario.from_dict({**scenario.to_dict(), "start": start.to_dict()})
+
+
 def right_quadrant(scenario: Scenario, poses: np.ndarray) -> bool:
     """Semantic: the rollout ended on the named object's side of the hall (east/west of the centre and
     north/south of the middle shelves), i.e. it made the camera decision right, whether or not it then
@@ -137,6 +156,23 @@ def right_quadrant(scenario: Scenario, poses: np.ndarray) -> bool:
     # within the margin of the centre lines (near the start) the rollout has decided nothing
     end = fp.hall_quarter(float(poses[-1][0]), float(poses[-1][1]), DECISION_MARGIN_M)
     return end is not None and end == fp.hall_quarter(o.x, o.y)
+
+
+def repeated_metrics(records: list[RolloutRecord], repeats: int) -> dict:
+    """``metrics`` over all ``repeats`` passes (records in pass order), with each pass's SR (and decision or
+    route share) and their sample standard deviation."""
+    out = metrics(records)
+    if repeats <= 1:
+        return out
+    n = len(records) // repeats
+    passes = [metrics(records[i * n:(i + 1) * n]) for i in range(repeats)]
+    out["repeats"] = repeats
+    for k in ("sr", "decision_share", "route_share"):
+        if k in out:
+            vals = [p[k] for p in passes]
+            out[f"{k}_per_repeat"] = vals
+            out[f"{k}_std"] = round(float(np.std(vals, ddof=1)), 4)
+    return out
 
 
 def metrics(records: list[RolloutRecord]) -> dict:
