@@ -56,15 +56,18 @@ class PatchEncoder(nn.Module):
             nn.Conv2d(w, w, 1),
         ])
 
-    def forward(self, x: torch.Tensor, coords: torch.Tensor | None = None) -> torch.Tensor:
-        """(N, 3, H, W) in [-1, 1] -> (N, width, H/8, W/8). ``coords``: the (1, 2, H, W) coordinate channels
-        of a crop, cut from the full image's (see IncrementalStem)."""
+    def forward(self, x: torch.Tensor, acts: list | None = None) -> torch.Tensor:
+        """(N, 3, H, W) in [-1, 1] -> (N, width, H/8, W/8). ``acts``: a list that receives the input with its
+        coordinate channels and every layer's output (what IncrementalStem updates in place)."""
         n, _, h, w = x.shape
-        coords = _coords(h, w, x.device) if coords is None else coords
-        x = torch.cat([x, coords.expand(n, -1, -1, -1)], 1)
+        x = torch.cat([x, _coords(h, w, x.device).expand(n, -1, -1, -1)], 1)
+        if acts is not None:
+            acts.append(x)
         for i, conv in enumerate(self.convs):
             y = conv(x)
             x = F.gelu(y) if i < len(self.convs) - 1 else y
+            if acts is not None:
+                acts.append(x)
         return x
 
 
@@ -110,28 +113,12 @@ class IncrementalStem:
         self.acts: list[torch.Tensor] = []  # the stem's input (RGB + coordinates), then each layer's output
         self.recomputed_share = 1.0  # share of the output cells recomputed by the last call
 
-    @property
-    def feats(self) -> torch.Tensor:
-        return self.acts[-1]
-
-    @torch.no_grad()
-    def _full(self, images: np.ndarray) -> torch.Tensor:
-        x = images_to_tensor(images)
-        n, _, h, w = x.shape
-        x = torch.cat([x, _coords(h, w, x.device).expand(n, -1, -1, -1)], 1)
-        self.acts = [x]
-        convs = self.encoder.convs
-        for i, conv in enumerate(convs):
-            y = conv(x)
-            x = F.gelu(y) if i < len(convs) - 1 else y
-            self.acts.append(x)
-        return x
-
     @torch.no_grad()
     def __call__(self, images: np.ndarray) -> torch.Tensor:
         """(N, H, W, 3) uint8 -> (N, C, H/8, W/8)."""
         if self.prev is None or self.prev.shape != images.shape:
-            out = self._full(images)
+            self.acts = []
+            out = self.encoder(images_to_tensor(images), self.acts)
             self.prev = images.copy()
             self.recomputed_share = 1.0
             return out
