@@ -56,6 +56,10 @@ class PatchEncoder(nn.Module):
             nn.Conv2d(w, w, 1),
         ])
 
+    def activation(self, i: int, y: torch.Tensor) -> torch.Tensor:
+        """What follows convolution ``i``: GELU, except after the last (the cells stay linear)."""
+        return F.gelu(y) if i < len(self.convs) - 1 else y
+
     def forward(self, x: torch.Tensor, acts: list | None = None) -> torch.Tensor:
         """(N, 3, H, W) in [-1, 1] -> (N, width, H/8, W/8). ``acts``: a list that receives the input with its
         coordinate channels and every layer's output (what IncrementalStem updates in place)."""
@@ -64,8 +68,7 @@ class PatchEncoder(nn.Module):
         if acts is not None:
             acts.append(x)
         for i, conv in enumerate(self.convs):
-            y = conv(x)
-            x = F.gelu(y) if i < len(self.convs) - 1 else y
+            x = self.activation(i, conv(x))
             if acts is not None:
                 acts.append(x)
         return x
@@ -143,7 +146,7 @@ class IncrementalStem:
                 if any(pads):  # at the image's border: the zeros the full convolution pads with
                     crop = F.pad(crop, pads)
                 y = F.conv2d(crop, conv.weight, conv.bias, stride=conv.stride)
-                self.acts[i + 1][v, :, r0:r1, c0:c1] = (F.gelu(y) if i < len(convs) - 1 else y)[0]
+                self.acts[i + 1][v, :, r0:r1, c0:c1] = self.encoder.activation(i, y)[0]
             done += (r1 - r0) * (c1 - c0)
         self.prev = images.copy()
         out = self.acts[-1]
