@@ -110,7 +110,12 @@ def cmd_datagen(a) -> int:
             raise CLIError(f"--set {item!r}: {value!r} is not a {typ.__name__}") from None
     if a.scenes < 1:
         raise CLIError("--scenes must be at least 1")
-    cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, SimConfig(**overrides))
+    try:
+        cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, SimConfig(**overrides),
+                            start_jitter_m=a.start_jitter_m, start_jitter_deg=a.start_jitter_deg,
+                            disturbance=a.disturbance)
+    except ValueError as e:
+        raise CLIError(f"datagen: {e}") from None
     s = generate(cfg, a.out, workers=a.workers, progress=not a.quiet)
     print(json.dumps(s) if a.json else f"generated {s['generated_scenes']} scenes ({s['trajectories']} trajectories, "
           f"{s['frames']} frames); {s['skipped_scenes']} were already there")
@@ -426,6 +431,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--holdout-ood", action="store_true", help="leave out the OOD split's configurations")
     s.add_argument("--set", action="append", metavar="sim.FIELD=VALUE", help="override a camera setting")
+    s.add_argument("--start-jitter-m", type=float, default=0.0, metavar="M",
+                   help="move each scene's start by up to M metres (shared by its trajectories)")
+    s.add_argument("--start-jitter-deg", type=float, default=0.0, metavar="DEG", help="and turn it by up to DEG")
+    s.add_argument("--disturbance", type=float, default=0.0, metavar="RAD_S",
+                   help="disturb the executed turn rate (std, rad/s) and label with the undisturbed supervisor (DART)")
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(fn=cmd_datagen)

@@ -135,3 +135,42 @@ def test_corrupt_inputs_get_clear_errors(tmp_path, semantic_ds):
     (bad / "scenes" / "scene_00000.h5").write_bytes(b"not hdf5")
     r = _cli("dataset", "stats", str(bad))
     assert r.returncode == 2 and "scene_00000.h5 is corrupt" in r.stderr
+
+
+def test_start_jitter_and_disturbance_are_shared_by_a_scene_and_seeded(tmp_path):
+    from infravla.data.datagen import scene_scenarios, scene_variety
+
+    cfg = DatagenConfig("semantic", 8, seed=5, start_jitter_m=0.3, start_jitter_deg=20, disturbance=0.5)
+    plain = DatagenConfig("semantic", 8, seed=5)
+    starts = []
+    for i in range(4):
+        scs, _, _ = scene_scenarios(cfg, i)
+        assert len({sc.start for sc in scs}) == 1  # one start per scene: the pairs stay counterfactual
+        s = scs[0].start
+        assert math.hypot(s.x, s.y) <= 0.3 + 1e-3 and abs(s.yaw) <= math.radians(20) + 1e-4
+        starts.append(s)
+        # Same objects as without variety (the variety has its own random stream).
+        assert [sc.objects for sc in scs] == [sc.objects for sc in scene_scenarios(plain, i)[0]]
+        a, b = scene_variety(cfg, i)[1], scene_variety(cfg, i)[1]
+        np.testing.assert_array_equal(a, b)
+        assert 0.35 < a.std() < 0.65
+    assert len(set(starts)) == 4
+    assert scene_variety(plain, 0) == ((0.0, 0.0, 0.0), None)
+    with pytest.raises(ValueError, match="disturbance must be"):
+        DatagenConfig("semantic", 8, disturbance=-1.0)
+    # The settings are part of the dataset's identity: resuming with others is refused.
+    out = tmp_path / "ds"
+    generate(DatagenConfig("semantic", 1, seed=5, sim=TINY_SIM, disturbance=0.5), out, progress=False)
+    assert Dataset(out).stats()["supervisor_success"] == 1.0
+    with pytest.raises(DatasetError, match="disturbance: 0.5 there, 0.0 now"):
+        generate(DatagenConfig("semantic", 1, seed=5, sim=TINY_SIM), out, progress=False)
+
+
+def test_datasets_written_before_the_variety_settings_still_resume(tmp_path):
+    out = _gen(tmp_path, "old", scenes=1)
+    meta = json.loads((out / "dataset.json").read_text())
+    for k in ("start_jitter_m", "start_jitter_deg", "disturbance"):
+        del meta[k]
+    (out / "dataset.json").write_text(json.dumps(meta))
+    s = generate(DatagenConfig("semantic", 1, seed=5, sim=TINY_SIM), out, progress=False)
+    assert s["skipped_scenes"] == 1

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from infravla import floorplan as fp
-from infravla.data.datagen import DatagenConfig, scene_scenarios
+from infravla.data.datagen import DatagenConfig, scene_scenarios, scene_variety
 from infravla.data.demos import run_supervisor, waypoint_labels
 from infravla.supervisor.planner import INFLATION, Grid, plan, route_aisles
 from infravla.tasks import generators as gen
@@ -79,3 +79,30 @@ def test_waypoint_labels_in_robot_frame():
     turn = np.array([[0, 0, 0], [1, 0.1, 0.2], [2, 0.4, 0.4]], dtype=float)
     w = waypoint_labels(turn, 2)
     assert w[0, 0, 1] > 0 and w[0, 0, 3] > 0
+
+
+def test_undisturbed_supervisor_labels_are_the_recorded_futures():
+    # The relabelling that disturbed demonstrations use must reduce to the plain labels without disturbance.
+    for sc in gen.sample_semantic(4, 0)[:2] + [gen.sample_scenario("spatial", 4, 0)]:
+        plain = run_supervisor(sc)
+        zero = run_supervisor(sc, disturbance=np.zeros(2000))
+        np.testing.assert_array_equal(zero.poses, plain.poses)
+        np.testing.assert_allclose(zero.labels, waypoint_labels(plain.poses), atol=1e-6)
+
+
+def test_disturbed_demonstrations_stay_clear_and_label_the_correction():
+    cfg = DatagenConfig("semantic", 10, seed=3, start_jitter_m=0.3, start_jitter_deg=20, disturbance=0.5)
+    for i in range(3):
+        scs, plans, _ = scene_scenarios(cfg, i)
+        _, dist = scene_variety(cfg, i)
+        for sc, pl in zip(scs, plans):
+            d = run_supervisor(sc, plan=pl, disturbance=dist)
+            assert d.success and not d.collision and d.min_clearance > fp.ROBOT_RADIUS
+            plain = run_supervisor(sc, plan=pl)
+            # The disturbance moves the robot off the undisturbed drive ...
+            n = min(d.steps, plain.steps)
+            assert np.hypot(*(d.poses[:n, :2] - plain.poses[:n, :2]).T).max() > 0.1
+            # ... and the labels are not the disturbed futures but the supervisor's from each state:
+            # the first frame's label is exactly the undisturbed demonstration's first label.
+            np.testing.assert_allclose(d.labels[0], waypoint_labels(plain.poses)[0], atol=1e-6)
+            assert np.abs(d.labels - waypoint_labels(d.poses)).max() > 0.05

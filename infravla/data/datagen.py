@@ -4,17 +4,24 @@ A semantic scene yields four demonstrations (one per object; all six pairs are c
 a spatial scene one counterfactual pair (same start and goal, two blocking patterns whose A* routes
 differ). Scene *i* depends only on (seed, i), so generation runs in any number of worker processes,
 in any order, and resumes after a kill with the same bytes as an uninterrupted run.
+
+Two optional kinds of variety, both shared by every trajectory of a scene so that its counterfactual
+pairs still differ only in the instruction (semantic) or the blocking (spatial): a start moved by up to
+``start_jitter_m`` / ``start_jitter_deg``, and a disturbed turn rate with the supervisor's labels
+(DART; see :mod:`infravla.data.demos`). Both are off by default, as in the paper.
 """
 from __future__ import annotations
 
 import itertools
 import json
+import math
 import multiprocessing as mp
 import shutil
 import signal
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from infravla.data import store
@@ -23,10 +30,15 @@ from infravla.data.snippets import SNIPPET_RULES, snippet_masks
 from infravla.sim.config import SimConfig
 from infravla.supervisor.planner import plan, route_aisles
 from infravla.tasks import generators as gen
+from infravla.tasks.scenario import Pose2D, Scenario
 
 # Paper Table I sizes: semantic 552 + 48 trajectories = 150 scenes x 4; spatial 481 + 46 ~ 264 pairs.
 PAPER_SCENES = {"semantic": 150, "spatial": 264}
 VAL_FRACTION = 0.08  # 48 / 600 (paper)
+DISTURBANCE_CORRELATION = 0.7  # AR(1) per decision step: a disturbance lasts about a second
+DISTURBANCE_STEPS = 1200  # longer than any demonstration (max_seconds x 3 Hz)
+# Meta keys added after the first datasets were written, with the value those datasets were made with.
+_META_DEFAULTS = {"start_jitter_m": 0.0, "start_jitter_deg": 0.0, "disturbance": 0.0}
 
 
 @dataclass(frozen=True)
@@ -36,6 +48,15 @@ class DatagenConfig:
     seed: int = 0
     holdout_ood: bool = False  # leave the OOD split's configurations out (paper Tables IV, VII)
     sim: SimConfig = SimConfig()
+    start_jitter_m: float = 0.0  # start moved up to this far (uniform in a disc), per scene
+    start_jitter_deg: float = 0.0  # and turned up to this much
+    disturbance: float = 0.0  # rad/s, standard deviation of the turn-rate disturbance (0: none)
+
+    def __post_init__(self):
+        for name in ("start_jitter_m", "start_jitter_deg", "disturbance"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
 
     @property
     def val_scenes(self) -> int:
@@ -55,17 +76,54 @@ class DatagenConfig:
             "sim": self.sim.to_dict(),
             "horizon": HORIZON,
             "snippet_rule": SNIPPET_RULES[self.task].to_dict(),
+            "start_jitter_m": self.start_jitter_m,
+            "start_jitter_deg": self.start_jitter_deg,
+            "disturbance": self.disturbance,
         }
+
+
+def scene_variety(cfg: DatagenConfig, index: int):
+    """Scene ``index``'s start offset (dx, dy, dyaw) and turn-rate disturbance (None when off); its own
+    random stream, so the scenes' objects and blockers are those of the same seed without variety."""
+    rng = gen.rng_for(cfg.seed, index, stream=3)
+    r = cfg.start_jitter_m * math.sqrt(rng.uniform())
+    a = rng.uniform(-math.pi, math.pi)
+    dyaw = math.radians(cfg.start_jitter_deg) * rng.uniform(-1.0, 1.0)
+    eps = rng.standard_normal(DISTURBANCE_STEPS)
+    offset = (r * math.cos(a), r * math.sin(a), dyaw)
+    if cfg.disturbance <= 0:
+        return offset, None
+    rho = DISTURBANCE_CORRELATION
+    d = np.empty(DISTURBANCE_STEPS)
+    d[0] = cfg.disturbance * eps[0]
+    for t in range(1, DISTURBANCE_STEPS):  # stationary AR(1): every step has standard deviation `disturbance`
+        d[t] = rho * d[t - 1] + math.sqrt(1 - rho * rho) * cfg.disturbance * eps[t]
+    return offset, d
+
+
+def _moved(start: Pose2D, offset) -> Pose2D:
+    dx, dy, dyaw = offset
+    if not any(offset):
+        return start
+    yaw = math.atan2(math.sin(start.yaw + dyaw), math.cos(start.yaw + dyaw))
+    return Pose2D(round(start.x + dx, 4), round(start.y + dy, 4), round(yaw, 5))
+
+
+def _with_start(sc: Scenario, start: Pose2D) -> Scenario:
+    return sc if start == sc.start else Scenario.from_dict({**sc.to_dict(), "start": start.to_dict()})
 
 
 def scene_scenarios(cfg: DatagenConfig, index: int):
     """The scenarios of scene ``index`` and its counterfactual pairs (with the plans already made)."""
+    offset, _ = scene_variety(cfg, index)
     if cfg.task == "semantic":
         ood = "train" if cfg.holdout_ood else "all"
         scs = gen.sample_semantic(cfg.seed, index, ood=ood)
+        scs = [_with_start(sc, _moved(sc.start, offset)) for sc in scs]
         return scs, [None] * len(scs), list(itertools.combinations(range(len(scs)), 2))
     rng = gen.rng_for(cfg.seed, index, stream=2)
     start, goal, xs = gen.spatial_scene(rng)
+    start = _moved(start, offset)
     patterns = [p for p in gen.PATTERNS if not (cfg.holdout_ood and p in gen.OOD_SPATIAL_PATTERNS)]
     order = [patterns[int(i)] for i in rng.permutation(len(patterns))]
     name = f"spatial-s{cfg.seed}-{index:05d}"
@@ -96,7 +154,8 @@ def generate_scene(cfg: DatagenConfig, index: int, root: Path) -> dict:
     """Generate and write scene ``index``; returns its summary."""
     scenarios, plans, pairs = scene_scenarios(cfg, index)
     world = _world(cfg.sim)
-    demos = [run_supervisor(sc, world, plan=pl) for sc, pl in zip(scenarios, plans)]
+    _, disturbance = scene_variety(cfg, index)
+    demos = [run_supervisor(sc, world, plan=pl, disturbance=disturbance) for sc, pl in zip(scenarios, plans)]
     masks, splits = snippet_masks([d.poses for d in demos], pairs, SNIPPET_RULES[cfg.task])
     store.write_scene(root, index, cfg.split_of(index), cfg.task, demos, pairs, splits, masks)
     return {
@@ -126,6 +185,7 @@ def prepare(cfg: DatagenConfig, root: Path) -> list[int]:
             old = json.loads(meta_path.read_text())
         except json.JSONDecodeError:
             raise store.DatasetError(f"{meta_path} is corrupt; delete the folder and generate again") from None
+        old = {**_META_DEFAULTS, **old}
         diff = sorted(k for k in meta if old.get(k) != meta[k])
         if diff:
             shown = ", ".join(f"{k}: {old.get(k)!r} there, {meta[k]!r} now" for k in diff)

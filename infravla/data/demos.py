@@ -1,13 +1,19 @@
-"""Supervisor demonstrations: A* plan, pure pursuit at 30 Hz, frames recorded at 3 Hz (paper §IV-A)."""
+"""Supervisor demonstrations: A* plan, pure pursuit at 30 Hz, frames recorded at 3 Hz (paper §IV-A).
+
+Optionally the executed turn rate is disturbed (DART, Laskey et al. 2017): the robot then visits states
+a little off the supervisor's path, and each frame's waypoint label is what the *undisturbed*
+supervisor would drive from there, so the policy sees how to correct the small errors it will make.
+"""
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from infravla import floorplan as fp
-from infravla.sim.robot import collides, unicycle_step
+from infravla.sim.robot import clip_command, collides, unicycle_step
 from infravla.supervisor.planner import Plan, plan as make_plan, route_aisles
 from infravla.supervisor.pursuit import PurePursuit
 from infravla.tasks.goals import goal_distance, is_success
@@ -93,27 +99,75 @@ def waypoint_labels(poses: np.ndarray, horizon: int = HORIZON) -> np.ndarray:
     return np.stack([to_robot_frame(poses[t], poses[idx[t]]) for t in range(T)]).astype(np.float32)
 
 
+def _drive_interval(pp: PurePursuit, x, y, yaw, obstacles=None, turn_offset: float = 0.0, trace=None):
+    """One decision interval (SUBSTEPS control steps) of pure pursuit, the turn rate moved by
+    ``turn_offset``; stops early when the path is done or (with ``obstacles``) before a collision.
+    Returns (x, y, yaw, (v, w) summed over the interval, finished, collision)."""
+    dt = 1.0 / fp.CONTROL_HZ
+    vs = ws = 0.0
+    for _ in range(fp.SUBSTEPS):
+        if pp.done(x, y):
+            return x, y, yaw, (vs, ws), True, False
+        v, w = pp.command(x, y, yaw)
+        if turn_offset:
+            v, w = clip_command(v, w + turn_offset)
+        nx, ny, nyaw = unicycle_step(x, y, yaw, v, w, dt)
+        if obstacles is not None and collides(obstacles, nx, ny):
+            return x, y, yaw, (vs, ws), False, True
+        x, y, yaw = nx, ny, nyaw
+        vs += v
+        ws += w
+        if trace is not None:
+            trace.append((x, y, yaw))
+    return x, y, yaw, (vs, ws), False, False
+
+
+def supervisor_labels(poses: np.ndarray, pursuits: list[PurePursuit], horizon: int = HORIZON) -> np.ndarray:
+    """(T, H, 4): from each frame's pose and pursuit state, the next H frame poses of the undisturbed
+    supervisor (no collision check: a label, not a drive). Without disturbance this equals
+    ``waypoint_labels(poses)``."""
+    out = np.empty((len(poses), horizon, 4), dtype=np.float32)
+    for t, (pose, pp0) in enumerate(zip(poses, pursuits)):
+        pp = copy.copy(pp0)  # the path arrays are shared, the progress index is not
+        x, y, yaw = (float(v) for v in pose)
+        future, finished = [], False
+        for _ in range(horizon):
+            if not finished:
+                x, y, yaw, _, finished, _ = _drive_interval(pp, x, y, yaw)
+            future.append((x, y, yaw))
+        out[t] = to_robot_frame(np.asarray(pose, dtype=np.float64), np.asarray(future))
+    return out
+
+
 def run_supervisor(
     scenario: Scenario,
     world=None,
     plan: Plan | None = None,
     max_seconds: float | None = None,
+    disturbance: np.ndarray | None = None,
+    disturbance_clearance: float = 1.0,
 ) -> Demonstration:
-    """Drive the supervisor through ``scenario``; with a ``world`` (Warehouse), record the images."""
+    """Drive the supervisor through ``scenario``; with a ``world`` (Warehouse), record the images.
+
+    ``disturbance`` (rad/s per decision step) is added to the executed turn rate of that interval,
+    except within ``disturbance_clearance`` m of an obstacle (so the demonstration stays collision-free);
+    the labels then come from :func:`supervisor_labels`.
+    """
     plan = plan or make_plan(scenario)
     obstacles = scenario.obstacles()
     pp = PurePursuit(plan.path)
     max_seconds = max_seconds or (30.0 + 3.0 * plan.length / fp.ROBOT_MAX_SPEED)
-    dt = 1.0 / fp.CONTROL_HZ
     x, y, yaw = scenario.start.x, scenario.start.y, scenario.start.yaw
     if world is not None:
         world.load(scenario)
     poses, commands, trace, onboard, cctv = [], [], [(x, y, yaw)], [], []
+    pursuits = []
     collision = False
     finished = False
     t_max = int(max_seconds * fp.DECISION_HZ)
-    for _ in range(t_max):
+    for step in range(t_max):
         poses.append((x, y, yaw))
+        pursuits.append(copy.copy(pp))
         if world is not None:
             world.set_robot_pose(x, y, yaw)
             onboard.append(world.render_onboard())
@@ -121,20 +175,10 @@ def run_supervisor(
         if finished:
             commands.append((0.0, 0.0))
             break
-        vs = ws = 0.0
-        for _ in range(fp.SUBSTEPS):
-            if pp.done(x, y):
-                finished = True
-                break
-            v, w = pp.command(x, y, yaw)
-            nx, ny, nyaw = unicycle_step(x, y, yaw, v, w, dt)
-            if collides(obstacles, nx, ny):
-                collision = True
-                break
-            x, y, yaw = nx, ny, nyaw
-            vs += v
-            ws += w
-            trace.append((x, y, yaw))
+        offset = 0.0
+        if disturbance is not None and step < len(disturbance) and obstacles.distance(x, y) > disturbance_clearance:
+            offset = float(disturbance[step])
+        x, y, yaw, (vs, ws), finished, collision = _drive_interval(pp, x, y, yaw, obstacles, offset, trace)
         commands.append((vs / fp.SUBSTEPS, ws / fp.SUBSTEPS))
         if collision:
             poses.append((x, y, yaw))
@@ -149,6 +193,10 @@ def run_supervisor(
             break
     poses_a = np.array(poses, dtype=np.float64)
     success = (not collision) and finished and is_success(scenario, x, y)
+    labels = None
+    if disturbance is not None:
+        pursuits += [copy.copy(pp)] * (len(poses_a) - len(pursuits))  # the frame appended after a collision
+        labels = supervisor_labels(poses_a, pursuits)
     return Demonstration(
         scenario=scenario,
         plan=plan,
@@ -159,4 +207,5 @@ def run_supervisor(
         collision=collision,
         onboard=np.stack(onboard) if onboard else None,
         cctv=np.stack(cctv) if cctv else None,
+        labels=labels,
     )
