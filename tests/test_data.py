@@ -174,3 +174,9 @@ def test_datasets_written_before_the_variety_settings_still_resume(tmp_path):
     (out / "dataset.json").write_text(json.dumps(meta))
     s = generate(DatagenConfig("semantic", 1, seed=5, sim=TINY_SIM), out, progress=False)
     assert s["skipped_scenes"] == 1
+
+
+def test_datagen_cli_refuses_a_negative_disturbance(tmp_path):
+    r = _cli(*DATAGEN_ARGS, "--out", str(tmp_path / "x"), "--disturbance", "-0.5")
+    assert r.returncode == 2 and "disturbance must be a finite number >= 0" in r.stderr
+    assert not (tmp_path / "x").exists()

@@ -10,7 +10,7 @@ import torch
 from infravla.data.datagen import DatagenConfig, generate
 from infravla.policy.checkpoint import CheckpointError, load_policy
 from infravla.sim.config import SimConfig
-from infravla.train.finetune import TrainConfig, learning_rate, sampling_weights, train
+from infravla.train.finetune import TrainConfig, learning_rate, noisy_instructions, sampling_weights, train
 
 SIM = SimConfig(cctv_size=32, onboard_size=16)  # 4 CCTV tokens per view after 2x2 pooling
 POLICY = {"d_model": 32, "n_layers": 2, "n_heads": 2, "vision": {"width": 16, "text_dim": 384},
@@ -49,13 +49,29 @@ def test_cosine_schedule_warms_up_then_decays_to_zero():
         TrainConfig(steps=10, warmup=10)
 
 
+def test_instruction_noise_keeps_unit_norm_and_leaves_pose_goals_alone():
+    lang = torch.nn.functional.normalize(torch.randn(6, 384), dim=1)
+    lang[2] = 0.0  # a frame with a pose goal has no instruction
+    a = noisy_instructions(lang, 0.05, np.random.default_rng([0, 7]))
+    b = noisy_instructions(lang, 0.05, np.random.default_rng([0, 7]))
+    assert torch.equal(a, b) and torch.equal(a[2], lang[2])
+    keep = [0, 1, 3, 4, 5]
+    torch.testing.assert_close(a[keep].norm(dim=1), torch.ones(5))
+    cos = (a[keep] * lang[keep]).sum(1)
+    assert ((cos > 0.55) & (cos < 0.85)).all()  # 0.05 per dimension over 384: cosine about 0.71
+    with pytest.raises(ValueError, match="instruction_noise"):
+        TrainConfig(instruction_noise=-0.1)
+
+
 def test_base_then_infravla_then_eval(tmp_path, data):
     base = train(TrainConfig(data=str(data), steps=6, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=POLICY,
                              val_every=3, save_every=100, vision_init=None), tmp_path / "base", progress=False)
     assert not base["use_cctv"]
-    # A cosine schedule, so the resume check below also covers a rate that changes with the step.
+    # A cosine schedule and instruction noise, so the resume check below also covers a rate that changes
+    # with the step and noise drawn per step.
     cfg = json.dumps({"data": str(data), "steps": 6, "batch": 4, "lr": 1e-3, "init": str(tmp_path / "base" / "policy"),
-                      "use_cctv": True, "lora": True, "val_every": 3, "save_every": 3, "schedule": "cosine", "warmup": 2})
+                      "use_cctv": True, "lora": True, "val_every": 3, "save_every": 3, "schedule": "cosine", "warmup": 2,
+                      "instruction_noise": 0.05})
     (tmp_path / "stage1.json").write_text(cfg)
     r = cli("train", "--config", str(tmp_path / "stage1.json"), "--out", str(tmp_path / "s1"), "--quiet", "--json")
     assert r.returncode == 0, r.stderr

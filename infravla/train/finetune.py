@@ -63,8 +63,14 @@ class TrainConfig:
     # 0.8/0/0.2, spatial 0.5/0/0.5.
     recovery: str | None = None
     mix: list[float] | None = None
+    # Std of Gaussian noise added to each training instruction embedding (unit norm, renormalised after):
+    # four names alone let the language token's projection fit four points, and an unseen synonym
+    # then falls wherever; noise makes it fit the names' neighbourhoods. 0: off (the paper's recipe).
+    instruction_noise: float = 0.0
 
     def __post_init__(self):
+        if not (math.isfinite(self.instruction_noise) and self.instruction_noise >= 0):
+            raise ValueError(f"instruction_noise: {self.instruction_noise!r} must be a finite number >= 0")
         if self.schedule not in ("constant", "cosine"):
             raise ValueError(f"schedule: {self.schedule!r} is not one of 'constant', 'cosine'")
         if not 0 <= self.warmup < max(1, self.steps):
@@ -88,6 +94,16 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
         return cfg.lr * (step + 1) / cfg.warmup
     span = max(1, cfg.steps - cfg.warmup)
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - cfg.warmup) / span)))
+
+
+def noisy_instructions(lang: torch.Tensor, std: float, rng: np.random.Generator) -> torch.Tensor:
+    """Instruction embeddings moved by Gaussian noise of ``std`` per dimension and renormalised to unit
+    norm; rows without an instruction (zeros: a pose goal) stay zero."""
+    has = lang.norm(dim=1, keepdim=True) > 0
+    noise = torch.from_numpy(rng.standard_normal(tuple(lang.shape)).astype(np.float32)) * std
+    moved = lang + noise
+    moved = moved / moved.norm(dim=1, keepdim=True).clamp_min(1e-8)
+    return torch.where(has, moved, lang)
 
 
 def sampling_weights(snippet: np.ndarray, share: float | None) -> np.ndarray:
@@ -307,6 +323,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         step_rng = np.random.default_rng([cfg.seed, step])  # resumable: step k draws the same batch
         idx = step_rng.choice(len(ds), cfg.batch, p=weights)
         x, target, _ = batcher(idx)
+        if cfg.instruction_noise > 0:
+            x = (*x[:2], noisy_instructions(x[2], cfg.instruction_noise, step_rng), *x[3:])
         for g in opt.param_groups:
             g["lr"] = learning_rate(cfg, step)
         model.train()
