@@ -167,7 +167,8 @@ def run_supervisor(
     t_max = int(max_seconds * fp.DECISION_HZ)
     for step in range(t_max):
         poses.append((x, y, yaw))
-        pursuits.append(copy.copy(pp))
+        if disturbance is not None:  # the relabelling restarts the supervisor from each frame's state
+            pursuits.append(copy.copy(pp))
         if world is not None:
             world.set_robot_pose(x, y, yaw)
             onboard.append(world.render_onboard())
