@@ -30,7 +30,7 @@ from infravla.data.snippets import SNIPPET_RULES, snippet_masks
 from infravla.sim.config import SimConfig
 from infravla.supervisor.planner import plan, route_aisles
 from infravla.tasks import generators as gen
-from infravla.tasks.scenario import Pose2D, Scenario
+from infravla.tasks.scenario import Pose2D
 
 # Paper Table I sizes: semantic 552 + 48 trajectories = 150 scenes x 4; spatial 481 + 46 ~ 264 pairs.
 PAPER_SCENES = {"semantic": 150, "spatial": 264}
@@ -109,17 +109,13 @@ def _moved(start: Pose2D, offset) -> Pose2D:
     return Pose2D(round(start.x + dx, 4), round(start.y + dy, 4), round(yaw, 5))
 
 
-def _with_start(sc: Scenario, start: Pose2D) -> Scenario:
-    return sc if start == sc.start else Scenario.from_dict({**sc.to_dict(), "start": start.to_dict()})
-
-
 def scene_scenarios(cfg: DatagenConfig, index: int):
     """The scenarios of scene ``index`` and its counterfactual pairs (with the plans already made)."""
     offset, _ = scene_variety(cfg, index)
     if cfg.task == "semantic":
         ood = "train" if cfg.holdout_ood else "all"
         scs = gen.sample_semantic(cfg.seed, index, ood=ood)
-        scs = [_with_start(sc, _moved(sc.start, offset)) for sc in scs]
+        scs = [sc.with_start(_moved(sc.start, offset)) for sc in scs]
         return scs, [None] * len(scs), list(itertools.combinations(range(len(scs)), 2))
     rng = gen.rng_for(cfg.seed, index, stream=2)
     start, goal, xs = gen.spatial_scene(rng)

@@ -149,7 +149,7 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
 
 def _respawn(scenario: Scenario, pose) -> Scenario | None:
     try:
-        return Scenario.from_dict({**scenario.to_dict(), "start": Pose2D(*map(float, pose[:3])).to_dict()})
+        return scenario.with_start(Pose2D(*map(float, pose[:3])))
     except ScenarioError:  # e.g. the rollout ended touching a shelf: no valid pose to restart from
         return None
 

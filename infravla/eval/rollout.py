@@ -145,7 +145,7 @@ def jittered(scenario: Scenario, repeat: int, seed: int = 0) -> Scenario:
     dx, dy = rng.uniform(-START_JITTER_M, START_JITTER_M, 2)
     st = scenario.start
     start = Pose2D(st.x + float(dx), st.y + float(dy), st.yaw + float(rng.uniform(-START_JITTER_RAD, START_JITTER_RAD)))
-    return Scenario.from_dict({**scenario.to_dict(), "start": start.to_dict()})
+    return scenario.with_start(start)
 
 
 def right_quadrant(scenario: Scenario, poses: np.ndarray) -> bool:

@@ -146,6 +146,11 @@ class Scenario:
     def from_dict(cls, doc) -> "Scenario":
         return _parse(doc)
 
+    def with_start(self, start: Pose2D) -> "Scenario":
+        """The same scenario from another start, validated as a new document (ScenarioError if that
+        start is not free space)."""
+        return self if start == self.start else _parse({**self.to_dict(), "start": start.to_dict()})
+
     @classmethod
     def from_json(cls, text: str) -> "Scenario":
         try:
