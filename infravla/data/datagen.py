@@ -109,9 +109,10 @@ def _moved(start: Pose2D, offset) -> Pose2D:
     return Pose2D(round(start.x + dx, 4), round(start.y + dy, 4), round(yaw, 5))
 
 
-def scene_scenarios(cfg: DatagenConfig, index: int):
-    """The scenarios of scene ``index`` and its counterfactual pairs (with the plans already made)."""
-    offset, _ = scene_variety(cfg, index)
+def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
+    """The scenarios of scene ``index`` and its counterfactual pairs (with the plans already made);
+    ``variety`` is the scene's ``scene_variety`` when the caller has drawn it already."""
+    offset, _ = variety if variety is not None else scene_variety(cfg, index)
     if cfg.task == "semantic":
         ood = "train" if cfg.holdout_ood else "all"
         scs = gen.sample_semantic(cfg.seed, index, ood=ood)
@@ -148,9 +149,10 @@ def _world(sim: SimConfig):
 
 def generate_scene(cfg: DatagenConfig, index: int, root: Path) -> dict:
     """Generate and write scene ``index``; returns its summary."""
-    scenarios, plans, pairs = scene_scenarios(cfg, index)
+    variety = scene_variety(cfg, index)
+    scenarios, plans, pairs = scene_scenarios(cfg, index, variety)
     world = _world(cfg.sim)
-    _, disturbance = scene_variety(cfg, index)
+    _, disturbance = variety
     demos = [run_supervisor(sc, world, plan=pl, disturbance=disturbance) for sc, pl in zip(scenarios, plans)]
     masks, splits = snippet_masks([d.poses for d in demos], pairs, SNIPPET_RULES[cfg.task])
     store.write_scene(root, index, cfg.split_of(index), cfg.task, demos, pairs, splits, masks)
