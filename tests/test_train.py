@@ -9,6 +9,7 @@ import torch
 
 from infravla.data.datagen import DatagenConfig, generate
 from infravla.policy.checkpoint import CheckpointError, load_policy
+from infravla.policy.inputs import instruction_features
 from infravla.sim.config import SimConfig
 from infravla.train.finetune import TrainConfig, learning_rate, noisy_instructions, sampling_weights, train
 
@@ -63,6 +64,38 @@ def test_instruction_noise_keeps_unit_norm_and_leaves_pose_goals_alone():
         TrainConfig(instruction_noise=-0.1)
 
 
+def test_training_aliases_are_disjoint_from_the_synonym_test_split():
+    from infravla.tasks.generators import SYNONYMS
+    from infravla.train.aliases import TRAINING_ALIASES
+
+    test_words = {w for ws in SYNONYMS.values() for w in ws}
+    train_words = [w for ws in TRAINING_ALIASES.values() for w in ws]
+    assert len(set(train_words)) == len(train_words) and not test_words & set(train_words)
+    assert set(TRAINING_ALIASES) == set(SYNONYMS)
+
+
+def test_instruction_aliases_replace_only_canonical_instructions_by_their_own_objects_aliases():
+    from infravla.policy import language
+    from infravla.tasks.scenario import default_instruction
+    from infravla.train.aliases import TRAINING_ALIASES, AliasTable
+
+    table = AliasTable()
+    kinds = ["box", "forklift", "traffic_cone", "barrel", None, "custom"]
+    rows = [instruction_features(default_instruction(k)) if k not in (None, "custom") else
+            instruction_features("go to the shelf" if k else None) for k in kinds]
+    lang = torch.from_numpy(np.stack(rows))
+    assert table.kind_of(lang).tolist()[4:] == [-1, -1]
+    out = table.apply(lang, 1.0, np.random.default_rng(3))
+    assert torch.equal(out, table.apply(lang, 1.0, np.random.default_rng(3)))
+    assert torch.equal(out[4:], lang[4:])  # pose goal and custom text untouched
+    for i, k in enumerate(kinds[:4]):
+        words = [f"move toward the {w}" for w in TRAINING_ALIASES[k]]
+        assert any(torch.allclose(out[i], torch.from_numpy(language.embed(w))) for w in words), k
+    assert torch.equal(table.apply(lang, 0.0, np.random.default_rng(3)), lang)
+    with pytest.raises(ValueError, match="instruction_aliases"):
+        TrainConfig(instruction_aliases=1.5)
+
+
 def test_base_then_infravla_then_eval(tmp_path, data):
     base = train(TrainConfig(data=str(data), steps=6, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=POLICY,
                              val_every=3, save_every=100, vision_init=None), tmp_path / "base", progress=False)
@@ -71,7 +104,7 @@ def test_base_then_infravla_then_eval(tmp_path, data):
     # with the step and noise drawn per step.
     cfg = json.dumps({"data": str(data), "steps": 6, "batch": 4, "lr": 1e-3, "init": str(tmp_path / "base" / "policy"),
                       "use_cctv": True, "lora": True, "val_every": 3, "save_every": 3, "schedule": "cosine", "warmup": 2,
-                      "instruction_noise": 0.05})
+                      "instruction_noise": 0.05, "instruction_aliases": 0.5})
     (tmp_path / "stage1.json").write_text(cfg)
     r = cli("train", "--config", str(tmp_path / "stage1.json"), "--out", str(tmp_path / "s1"), "--quiet", "--json")
     assert r.returncode == 0, r.stderr

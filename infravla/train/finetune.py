@@ -67,8 +67,13 @@ class TrainConfig:
     # four names alone let the language token's projection fit four points, and an unseen synonym
     # then falls wherever; noise makes it fit the names' neighbourhoods. 0: off (the paper's recipe).
     instruction_noise: float = 0.0
+    # Share of training instructions replaced by an alias of the same object (train.aliases; a
+    # vocabulary disjoint from the synonym test split). 0: off (the paper's recipe).
+    instruction_aliases: float = 0.0
 
     def __post_init__(self):
+        if not (math.isfinite(self.instruction_aliases) and 0 <= self.instruction_aliases <= 1):
+            raise ValueError(f"instruction_aliases: {self.instruction_aliases!r} must be a share in [0, 1]")
         if not (math.isfinite(self.instruction_noise) and self.instruction_noise >= 0):
             raise ValueError(f"instruction_noise: {self.instruction_noise!r} must be a finite number >= 0")
         if self.schedule not in ("constant", "cosine"):
@@ -316,6 +321,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr)
     start, curve = _load_resume(out, model, opt)
+    aliases = None
+    if cfg.instruction_aliases > 0:
+        from infravla.train.aliases import AliasTable
+
+        aliases = AliasTable()
     val_idx = rng.choice(len(val), min(cfg.val_frames, len(val)), replace=False) if len(val) else None
     t0 = time.perf_counter()
     bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, desc="train", disable=not progress)
@@ -323,6 +333,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         step_rng = np.random.default_rng([cfg.seed, step])  # resumable: step k draws the same batch
         idx = step_rng.choice(len(ds), cfg.batch, p=weights)
         x, target, _ = batcher(idx)
+        if aliases is not None:
+            x = (*x[:2], aliases.apply(x[2], cfg.instruction_aliases, step_rng), *x[3:])
         if cfg.instruction_noise > 0:
             x = (*x[:2], noisy_instructions(x[2], cfg.instruction_noise, step_rng), *x[3:])
         for g in opt.param_groups:
