@@ -2,6 +2,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -266,3 +267,17 @@ def test_table_six_switches_apply_on_top_of_an_initial_checkpoint(tmp_path, data
     assert build_policy(TrainConfig(init=init, lora=False, policy={"shared_cctv_encoder": True})).cctv is None
     with pytest.raises(ValueError, match="cannot change on an initial checkpoint"):
         build_policy(TrainConfig(init=init, policy={"d_model": 64}))
+
+
+def test_alias_scenarios_script_writes_loadable_scenarios_naming_training_aliases(tmp_path):
+    from infravla.tasks.scenario import Scenario
+    from infravla.train.aliases import TRAINING_ALIASES
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "alias_scenarios.py"
+    r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    files = sorted(tmp_path.glob("*.json"))
+    assert len(files) == 96
+    for f in files:
+        sc = Scenario.from_json(f.read_text())
+        assert sc.instruction in {f"move toward the {w}" for w in TRAINING_ALIASES[sc.target]}
