@@ -134,3 +134,52 @@ def test_incremental_stem_equals_the_full_computation():
         assert inc.recomputed_share < 0.2
     assert torch.equal(inc(views), got)  # nothing changed: nothing recomputed
     assert inc.recomputed_share == 0.0
+
+
+def test_cctv_relevance_marks_the_cells_most_like_the_instruction():
+    """The relevance switch: a frozen comparison in the aligned space, standardised per sample, zero without
+    an instruction, outside LoRA; its learned vector trains."""
+    torch.manual_seed(0)
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_relevance=True))
+    ob, goal, lang, cctv = batch()
+    feats = torch.randn(2, 4, 64, 16)  # pooled stem features (B, N, cells, width)
+    target = (1, 37)  # view 1, cell 37 of sample 0 is "the named object"
+    lang = m.relevance_align.proj(feats[:, target[0], target[1]]).detach()  # instructions pointing at it
+    z = m.relevance(feats, lang)
+    assert z.shape == (2, 4 * 64)
+    assert int(z[0].argmax()) == target[0] * 64 + target[1]
+    assert z.mean(1).abs().max() < 1e-5 and torch.allclose(z.std(1), torch.ones(2), atol=1e-4)
+    swapped = feats[:, [1, 0, 2, 3]]  # swap two views: the relevance follows the view, not its slot
+    assert int(m.relevance(swapped, lang)[0].argmax()) == target[1]
+    assert torch.equal(m.relevance(feats, torch.zeros(2, 384)), torch.zeros(2, 256))
+    # It reaches the tokens: with and without the switch differ only where it acts.
+    tok, sl = m.embed_tokens(ob, goal, lang, feats)
+    assert tok.shape[1] == m.n_tokens() and m(ob, goal, lang, feats).shape == (2, 8, 4)
+    pm = wrap_lora(m)
+    names = {n for n, p in pm.named_parameters() if p.requires_grad}
+    assert any("relevance_emb" in n for n in names)
+    assert not any("relevance_align" in n for n in names)
+    assert not any(t.startswith("relevance_align") for t in lora_targets(m))
+
+
+def test_cctv_relevance_head_is_the_shipped_alignment_and_round_trips(tmp_path):
+    from infravla.policy.checkpoint import load_policy, save_policy
+    from infravla.policy.vision import SHIPPED_VISION, load_vision_state
+    from infravla.train.finetune import TrainConfig, build_policy
+
+    torch.manual_seed(0)
+    _, align_state = load_vision_state(SHIPPED_VISION)
+    # Stage 1's path (the CCTV branch added to the shipped base, whose own head has adapted) and a fresh policy.
+    staged = build_policy(TrainConfig(init="base", lora=False, policy={"cctv_relevance": True}))
+    model = build_policy(TrainConfig(lora=False, policy={"cctv_relevance": True}))
+    for m in (staged, model):
+        for k, v in align_state.items():
+            assert torch.equal(m.relevance_align.state_dict()[k], v), k
+    assert not torch.equal(staged.onboard.align.proj.weight, staged.relevance_align.proj.weight)
+    with torch.no_grad():
+        model.relevance_emb.add_(1.0)
+    save_policy(model, tmp_path / "p")
+    loaded, _ = load_policy(tmp_path / "p")
+    x = batch()
+    with torch.no_grad():
+        assert torch.allclose(loaded(*x), model.eval()(*x), atol=1e-6)

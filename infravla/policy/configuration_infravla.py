@@ -39,6 +39,12 @@ class InfraVLAConfig:
     # pretrained state (alignment head, projectors and backbone still adapt). On this 2-core CPU it
     # lets training encode every frame once; measured speed-up in docs/results.md.
     freeze_vision_stem: bool = False
+    # Not in the paper: each CCTV token also carries how similar its cell is to the instruction in the
+    # frozen aligned space of the miniature SigLIP (cosine, standardised over all CCTV tokens of the
+    # sample), times a learned vector that the action tokens also carry. The comparison has no trained
+    # word-specific part, so it holds for any word MiniLM places near the object's name; the policy's
+    # own language projection fits the training names as points (docs/results.md, Synonyms).
+    cctv_relevance: bool = False
     # LoRA fine-tuning (paper: rank 16, alpha 8, all linear layers)
     lora_rank: int = 16
     lora_alpha: int = 8

@@ -84,13 +84,16 @@ class ImageTokenizer(nn.Module):
             f = F.avg_pool2d(f, pool)
         return f.flatten(2).transpose(1, 2)
 
-    def cells(self, x: torch.Tensor, pool: int) -> torch.Tensor:
-        """Images, or stem features precomputed by ``stem`` (3-D float), -> (N, cells, text_dim), unnormalised.
+    def features(self, x: torch.Tensor, pool: int) -> torch.Tensor:
+        """Images, or stem features precomputed by ``stem`` (3-D float), -> pooled stem features.
 
         Accepting precomputed features lets training with a frozen stem encode each frame once.
         """
-        f = x.float() if x.dim() == 3 and x.dtype != torch.uint8 else self.stem(x, pool)
-        return self.align.proj(f)
+        return x.float() if x.dim() == 3 and x.dtype != torch.uint8 else self.stem(x, pool)
+
+    def cells(self, x: torch.Tensor, pool: int) -> torch.Tensor:
+        """Images or precomputed stem features -> (N, cells, text_dim), unnormalised."""
+        return self.align.proj(self.features(x, pool))
 
 
 class InfraVLAPolicy(nn.Module):
@@ -122,6 +125,25 @@ class InfraVLAPolicy(nn.Module):
         n = (cfg.cctv_size // 8 // cfg.cctv_pool) ** 2
         self.cctv_pos = nn.Parameter(torch.randn(n, d) * 0.02)
         self.view_emb = nn.Parameter(torch.randn(cfg.n_cctv, d) * 0.02)
+        if cfg.cctv_relevance:
+            # A frozen copy of the alignment head (build_policy loads the shipped one into it), so the
+            # relevance stays the pretrained comparison while the policy's own head adapts.
+            self.relevance_align = copy.deepcopy((self.onboard if self.cctv is None else self.cctv).align)
+            self.relevance_align.requires_grad_(False)
+            self.relevance_emb = nn.Parameter(torch.randn(d) * 0.1)
+
+    def relevance(self, feats: torch.Tensor, lang: torch.Tensor) -> torch.Tensor:
+        """(B, N, cells, width) pooled CCTV stem features and (B, 384) instructions -> (B, N * cells).
+
+        Cosine of each cell's frozen aligned embedding to the instruction, standardised per sample over
+        every CCTV token; zero for a sample without an instruction.
+        """
+        b = feats.shape[0]
+        al = F.normalize(self.relevance_align.proj(feats.flatten(1, 2)), dim=-1)  # (B, N * cells, D)
+        norm = lang.norm(dim=-1, keepdim=True)
+        r = (al @ (lang / norm.clamp_min(1e-8))[:, :, None]).squeeze(-1)
+        z = (r - r.mean(1, keepdim=True)) / (r.std(1, keepdim=True) + 1e-6)
+        return z * (norm > 0).float().view(b, 1)
 
     def n_tokens(self) -> int:
         cfg = self.cfg
@@ -151,12 +173,18 @@ class InfraVLAPolicy(nn.Module):
             tok = self.onboard if self.cctv is None else self.cctv
             proj = self.token_proj if self.cctv_token_proj is None else self.cctv_token_proj
             n = cctv.shape[1]
-            c = proj(tok.cells(cctv.flatten(0, 1), cfg.cctv_pool))
+            f = tok.features(cctv.flatten(0, 1), cfg.cctv_pool)
+            c = proj(tok.align.proj(f))
             c = c.view(b, n, -1, cfg.d_model) + self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
-            parts["cctv"] = c.reshape(b, -1, cfg.d_model)
+            c = c.reshape(b, -1, cfg.d_model)
+            if cfg.cctv_relevance:
+                c = c + self.relevance(f.view(b, n, *f.shape[1:]), lang)[..., None] * self.relevance_emb
+            parts["cctv"] = c
         act = (self.action_pos + self.type_emb[4]).expand(b, -1, -1)
         if cfg.instructed_action_tokens:
             act = act + self.token_proj(lang)[:, None]
+        if cfg.use_cctv and cfg.cctv_relevance:
+            act = act + self.relevance_emb  # the query for "the cells most like the instruction"
         order = ["onboard", "goal", "language", "cctv"] if not cfg.cctv_first else ["cctv", "onboard", "goal", "language"]
         order = [k for k in order if k in parts] + ["action"]
         parts["action"] = act
@@ -175,6 +203,12 @@ class InfraVLAPolicy(nn.Module):
         self.onboard.align.load_state_dict(align_state)
         if self.cfg.use_cctv and self.cctv is not None:
             self.cctv.load_state_dict(self.onboard.state_dict())
+        self.load_relevance_head(path)
+
+    def load_relevance_head(self, path) -> None:
+        """Put the miniature SigLIP's own alignment head into the frozen relevance copy (if there is one)."""
+        if getattr(self, "relevance_align", None) is not None:
+            self.relevance_align.load_state_dict(load_vision_state(path)[1])
 
     def freeze_stems(self) -> None:
         """Freeze the convolutional stems (Table VI-style switch ``freeze_vision_stem``): the language-aligned
@@ -212,7 +246,7 @@ def lora_targets(model: InfraVLAPolicy) -> list[str]:
     cfg = model.cfg
     out = []
     for name, m in model.named_modules():
-        if not isinstance(m, (nn.Linear, nn.Conv2d)) or name == "head":
+        if not isinstance(m, (nn.Linear, nn.Conv2d)) or name == "head" or name.startswith("relevance_align"):
             continue
         if ".encoder." in name and cfg.freeze_vision_stem:
             continue
@@ -239,7 +273,7 @@ def wrap_lora(model: InfraVLAPolicy):
     peft_model = get_peft_model(model, lcfg)
     # The CCTV branch's position and view embeddings are new: train them in full.
     for name, p in peft_model.named_parameters():
-        if any(k in name for k in ("cctv_pos", "view_emb")):
+        if any(k in name for k in ("cctv_pos", "view_emb", "relevance_emb")):
             p.requires_grad_(True)
     return peft_model
 

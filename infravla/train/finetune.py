@@ -211,8 +211,9 @@ class FrameBatcher:
 # Fields a fine-tuning config may set on top of an initial checkpoint: how the CCTV branch is added
 # (Table VI switches) and how LoRA adapts it. Anything else would change the pretrained weights' shapes.
 EXTENSION_FIELDS = {"cctv_tokens_per_view", "shared_cctv_encoder", "cctv_first", "n_cctv", "freeze_onboard_encoder",
-                    "freeze_encoder_and_backbone", "freeze_vision_stem", "lora_rank", "lora_alpha", "lora_dropout"}
-STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv"}
+                    "freeze_encoder_and_backbone", "freeze_vision_stem", "lora_rank", "lora_alpha", "lora_dropout",
+                    "cctv_relevance"}
+STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv", "cctv_relevance"}
 
 
 def _apply_extension_switches(model, overrides: dict) -> None:
@@ -234,6 +235,9 @@ def build_policy(cfg: TrainConfig):
         _apply_extension_switches(model, cfg.policy)
         if cfg.use_cctv and not model.cfg.use_cctv:
             model.add_cctv()
+            from infravla.policy.vision import SHIPPED_VISION
+
+            model.load_relevance_head(SHIPPED_VISION)
     else:
         model = InfraVLAPolicy(InfraVLAConfig.from_dict({**cfg.policy, "use_cctv": cfg.use_cctv}))
         if cfg.vision_init:
