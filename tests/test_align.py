@@ -77,3 +77,24 @@ def test_binding_probe_runs_end_to_end(tmp_path):
         assert 0.0 <= saved[name]["test_accuracy"] <= 1.0 and saved[name]["curve"]
         assert 0.0 <= saved[name]["similarity_readout_accuracy"] <= 1.0
     assert r["config"]["steps"] == 3
+
+
+def test_similarity_readout_finds_the_view_holding_the_named_embedding():
+    """The parameter-free readout (the ceiling of the policy's cctv_relevance channel): a view holding a
+    token equal to an instruction's embedding wins, for any wording passed in."""
+    from infravla.train import binding
+
+    rng = np.random.default_rng(0)
+    words = ["lift truck", "canister", "package", "safety cone"]
+    bank = torch.from_numpy(language.embed([f"move toward the {w}" for w in words]))
+    n, t = 6, 8
+    aisles = np.stack([rng.permutation(4) for _ in range(n)])  # (scene, kind) -> aisle
+    cells = 0.01 * torch.randn(n, 4, t, 384, generator=torch.Generator().manual_seed(0))
+    view_of_aisle = {int(a): v for v, a in enumerate(binding.VIEW_AISLE)}
+    for i in range(n):
+        for k in range(4):
+            cells[i, view_of_aisle[int(aisles[i, k])], rng.integers(t)] = bank[k]
+    assert binding.similarity_readout_per_word(cells, aisles, words) == [1.0] * 4
+    assert binding.similarity_readout(cells, aisles, words, top=1) == 1.0
+    wrong = (aisles + 1) % 4  # every object claimed one aisle over: never right
+    assert binding.similarity_readout(cells, wrong, words) == 0.0

@@ -123,13 +123,25 @@ VIEW_AISLE = np.array([fp.AISLE_NAMES.index(c[1] + c[0]) for c in fp.CAMERA_NAME
 
 
 @torch.no_grad()
-def similarity_readout(cells: torch.Tensor, aisles: np.ndarray) -> float:
-    """No training at all: the aisle of the view holding the token most similar to the instruction."""
-    bank = _instructions([geo.OBJECT_NAMES[k] for k in geo.OBJECT_KINDS])
+def similarity_readout(cells: torch.Tensor, aisles: np.ndarray, words: list[str] | None = None, top: int = 1) -> float:
+    """No training at all: the aisle of the view whose ``top`` tokens are most similar (mean cosine) to the
+    instruction naming each object kind by ``words`` (default: the four training names)."""
+    return float(np.mean(similarity_readout_per_word(cells, aisles, words, top)))
+
+
+@torch.no_grad()
+def similarity_readout_per_word(cells: torch.Tensor, aisles: np.ndarray, words: list[str] | None = None,
+                                top: int = 1) -> list[float]:
+    """``similarity_readout`` for each of the four object kinds (in ``geometry.OBJECT_KINDS`` order)."""
+    words = words or [geo.OBJECT_NAMES[k] for k in geo.OBJECT_KINDS]
+    bank = _instructions(words)
+    n, v, t, _ = cells.shape
     cn = F.normalize(cells, dim=-1).flatten(1, 2)  # (n, views * tokens, D)
-    t = cells.shape[2]
-    hits = [(VIEW_AISLE[(cn @ bank[k]).argmax(1).numpy() // t] == aisles[:, k]).mean() for k in range(4)]
-    return float(np.mean(hits))
+    out = []
+    for k in range(4):
+        score = (cn @ bank[k]).view(n, v, t).topk(top, -1).values.mean(-1)  # (n, views)
+        out.append(float((VIEW_AISLE[score.argmax(1).numpy()] == aisles[:, k]).mean()))
+    return out
 
 
 def train_readout(cfg: BindingConfig, cells_tr, aisles_tr, cells_te, aisles_te, progress: bool):
