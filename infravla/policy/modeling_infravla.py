@@ -174,7 +174,7 @@ class InfraVLAPolicy(nn.Module):
             proj = self.token_proj if self.cctv_token_proj is None else self.cctv_token_proj
             n = cctv.shape[1]
             f = tok.features(cctv.flatten(0, 1), cfg.cctv_pool)
-            c = proj(tok.align.proj(f))
+            c = proj(tok.cells(f, cfg.cctv_pool))
             c = c.view(b, n, -1, cfg.d_model) + self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
             c = c.reshape(b, -1, cfg.d_model)
             if cfg.cctv_relevance:
