@@ -281,3 +281,14 @@ def test_alias_scenarios_script_writes_loadable_scenarios_naming_training_aliase
     for f in files:
         sc = Scenario.from_json(f.read_text())
         assert sc.instruction in {f"move toward the {w}" for w in TRAINING_ALIASES[sc.target]}
+
+
+def test_every_shipped_config_parses_and_says_what_it_is():
+    configs = sorted((Path(__file__).resolve().parents[1] / "infravla" / "configs").glob("*.json"))
+    assert len(configs) >= 17  # a row per table of the paper (II, IV, V, VI, VII) and the base
+    for path in configs:
+        cfg = TrainConfig.from_dict(json.loads(path.read_text()))  # unknown fields raise
+        assert cfg.about, f"{path.name}: no 'about'"
+        assert cfg.data, f"{path.name}: no dataset"
+        if cfg.recovery is not None:  # stage 2 needs the Table I shares of its three groups
+            assert cfg.mix is not None and len(cfg.mix) == 3 and abs(sum(cfg.mix) - 1) < 1e-9, path.name
