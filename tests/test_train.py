@@ -12,7 +12,8 @@ from infravla.data.datagen import DatagenConfig, generate
 from infravla.policy.checkpoint import CheckpointError, load_policy
 from infravla.policy.inputs import instruction_features
 from infravla.sim.config import SimConfig
-from infravla.train.finetune import TrainConfig, learning_rate, noisy_instructions, sampling_weights, train
+from infravla.train.finetune import (TrainConfig, learning_rate, noisy_instructions, sampling_weights, train,
+                                     validation_loss)
 
 SIM = SimConfig(cctv_size=32, onboard_size=16)  # 4 CCTV tokens per view after 2x2 pooling
 POLICY = {"d_model": 32, "n_layers": 2, "n_heads": 2, "vision": {"width": 16, "text_dim": 384},
@@ -113,6 +114,10 @@ def test_base_then_infravla_then_eval(tmp_path, data):
     assert model.cfg.use_cctv and meta["task"] == "semantic"
     curve = json.loads((tmp_path / "s1" / "curve.json").read_text())
     assert "val_snippet_loss" in curve[-1] and (tmp_path / "s1" / "curve.png").exists()
+    # Every validation frame of this tiny set is inside the curve's sample, so the saved (merged) policy
+    # scores what training saw on its LoRA-wrapped model.
+    full = validation_loss(tmp_path / "s1" / "policy", data, progress=False)
+    assert full["val_frames"] <= 240 and full["val_loss"] == pytest.approx(curve[-1]["val_loss"], rel=1e-3, abs=1e-5)
     # Resume: a second run from the state saved at step 3 ends with the same weights.
     resumed = tmp_path / "s1b"
     resumed.mkdir()

@@ -366,6 +366,26 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
             "final": curve[-1] if curve else {}, "use_cctv": base.cfg.use_cctv}
 
 
+def validation_loss(checkpoint: str | Path, data: str | Path, progress: bool = True) -> dict:
+    """A checkpoint's waypoint loss on *every* validation frame of a dataset.
+
+    Training validates on ``val_frames`` frames drawn with its own seed, so its curves compare steps of
+    one run; runs of different seeds or recipes are compared here, on the same frames."""
+    model, meta = load_policy(checkpoint)
+    val = Dataset(data, split="val")
+    if len(val) == 0:
+        raise ValueError(f"{data}: the validation split has no frames")
+    goals = (meta.get("train") or {}).get("goals", "scenario")
+    stems = None
+    if model.cfg.freeze_vision_stem:
+        from infravla.train.stems import encode_dataset
+
+        stems = encode_dataset(model, val, "val", model.cfg.use_cctv, progress=progress)
+    batcher = FrameBatcher(ConcatFrames([val]), model.cfg.use_cctv, goals, stems)
+    return {"checkpoint": str(checkpoint), "data": str(data), "val_frames": len(val),
+            **_validate(model, batcher, np.arange(len(val)), 0.0)}
+
+
 @torch.no_grad()
 def _validate(model, batcher: FrameBatcher, idx, smooth_weight) -> dict:
     model.eval()
