@@ -1,6 +1,7 @@
 """Validation loss of checkpoints on every validation frame of one dataset, so that runs of different
 seeds or recipes are compared on the same frames (a training curve validates on 240 frames drawn by its
-own seed). Used to pick the spatial stage-1 budget without looking at the test set (docs/results.md).
+own seed). docs/results.md (spatial, seed 2) uses it to show that a lower validation loss did not
+fix a test failure.
 
     python scripts/val_loss.py --data data/spatial-dart CKPT [CKPT ...] [--json FILE]
 """

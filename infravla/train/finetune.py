@@ -312,16 +312,15 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     model = build_policy(cfg)
     use_cctv = (model.base_model.model if cfg.lora else model).cfg.use_cctv
     base_model = model.base_model.model if cfg.lora else model
-    stems = val_stems = None
+    stems = None
     if base_model.cfg.freeze_vision_stem:
         from infravla.train.stems import encode_dataset
 
         enc = [encode_dataset(base_model, p, "train" if i == 0 else None, use_cctv, progress=progress)
                for i, p in enumerate(parts)]
         stems = {k: torch.cat([e[k] for e in enc]) for k in enc[0]}
-        val_stems = encode_dataset(base_model, val, "val", use_cctv, progress=progress) if len(val) else None
     batcher = FrameBatcher(ds, use_cctv, cfg.goals, stems)
-    val_batcher = FrameBatcher(ConcatFrames([val]), use_cctv, cfg.goals, val_stems) if len(val) else None
+    val_batcher = _val_batcher(base_model, val, use_cctv, cfg.goals, progress) if len(val) else None
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr)
     start, curve = _load_resume(out, model, opt)
@@ -366,6 +365,16 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
             "final": curve[-1] if curve else {}, "use_cctv": base.cfg.use_cctv}
 
 
+def _val_batcher(policy, val: Dataset, use_cctv: bool, goals: str, progress: bool) -> FrameBatcher:
+    """Batches of a validation split, from the cached stem features when the policy's stem is frozen."""
+    stems = None
+    if policy.cfg.freeze_vision_stem:
+        from infravla.train.stems import encode_dataset
+
+        stems = encode_dataset(policy, val, "val", use_cctv, progress=progress)
+    return FrameBatcher(ConcatFrames([val]), use_cctv, goals, stems)
+
+
 def validation_loss(checkpoint: str | Path, data: str | Path, progress: bool = True) -> dict:
     """A checkpoint's waypoint loss on *every* validation frame of a dataset.
 
@@ -376,12 +385,7 @@ def validation_loss(checkpoint: str | Path, data: str | Path, progress: bool = T
     if len(val) == 0:
         raise ValueError(f"{data}: the validation split has no frames")
     goals = (meta.get("train") or {}).get("goals", "scenario")
-    stems = None
-    if model.cfg.freeze_vision_stem:
-        from infravla.train.stems import encode_dataset
-
-        stems = encode_dataset(model, val, "val", model.cfg.use_cctv, progress=progress)
-    batcher = FrameBatcher(ConcatFrames([val]), model.cfg.use_cctv, goals, stems)
+    batcher = _val_batcher(model, val, model.cfg.use_cctv, goals, progress)
     return {"checkpoint": str(checkpoint), "data": str(data), "val_frames": len(val),
             **_validate(model, batcher, np.arange(len(val)), 0.0)}
 
