@@ -297,3 +297,36 @@ def test_every_shipped_config_parses_and_says_what_it_is():
         assert cfg.data, f"{path.name}: no dataset"
         if cfg.recovery is not None:  # stage 2 needs the Table I shares of its three groups
             assert cfg.mix is not None and len(cfg.mix) == 3 and abs(sum(cfg.mix) - 1) < 1e-9, path.name
+
+
+
+def test_decision_share_splits_the_snippet_mass(data):
+    import h5py
+
+    from infravla.data.store import ConcatFrames, Dataset
+    from infravla.train.finetune import frame_weights
+
+    part = Dataset(data, split="train")
+    ds = ConcatFrames([part])
+    # Decision frames: the snippet frames before each pair's split (semantic rule: 3 before, 0 after).
+    assert ds.decision.any() and not (ds.decision & ~ds.snippet).any() and (ds.snippet & ~ds.decision).any()
+    for si, path in enumerate(part.files):
+        with h5py.File(path) as f:
+            if f.attrs["split"] != "train":
+                continue
+            for (a, b), t in zip(f["pairs"][()], f["pair_split"][()]):
+                for k in (a, b):
+                    rows = (part.frame_scene == si) & (part.frame_traj == k)
+                    steps = part.frame_step[rows & ds.decision]
+                    assert set(range(max(0, t - 3), t)) <= set(steps.tolist())
+    w = frame_weights(TrainConfig(data=str(data), decision_share=0.3), ds)
+    assert w[ds.decision].sum() == pytest.approx(0.3)
+    assert w[ds.snippet & ~ds.decision].sum() == pytest.approx(0.2)  # Table I's 0.5 minus the decision share
+    assert w[~ds.snippet].sum() == pytest.approx(0.5)
+    np.testing.assert_allclose(frame_weights(TrainConfig(data=str(data)), ds), sampling_weights(ds.snippet, 0.5))
+    with pytest.raises(ValueError, match="below the snippet share"):
+        frame_weights(TrainConfig(data=str(data), decision_share=0.6), ds)
+    with pytest.raises(ValueError, match="decision_share needs upsample"):
+        TrainConfig(decision_share=0.3, upsample=False)
+    with pytest.raises(ValueError, match="decision_share needs upsample"):
+        TrainConfig(decision_share=0.3, mix=[0.5, 0.0, 0.5])

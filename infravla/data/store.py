@@ -134,7 +134,8 @@ class Dataset:
         self.files = sorted((self.root / SCENES).glob("scene_*.h5"))
         self._open: OrderedDict[Path, h5py.File] = OrderedDict()
         self._max_open = max_open_files
-        scene_ids, traj_ids, steps, snippet = [], [], [], []
+        scene_ids, traj_ids, steps, snippet, decision = [], [], [], [], []
+        before = int((self.meta.get("snippet_rule") or {}).get("before", 0))
         self.trajectories: list[dict] = []
         self.pairs: list[tuple[int, int]] = []  # global trajectory ids
         for si, path in enumerate(self.files):
@@ -143,6 +144,7 @@ class Dataset:
                 continue
             base = len(self.trajectories)
             keys = sorted((k for k in f if k.startswith("traj_")), key=lambda k: int(k.split("_")[1]))
+            pre = _pre_split_masks(f, keys, before) if "pairs" in f else {}
             for k in keys:
                 g = f[k]
                 mask = g["snippet"][()].astype(bool)
@@ -156,12 +158,16 @@ class Dataset:
                 traj_ids.append(np.full(T, int(k.split("_")[1]), np.int32))
                 steps.append(np.arange(T, dtype=np.int32))
                 snippet.append(mask)
+                decision.append(pre.get(k, np.zeros(T, bool)))
             self.pairs += [(base + int(a), base + int(b)) for a, b in f["pairs"][()]]
         cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt))
         self.frame_scene = cat(scene_ids, np.int32)
         self.frame_traj = cat(traj_ids, np.int32)
         self.frame_step = cat(steps, np.int32)
         self.snippet = cat(snippet, bool)
+        # The snippet frames before their pair's split: both trajectories still see (nearly) the same
+        # on-board view but their waypoints part, so only the ceiling views tell them apart.
+        self.decision = cat(decision, bool)
 
     def _file(self, si: int) -> h5py.File:
         path = self.files[si]
@@ -237,6 +243,18 @@ class Dataset:
         }
 
 
+def _pre_split_masks(f: h5py.File, keys: list[str], before: int) -> dict[str, np.ndarray]:
+    """Per trajectory group, the frames [split - before, split) of every pair it belongs to."""
+    out = {k: np.zeros(len(f[k]["snippet"]), bool) for k in keys}
+    for (a, b), t in zip(f["pairs"][()], f["pair_split"][()]):
+        if t < 0:
+            continue
+        for k in (f"traj_{a}", f"traj_{b}"):
+            if k in out:
+                out[k][max(0, int(t) - before) : int(t)] = True
+    return out
+
+
 class ConcatFrames:
     """Several datasets of one task read as one frame sequence (stage 2: demonstrations + recovery data).
 
@@ -251,6 +269,7 @@ class ConcatFrames:
         self.offsets = np.cumsum([0] + [len(p) for p in parts])
         self.source = np.concatenate([np.full(len(p), i, np.int32) for i, p in enumerate(parts)])
         self.snippet = np.concatenate([p.snippet for p in parts])
+        self.decision = np.concatenate([p.decision for p in parts])
 
     def __len__(self) -> int:
         return int(self.offsets[-1])

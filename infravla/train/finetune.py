@@ -45,6 +45,10 @@ class TrainConfig:
     seed: int = 0
     upsample: bool = True
     snippet_share: float | None = None  # None: Table I's share for the dataset's task
+    # Share of the sampling mass for the snippets' decision frames (those before their pair's split,
+    # where only the ceiling views tell the two trajectories apart), taken out of the snippet share.
+    # None: their natural share within the snippets (the paper's recipe).
+    decision_share: float | None = None
     init: str | None = None  # checkpoint to start from (name or folder)
     vision_init: str | None = "shipped"  # a fresh policy's encoders: the shipped aligned encoder, a file, or None
     use_cctv: bool = True
@@ -78,6 +82,11 @@ class TrainConfig:
             raise ValueError(f"instruction_noise: {self.instruction_noise!r} must be a finite number >= 0")
         if self.schedule not in ("constant", "cosine"):
             raise ValueError(f"schedule: {self.schedule!r} is not one of 'constant', 'cosine'")
+        if self.decision_share is not None:
+            if not (self.upsample and self.mix is None):
+                raise ValueError("decision_share needs upsample: true and no mix (it splits the snippet share)")
+            if not (math.isfinite(self.decision_share) and 0 < self.decision_share < 1):
+                raise ValueError(f"decision_share: {self.decision_share!r} must be a share in (0, 1)")
         if not 0 <= self.warmup < max(1, self.steps):
             raise ValueError(f"warmup: {self.warmup} must lie in [0, steps = {self.steps})")
 
@@ -150,6 +159,23 @@ def mixture_weights(groups: list[np.ndarray], shares: list[float]) -> np.ndarray
     for g, s in live:
         w[g] = s / g.sum()
     return w / w.sum()
+
+
+def frame_weights(cfg: TrainConfig, ds: ConcatFrames) -> np.ndarray:
+    """The sampling distribution over the training frames: Table I's mixture (stage 2), the upsampled
+    snippet share (stage 1), optionally with the decision frames' own share, or uniform."""
+    if cfg.mix is not None:
+        snip = ds.snippet & (ds.source == 0)
+        return mixture_weights([snip, ~ds.snippet & (ds.source == 0), ds.source == 1], cfg.mix)
+    if cfg.recovery:
+        raise ValueError("a recovery dataset needs mix: [snippets, other, recovery] shares")
+    share = (cfg.snippet_share if cfg.snippet_share is not None else UPSAMPLED_SHARE[ds.task]) if cfg.upsample else None
+    if cfg.decision_share is None:
+        return sampling_weights(ds.snippet, share)
+    if not cfg.decision_share < share:
+        raise ValueError(f"decision_share {cfg.decision_share} must be below the snippet share {share}")
+    return mixture_weights([ds.decision, ds.snippet & ~ds.decision, ~ds.snippet],
+                           [cfg.decision_share, share - cfg.decision_share, 1 - share])
 
 
 class FrameBatcher:
@@ -301,14 +327,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
             raise ValueError(f"{cfg.recovery}: not a recovery dataset (infravla mine-recovery writes one)")
         parts.append(rec)
     ds = ConcatFrames(parts)
-    if cfg.mix is not None:
-        snip = ds.snippet & (ds.source == 0)
-        weights = mixture_weights([snip, ~ds.snippet & (ds.source == 0), ds.source == 1], cfg.mix)
-    else:
-        if cfg.recovery:
-            raise ValueError("a recovery dataset needs mix: [snippets, other, recovery] shares")
-        share = (cfg.snippet_share if cfg.snippet_share is not None else UPSAMPLED_SHARE[ds.task]) if cfg.upsample else None
-        weights = sampling_weights(ds.snippet, share)
+    weights = frame_weights(cfg, ds)
     model = build_policy(cfg)
     use_cctv = (model.base_model.model if cfg.lora else model).cfg.use_cctv
     base_model = model.base_model.model if cfg.lora else model
