@@ -74,7 +74,8 @@ def test_workbench_in_a_real_browser(tmp_path):
             Path(out).mkdir(parents=True, exist_ok=True)
             (Path(out) / "workbench.png").write_bytes(shot)
         assert bright > 0.01, f"the viewer never showed the rollout's frames (colour share {bright:.4f}); see {tmp_path}"
-        browser.wait_js("document.body.innerText.includes('saved:')", 240, "the rollout to finish and be saved")
+        # A hang guard, not a speed check: beside a training run the rollout took over 240 s here.
+        browser.wait_js("document.body.innerText.includes('saved:')", 480, "the rollout to finish and be saved")
         latest = rec_dir / "run.rrd"
         verify_recording(latest)
         assert {"/cctv/NW", "/plan/waypoints", "/plan/shelves"} <= recording_entities(latest)
