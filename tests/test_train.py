@@ -299,7 +299,6 @@ def test_every_shipped_config_parses_and_says_what_it_is():
             assert cfg.mix is not None and len(cfg.mix) == 3 and abs(sum(cfg.mix) - 1) < 1e-9, path.name
 
 
-
 def test_decision_share_splits_the_snippet_mass(data):
     import h5py
 

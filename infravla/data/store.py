@@ -166,7 +166,7 @@ class Dataset:
         self.frame_step = cat(steps, np.int32)
         self.snippet = cat(snippet, bool)
         # The snippet frames before their pair's split: both trajectories still see (nearly) the same
-        # on-board view but their waypoints part, so only the ceiling views tell them apart.
+        # on-board view but their waypoints part, so mainly the ceiling views tell them apart.
         self.decision = cat(decision, bool)
 
     def _file(self, si: int) -> h5py.File:

@@ -46,7 +46,7 @@ class TrainConfig:
     upsample: bool = True
     snippet_share: float | None = None  # None: Table I's share for the dataset's task
     # Share of the sampling mass for the snippets' decision frames (those before their pair's split,
-    # where only the ceiling views tell the two trajectories apart), taken out of the snippet share.
+    # where mainly the ceiling views tell the two trajectories apart), taken out of the snippet share.
     # None: their natural share within the snippets (the paper's recipe).
     decision_share: float | None = None
     init: str | None = None  # checkpoint to start from (name or folder)
