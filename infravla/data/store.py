@@ -144,22 +144,26 @@ class Dataset:
                 continue
             base = len(self.trajectories)
             keys = sorted((k for k in f if k.startswith("traj_")), key=lambda k: int(k.split("_")[1]))
-            pre = _pre_split_masks(f, keys, before) if "pairs" in f else {}
+            pairs, splits = f["pairs"][()], f["pair_split"][()]
+            windows = _pre_split_windows(pairs, splits, before)
             for k in keys:
-                g = f[k]
+                g, ti = f[k], int(k.split("_")[1])
                 mask = g["snippet"][()].astype(bool)
                 T = len(mask)
                 self.trajectories.append(
-                    {"scene": si, "traj": int(k.split("_")[1]), "frames": T, "snippet_frames": int(mask.sum()),
+                    {"scene": si, "traj": ti, "frames": T, "snippet_frames": int(mask.sum()),
                      "success": bool(g.attrs["success"]), "shelf_clearance_m": float(g.attrs["shelf_clearance_m"]),
                      "min_clearance_m": float(g.attrs["min_clearance_m"]), "split": str(f.attrs["split"])}
                 )
                 scene_ids.append(np.full(T, si, np.int32))
-                traj_ids.append(np.full(T, int(k.split("_")[1]), np.int32))
+                traj_ids.append(np.full(T, ti, np.int32))
                 steps.append(np.arange(T, dtype=np.int32))
                 snippet.append(mask)
-                decision.append(pre.get(k, np.zeros(T, bool)))
-            self.pairs += [(base + int(a), base + int(b)) for a, b in f["pairs"][()]]
+                pre = np.zeros(T, bool)
+                for lo, hi in windows.get(ti, ()):
+                    pre[lo:hi] = True
+                decision.append(pre)
+            self.pairs += [(base + int(a), base + int(b)) for a, b in pairs]
         cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt))
         self.frame_scene = cat(scene_ids, np.int32)
         self.frame_traj = cat(traj_ids, np.int32)
@@ -243,15 +247,13 @@ class Dataset:
         }
 
 
-def _pre_split_masks(f: h5py.File, keys: list[str], before: int) -> dict[str, np.ndarray]:
-    """Per trajectory group, the frames [split - before, split) of every pair it belongs to."""
-    out = {k: np.zeros(len(f[k]["snippet"]), bool) for k in keys}
-    for (a, b), t in zip(f["pairs"][()], f["pair_split"][()]):
-        if t < 0:
-            continue
-        for k in (f"traj_{a}", f"traj_{b}"):
-            if k in out:
-                out[k][max(0, int(t) - before) : int(t)] = True
+def _pre_split_windows(pairs: np.ndarray, splits: np.ndarray, before: int) -> dict[int, list[tuple[int, int]]]:
+    """Per trajectory index, the step windows [split - before, split) of every pair it belongs to."""
+    out: dict[int, list[tuple[int, int]]] = {}
+    for (a, b), t in zip(pairs, splits):
+        if t >= 0:
+            for k in (int(a), int(b)):
+                out.setdefault(k, []).append((max(0, int(t) - before), int(t)))
     return out
 
 
