@@ -261,6 +261,33 @@ def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
         train(TrainConfig(**{**cfg.__dict__, "recovery": str(data)}), tmp_path / "bad", progress=False)
 
 
+def test_stem_cache_keeps_each_cctv_pooling_apart(tmp_path, data, monkeypatch):
+    """The Table VI 16-tokens layout must not read the 64-token features another run cached for the same
+    data and stems (it crashed on them), and a cached file of the wrong shape is recomputed."""
+    from infravla.data.store import Dataset
+    from infravla.train.finetune import build_policy
+    from infravla.train.stems import cache_dir, encode_dataset
+
+    monkeypatch.setenv("INFRAVLA_CACHE", str(tmp_path / "cache"))
+    ds = Dataset(data)
+    shapes = {}
+    for n in (4, 1, 4):
+        torch.manual_seed(0)  # same stem weights, so only the pooling tells the two layouts apart
+        m = build_policy(TrainConfig(lora=False, vision_init=None,
+                                     policy={**POLICY, "freeze_vision_stem": True, "cctv_tokens_per_view": n}))
+        shapes[n] = encode_dataset(m, ds, None, True, progress=False)["cctv"].shape
+        assert shapes[n][2] == n
+    files = sorted(cache_dir().glob("*-cctv-*.safetensors"))
+    assert len(files) == 2
+    wrong = next(f for f in files if "pool4" in f.name)  # 1 token per view: 16 cells pooled 4x4
+    right = next(f for f in files if "pool2" in f.name)
+    wrong.write_bytes(right.read_bytes())  # as a cache written under the old key would look
+    torch.manual_seed(0)
+    m1 = build_policy(TrainConfig(lora=False, vision_init=None,
+                                  policy={**POLICY, "freeze_vision_stem": True, "cctv_tokens_per_view": 1}))
+    assert encode_dataset(m1, ds, None, True, progress=False)["cctv"].shape == shapes[1]
+
+
 def test_table_six_switches_apply_on_top_of_an_initial_checkpoint(tmp_path, data):
     from infravla.train.finetune import build_policy
 

@@ -51,18 +51,20 @@ def encode_dataset(policy, ds: Dataset, split: str | None, use_cctv: bool, batch
     """{"onboard": (F, cells, width) float16[, "cctv": (F, N, cells, width) float16]}, cached on disk."""
     from safetensors.torch import load_file, save_file
 
-    key = f"{_dataset_digest(ds, split)}-{_stem_digest(policy)}-{'cctv' if use_cctv else 'onboard'}"
+    pool = policy.cfg.cctv_pool
+    # The CCTV features are cached pooled, so the pooling (tokens per view) is part of the key.
+    key = f"{_dataset_digest(ds, split)}-{_stem_digest(policy)}-{f'cctv-pool{pool}' if use_cctv else 'onboard'}"
     path = cache_dir() / f"{key}.safetensors"
     if path.exists():
         try:
             out = load_file(str(path))
-            if len(out["onboard"]) == len(ds):
+            cells = policy.cfg.cctv_tokens_per_view if use_cctv else None
+            if len(out["onboard"]) == len(ds) and (cells is None or out["cctv"].shape[2] == cells):
                 return out
         except Exception:  # a damaged cache is recomputed, never trusted
             pass
     was_training = policy.training
     policy.eval()
-    pool = policy.cfg.cctv_pool
     ob_parts, cc_parts = [], []
     for i in tqdm(range(0, len(ds), batch), desc="encode frames (frozen stems)", disable=not progress):
         frames = [ds[k] for k in range(i, min(i + batch, len(ds)))]
