@@ -1,4 +1,6 @@
 """The policy's token layout, the CCTV branch, the Table VI switches and LoRA (including the eval-mode trap)."""
+import copy
+
 import pytest
 import torch
 
@@ -98,6 +100,20 @@ def test_config_round_trip():
         InfraVLAConfig.from_dict({"colour": 1})
     with pytest.raises(ValueError, match="square pools"):
         InfraVLAConfig(cctv_tokens_per_view=32).cctv_pool
+
+
+def test_cctv_first_only_permutes_a_bidirectional_backbone():
+    """docs/results.md (Table VI) states that CCTV tokens first cannot change our policy's output: attention
+    is bidirectional and positions are per modality. If the backbone ever gets a causal mask, this fails and
+    that ablation row needs rerunning."""
+    torch.manual_seed(0)
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL)).eval()
+    first = copy.deepcopy(m)
+    first.cfg.cctv_first = True
+    ob, goal, lang, cctv = batch()
+    with torch.no_grad():
+        assert first.embed_tokens(ob, goal, lang, cctv)[1]["cctv"].start == 0
+        assert torch.allclose(m(ob, goal, lang, cctv), first(ob, goal, lang, cctv), atol=1e-5)
 
 
 def test_action_tokens_carry_the_instruction():
