@@ -268,24 +268,23 @@ def test_stem_cache_keeps_each_cctv_pooling_apart(tmp_path, data, monkeypatch):
     from infravla.train.finetune import build_policy
     from infravla.train.stems import cache_dir, encode_dataset
 
+    def policy(tokens_per_view):
+        torch.manual_seed(0)  # same stem weights, so only the pooling tells the two layouts apart
+        return build_policy(TrainConfig(lora=False, vision_init=None, policy={
+            **POLICY, "freeze_vision_stem": True, "cctv_tokens_per_view": tokens_per_view}))
+
     monkeypatch.setenv("INFRAVLA_CACHE", str(tmp_path / "cache"))
     ds = Dataset(data)
     shapes = {}
     for n in (4, 1, 4):
-        torch.manual_seed(0)  # same stem weights, so only the pooling tells the two layouts apart
-        m = build_policy(TrainConfig(lora=False, vision_init=None,
-                                     policy={**POLICY, "freeze_vision_stem": True, "cctv_tokens_per_view": n}))
-        shapes[n] = encode_dataset(m, ds, None, True, progress=False)["cctv"].shape
+        shapes[n] = encode_dataset(policy(n), ds, None, True, progress=False)["cctv"].shape
         assert shapes[n][2] == n
     files = sorted(cache_dir().glob("*-cctv-*.safetensors"))
     assert len(files) == 2
     wrong = next(f for f in files if "pool4" in f.name)  # 1 token per view: 16 cells pooled 4x4
     right = next(f for f in files if "pool2" in f.name)
     wrong.write_bytes(right.read_bytes())  # as a cache written under the old key would look
-    torch.manual_seed(0)
-    m1 = build_policy(TrainConfig(lora=False, vision_init=None,
-                                  policy={**POLICY, "freeze_vision_stem": True, "cctv_tokens_per_view": 1}))
-    assert encode_dataset(m1, ds, None, True, progress=False)["cctv"].shape == shapes[1]
+    assert encode_dataset(policy(1), ds, None, True, progress=False)["cctv"].shape == shapes[1]
 
 
 def test_table_six_switches_apply_on_top_of_an_initial_checkpoint(tmp_path, data):
