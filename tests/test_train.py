@@ -355,3 +355,23 @@ def test_decision_share_splits_the_snippet_mass(data):
         TrainConfig(decision_share=0.3, upsample=False)
     with pytest.raises(ValueError, match="decision_share needs upsample"):
         TrainConfig(decision_share=0.3, mix=[0.5, 0.0, 0.5])
+
+
+def test_blocker_probe_reads_a_label_the_features_carry_and_not_one_they_lack():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "blocker_probe.py"
+    spec = importlib.util.spec_from_file_location("blocker_probe", path)
+    bp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bp)
+    rng = np.random.default_rng(0)
+    scenes = np.repeat(np.arange(40), 10)  # a label holds for a whole scene, as a blocking pattern does
+    labels = rng.random((40, 3)) < 0.4
+    frames = {"labels": labels[scenes], "scene": scenes, "start_y": rng.uniform(-6, 6, len(scenes))}
+    carried = labels[scenes].astype(float) + 0.15 * rng.standard_normal((len(scenes), 3))
+    noise = rng.standard_normal((40, 30))[scenes]  # tells the scenes apart, so a probe could memorise them
+    res = bp.probe({"carried": carried, "noise": noise}, frames)
+    for target in bp.TARGETS:
+        assert res[f"carried/{target}"]["all"] > 0.95
+        # Cross-validated over scenes: what identifies a scene cannot carry its label into a held-out fold.
+        assert res[f"noise/{target}"]["all"] < 0.7
