@@ -41,7 +41,7 @@ def decision_frames(ds: Dataset) -> dict:
         poses = ds.trajectory_poses(si, ti)
         sc = Scenario.from_json(ds.frame(int(k0), images=False)["scenario"])
         blocked = {b.aisle for b in sc.blockers}
-        west = [fp.aisle_at(x, y) for x, y, _ in poses if fp.aisle_at(x, y) in ("WN", "WS")]
+        west = [a for a in (fp.aisle_at(x, y) for x, y, _ in poses) if a in ("WN", "WS")]
         if not west:
             continue
         lab = ["WN" in blocked, "WS" in blocked, west[0] == "WN"]
@@ -72,6 +72,9 @@ def policy_features(ckpt: str, ds: Dataset, idx: np.ndarray, batch: int = 32) ->
         raise SystemExit(f"{ckpt} has no CCTV input: nothing to probe")
     tok = policy.onboard if policy.cctv is None else policy.cctv
     out = {s: [] for s in STAGES}
+    # The last block's input (its action tokens), captured during the one forward pass per batch.
+    last_in = []
+    hook = policy.blocks[-1].register_forward_pre_hook(lambda _m, args: last_in.append(args[0]))
     for i in tqdm(range(0, len(idx), batch), desc=f"probe features {ckpt}"):
         frames = [ds.frame(int(k)) for k in idx[i:i + batch]]
         goal = [goal_features(f["pose"], Scenario.from_json(f["scenario"]).goal.as_array()) for f in frames]
@@ -80,15 +83,16 @@ def policy_features(ckpt: str, ds: Dataset, idx: np.ndarray, batch: int = 32) ->
                                    np.stack([f["cctv"] for f in frames]))
         n = cc.shape[1]
         stem = tok.stem(cc.flatten(0, 1), cfg.cctv_pool)
-        tokens, sl = policy.embed_tokens(ob, g, lt, cc)
-        x = tokens
-        for blk in policy.blocks[:-1]:
-            x = blk(x)
-        act = x[:, sl["action"]]
-        out["stem"].append(_pool(stem.reshape(len(frames), -1, stem.shape[-1]), n))
+        stem = stem.view(len(frames), n, *stem.shape[1:])  # embed_tokens takes stem features for images
+        tokens, sl = policy.embed_tokens(ob, g, lt, stem)
+        last_in.clear()
+        wp = policy.backbone(tokens, sl)
+        act = last_in[0][:, sl["action"]]
+        out["stem"].append(_pool(stem.flatten(1, 2), n))
         out["cctv_tokens"].append(_pool(tokens[:, sl["cctv"]], n))
         out["action_tokens"].append(torch.cat([act.mean(1), act.amax(1)], -1))
-        out["waypoints"].append(policy.backbone(tokens, sl).flatten(1))
+        out["waypoints"].append(wp.flatten(1))
+    hook.remove()
     return {s: torch.cat(v).numpy().astype(np.float64) for s, v in out.items()}
 
 
