@@ -21,10 +21,10 @@ import torch
 from tqdm import tqdm
 
 from infravla import floorplan as fp
-from infravla.data.store import Dataset
+from infravla.data.store import ConcatFrames, Dataset
 from infravla.policy.checkpoint import load_policy
-from infravla.policy.inputs import goal_features, instruction_features, to_tensors
 from infravla.tasks.scenario import Scenario
+from infravla.train.finetune import FrameBatcher
 
 STAGES = ("stem", "cctv_tokens", "action_tokens", "waypoints")
 TARGETS = ("WN_blocked", "WS_blocked", "route_WN")
@@ -75,15 +75,12 @@ def policy_features(ckpt: str, ds: Dataset, idx: np.ndarray, batch: int = 32) ->
     # The last block's input (its action tokens), captured during the one forward pass per batch.
     last_in = []
     hook = policy.blocks[-1].register_forward_pre_hook(lambda _m, args: last_in.append(args[0]))
+    batcher = FrameBatcher(ConcatFrames([ds]), use_cctv=True)  # the policy inputs training builds
     for i in tqdm(range(0, len(idx), batch), desc=f"probe features {ckpt}"):
-        frames = [ds.frame(int(k)) for k in idx[i:i + batch]]
-        goal = [goal_features(f["pose"], Scenario.from_json(f["scenario"]).goal.as_array()) for f in frames]
-        lang = [instruction_features(None) for _ in frames]
-        ob, g, lt, cc = to_tensors(np.stack([f["onboard"] for f in frames]), np.stack(goal), np.stack(lang),
-                                   np.stack([f["cctv"] for f in frames]))
+        (ob, g, lt, cc), _, _ = batcher(idx[i:i + batch])
         n = cc.shape[1]
         stem = tok.stem(cc.flatten(0, 1), cfg.cctv_pool)
-        stem = stem.view(len(frames), n, *stem.shape[1:])  # embed_tokens takes stem features for images
+        stem = stem.view(len(ob), n, *stem.shape[1:])  # embed_tokens takes stem features for images
         tokens, sl = policy.embed_tokens(ob, g, lt, stem)
         last_in.clear()
         wp = policy.backbone(tokens, sl)
