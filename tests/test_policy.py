@@ -116,6 +116,45 @@ def test_cctv_first_only_permutes_a_bidirectional_backbone():
         assert torch.allclose(m(ob, goal, lang, cctv), first(ob, goal, lang, cctv), atol=1e-5)
 
 
+def _cctv_states(m, ob, goal, lang, cctv):
+    tokens, sl = m.embed_tokens(ob, goal, lang, cctv)
+    x = m.blocks[0](tokens, None, m.attention_mask(sl, tokens.shape[1]))
+    return x[:, sl["cctv"]]
+
+
+def test_causal_mask_decides_what_the_cctv_tokens_see():
+    """With the paper's causal mask the token order matters: CCTV tokens after the instruction are
+    conditioned on it, CCTV tokens first are not (Table VI, "CCTV tokens first")."""
+    torch.manual_seed(0)
+    ob, goal, lang, cctv = batch()
+    other = torch.randn_like(lang)
+    after = InfraVLAPolicy(InfraVLAConfig(**SMALL, causal=True)).eval()
+    first = copy.deepcopy(after)
+    first.cfg.cctv_first = True
+    with torch.no_grad():
+        assert not torch.allclose(_cctv_states(after, ob, goal, lang, cctv), _cctv_states(after, ob, goal, other, cctv))
+        assert torch.equal(_cctv_states(first, ob, goal, lang, cctv), _cctv_states(first, ob, goal, other, cctv))
+        assert not torch.allclose(after(ob, goal, lang, cctv), first(ob, goal, lang, cctv), atol=1e-4)
+        bidirectional = copy.deepcopy(after)
+        bidirectional.cfg.causal = False
+        assert not torch.allclose(after(ob, goal, lang, cctv), bidirectional(ob, goal, lang, cctv), atol=1e-4)
+
+
+def test_causal_last_block_computes_only_the_action_tokens_exactly():
+    torch.manual_seed(0)
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, causal=True)).eval()
+    ob, goal, lang, cctv = batch()
+    with torch.no_grad():
+        tokens, sl = m.embed_tokens(ob, goal, lang, cctv)
+        mask = m.attention_mask(sl, tokens.shape[1])
+        assert mask[sl["action"], sl["action"]].all() and not mask[sl["onboard"], sl["cctv"]].any()
+        x = tokens
+        for blk in m.blocks:
+            x = blk(x, None, mask)
+        full = m.head(m.ln_f(x[:, sl["action"]])).view(-1, m.cfg.horizon, 4)
+        assert torch.allclose(m(ob, goal, lang, cctv), full, atol=1e-6)
+
+
 def test_action_tokens_carry_the_instruction():
     m = InfraVLAPolicy(InfraVLAConfig(**SMALL))
     ob, goal, lang, cctv = batch()

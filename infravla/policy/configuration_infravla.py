@@ -33,6 +33,10 @@ class InfraVLAConfig:
     cctv_tokens_per_view: int = 64  # 256 cells pooled 2x2 (paper); 16 = pooled 4x4 (Table VI)
     shared_cctv_encoder: bool = False  # Table VI: one encoder for on-board and CCTV views
     cctv_first: bool = False  # Table VI: CCTV tokens before the on-board tokens
+    # Not the default: a decoder's causal mask, as in the paper's LLaMA backbone, under which the token
+    # order decides what each token can see. Our backbone attends both ways and its positions are
+    # learned per modality, so without the mask ``cctv_first`` only permutes the sequence.
+    causal: bool = False
     freeze_onboard_encoder: bool = False  # Table VI
     freeze_encoder_and_backbone: bool = False  # Table VI ("frozen on-board encoder and LLM")
     # Not in the paper: keep the convolutional stems of both encoders at their language-aligned

@@ -26,15 +26,17 @@ class Attention(nn.Module):
         self.heads = heads
         self.q, self.k, self.v, self.o = (nn.Linear(d, d) for _ in range(4))
 
-    def forward(self, x: torch.Tensor, queries: slice | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, queries: slice | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Self-attention over ``x``; with ``queries``, only those tokens' outputs (keys and values still
-        come from every token)."""
+        come from every token). ``mask``: (n, n) boolean, True where a token may attend (None: all)."""
         b, n, d = x.shape
         h = self.heads
         xq = x if queries is None else x[:, queries]
         q = self.q(xq).view(b, xq.shape[1], h, d // h).transpose(1, 2)
         k, v = (m(x).view(b, n, h, d // h).transpose(1, 2) for m in (self.k, self.v))
-        y = F.scaled_dot_product_attention(q, k, v)
+        if mask is not None and queries is not None:
+            mask = mask[queries]
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
         return self.o(y.transpose(1, 2).reshape(b, xq.shape[1], d))
 
 
@@ -46,8 +48,8 @@ class Block(nn.Module):
         hidden = int(d * mlp_ratio)
         self.fc1, self.fc2 = nn.Linear(d, hidden), nn.Linear(hidden, d)
 
-    def forward(self, x: torch.Tensor, queries: slice | None = None) -> torch.Tensor:
-        h = self.attn(self.ln1(x), queries)
+    def forward(self, x: torch.Tensor, queries: slice | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
+        h = self.attn(self.ln1(x), queries, mask)
         x = (x if queries is None else x[:, queries]) + h
         return x + self.fc2(F.gelu(self.fc1(self.ln2(x))))
 
@@ -217,13 +219,25 @@ class InfraVLAPolicy(nn.Module):
             if tok is not None:
                 tok.encoder.requires_grad_(False)
 
+    def attention_mask(self, slices: dict, n: int, device=None) -> torch.Tensor | None:
+        """None (every token attends to every token), or with ``causal`` the paper's decoder-style mask:
+        each token attends to itself and the tokens before it, and the action tokens, decoded in
+        parallel, to each other as well (as in OpenVLA-OFT, which OmniVLA builds on)."""
+        if not self.cfg.causal:
+            return None
+        m = torch.ones(n, n, dtype=torch.bool, device=device).tril()
+        a = slices["action"]
+        m[a, a] = True
+        return m
+
     def backbone(self, tokens: torch.Tensor, slices: dict) -> torch.Tensor:
         x = tokens
+        mask = self.attention_mask(slices, x.shape[1], x.device)
         for blk in self.blocks[:-1]:
-            x = blk(x)
+            x = blk(x, None, mask)
         # Only the action tokens are read out, so the last block computes just their outputs: the same
         # result for a fraction of that block's cost (the CCTV tokens make up most of the sequence).
-        x = self.blocks[-1](x, slices["action"])
+        x = self.blocks[-1](x, slices["action"], mask)
         a = self.head(self.ln_f(x)).squeeze(-1)  # (B, 4H)
         return a.view(-1, self.cfg.horizon, 4)
 
