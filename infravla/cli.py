@@ -113,7 +113,7 @@ def cmd_datagen(a) -> int:
     try:
         cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, SimConfig(**overrides),
                             start_jitter_m=a.start_jitter_m, start_jitter_deg=a.start_jitter_deg,
-                            disturbance=a.disturbance)
+                            disturbance=a.disturbance, spatial_routes=a.spatial_routes)
     except ValueError as e:
         raise CLIError(f"datagen: {e}") from None
     s = generate(cfg, a.out, workers=a.workers, progress=not a.quiet)
@@ -425,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("datagen", help="generate (or resume) a counterfactual demonstration dataset")
     s.add_argument("--task", choices=("semantic", "spatial"), required=True)
-    s.add_argument("--scenes", type=int, required=True, help="semantic: 4 trajectories each; spatial: 2 (a pair)")
+    s.add_argument("--scenes", type=int, required=True, help="semantic: 4 trajectories each; spatial: 2 (a pair; see --spatial-routes)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=2)
     s.add_argument("--out", required=True)
@@ -436,6 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--start-jitter-deg", type=float, default=0.0, metavar="DEG", help="and turn it by up to DEG")
     s.add_argument("--disturbance", type=float, default=0.0, metavar="RAD_S",
                    help="disturb the executed turn rate (std, rad/s) and label with the undisturbed supervisor (DART)")
+    s.add_argument("--spatial-routes", type=int, default=2, metavar="N",
+                   help="spatial: N trajectories per scene on different A* routes, all pairs counterfactual "
+                        "(2, the paper's one pair; up to 4)")
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(fn=cmd_datagen)

@@ -45,9 +45,9 @@ def test_split_step_and_windows():
     assert s.tolist() == [2] and m[0].tolist() == [True] * 3 + [False] * 7
 
 
-def _gen(tmp_path, name, task="semantic", scenes=3, workers=1, seed=5):
+def _gen(tmp_path, name, task="semantic", scenes=3, workers=1, seed=5, **kw):
     out = tmp_path / name
-    generate(DatagenConfig(task, scenes, seed=seed, sim=TINY_SIM), out, workers=workers, progress=False)
+    generate(DatagenConfig(task, scenes, seed=seed, sim=TINY_SIM, **kw), out, workers=workers, progress=False)
     return out
 
 
@@ -86,6 +86,16 @@ def test_spatial_dataset_pairs(tmp_path):
     assert st["trajectories"] == 4 and st["pairs"] == 2 and st["supervisor_success"] == 1.0
     for a, b in ds.pairs:
         assert ds.trajectories[a]["snippet_frames"] > 0 and ds.trajectories[b]["snippet_frames"] > 0
+
+
+def test_spatial_dataset_with_three_routes_per_scene(tmp_path):
+    ds = Dataset(_gen(tmp_path, "spa3", task="spatial", scenes=1, spatial_routes=3))
+    st = ds.stats()
+    assert st["trajectories"] == 3 and st["pairs"] == 3 and st["supervisor_success"] == 1.0
+    assert ds.meta["spatial_routes"] == 3
+    # every trajectory takes part in two pairs, and each has decision frames before its splits
+    assert all(ds.trajectories[t]["snippet_frames"] > 0 for t in range(3))
+    assert all(ds.decision[ds.frame_traj == t].any() for t in range(3))
 
 
 def _cli(*args, **kw):
@@ -169,7 +179,7 @@ def test_start_jitter_and_disturbance_are_shared_by_a_scene_and_seeded(tmp_path)
 def test_datasets_written_before_the_variety_settings_still_resume(tmp_path):
     out = _gen(tmp_path, "old", scenes=1)
     meta = json.loads((out / "dataset.json").read_text())
-    for k in ("start_jitter_m", "start_jitter_deg", "disturbance"):
+    for k in ("start_jitter_m", "start_jitter_deg", "disturbance", "spatial_routes"):
         del meta[k]
     (out / "dataset.json").write_text(json.dumps(meta))
     s = generate(DatagenConfig("semantic", 1, seed=5, sim=TINY_SIM), out, progress=False)

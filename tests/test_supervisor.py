@@ -55,6 +55,25 @@ def test_spatial_pair_has_different_routes_and_succeeds(index):
         assert not set(d.aisles) & set(sc.blocked_aisles)
 
 
+def test_spatial_scene_with_more_routes_extends_the_paper_pair():
+    """``spatial_routes=3``: the paper's pair plus one more route, all pairs counterfactual; three of the
+    four routes always include both west aisles, so every scene contrasts the end-start decision."""
+    paper = DatagenConfig("spatial", 10, seed=4)
+    more = DatagenConfig("spatial", 10, seed=4, spatial_routes=3)
+    assert more.to_meta()["spatial_routes"] == 3
+    for index in range(3):
+        scs2, _, _ = scene_scenarios(paper, index)
+        scs, plans, pairs = scene_scenarios(more, index)
+        assert [s.name for s in scs[:2]] == [s.name for s in scs2]
+        assert pairs == [(0, 1), (0, 2), (1, 2)]
+        routes = [tuple(route_aisles(p.path)) for p in plans]
+        assert len(set(routes)) == 3 and {r[0] for r in routes} == {"WN", "WS"}
+    with pytest.raises(ValueError, match="spatial_routes"):
+        DatagenConfig("spatial", 10, spatial_routes=5)
+    with pytest.raises(ValueError, match="spatial-task"):
+        DatagenConfig("semantic", 10, spatial_routes=3)
+
+
 def test_demo_speed_limit_and_recording_rate():
     sc = gen.testset("spatial", "test")[0]
     d = run_supervisor(sc)

@@ -38,7 +38,7 @@ VAL_FRACTION = 0.08  # 48 / 600 (paper)
 DISTURBANCE_CORRELATION = 0.7  # AR(1) per decision step: a disturbance lasts about a second
 DISTURBANCE_STEPS = 1200  # longer than any demonstration (max_seconds x 3 Hz)
 # Meta keys added after the first datasets were written, with the value those datasets were made with.
-_META_DEFAULTS = {"start_jitter_m": 0.0, "start_jitter_deg": 0.0, "disturbance": 0.0}
+_META_DEFAULTS = {"start_jitter_m": 0.0, "start_jitter_deg": 0.0, "disturbance": 0.0, "spatial_routes": 2}
 
 
 @dataclass(frozen=True)
@@ -51,12 +51,20 @@ class DatagenConfig:
     start_jitter_m: float = 0.0  # start moved up to this far (uniform in a disc), per scene
     start_jitter_deg: float = 0.0  # and turned up to this much
     disturbance: float = 0.0  # rad/s, standard deviation of the turn-rate disturbance (0: none)
+    # Spatial: trajectories per scene, each on a different A* route (same start, goal and blocker
+    # positions), every two of them a counterfactual pair. 2 is the paper's one pair per scene; up to 4
+    # (two west aisles x two east aisles) gives each start more decisions to contrast.
+    spatial_routes: int = 2
 
     def __post_init__(self):
         for name in ("start_jitter_m", "start_jitter_deg", "disturbance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not (isinstance(self.spatial_routes, int) and 2 <= self.spatial_routes <= 4):
+            raise ValueError(f"spatial_routes must be 2, 3 or 4 (routes per scene), got {self.spatial_routes!r}")
+        if self.task != "spatial" and self.spatial_routes != 2:
+            raise ValueError("spatial_routes is a spatial-task setting (a semantic scene has one trajectory per object)")
 
     @property
     def val_scenes(self) -> int:
@@ -79,6 +87,7 @@ class DatagenConfig:
             "start_jitter_m": self.start_jitter_m,
             "start_jitter_deg": self.start_jitter_deg,
             "disturbance": self.disturbance,
+            "spatial_routes": self.spatial_routes,
         }
 
 
@@ -124,15 +133,20 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
     patterns = [p for p in gen.PATTERNS if not (cfg.holdout_ood and p in gen.OOD_SPATIAL_PATTERNS)]
     order = [patterns[int(i)] for i in rng.permutation(len(patterns))]
     name = f"spatial-s{cfg.seed}-{index:05d}"
-    first = gen.spatial_scenario(start, goal, order[0], xs, f"{name}-{gen.pattern_name(order[0])}", cfg.seed)
-    first_plan = plan(first)
-    first_route = route_aisles(first_plan.path)
-    for pattern in order[1:]:
-        other = gen.spatial_scenario(start, goal, pattern, xs, f"{name}-{gen.pattern_name(pattern)}", cfg.seed)
-        other_plan = plan(other)
-        if route_aisles(other_plan.path) != first_route:
-            return [first, other], [first_plan, other_plan], [(0, 1)]
-    raise RuntimeError(f"spatial scene {index}: no blocking pattern changes the A* route {first_route}")
+    scenarios, plans, routes = [], [], []
+    for pattern in order:  # the first pattern, then each next one whose A* route is new
+        sc = gen.spatial_scenario(start, goal, pattern, xs, f"{name}-{gen.pattern_name(pattern)}", cfg.seed)
+        pl = plan(sc)
+        route = route_aisles(pl.path)
+        if route not in routes:
+            scenarios.append(sc)
+            plans.append(pl)
+            routes.append(route)
+            if len(scenarios) == cfg.spatial_routes:
+                break
+    if len(scenarios) < 2:
+        raise RuntimeError(f"spatial scene {index}: no blocking pattern changes the A* route {routes[0]}")
+    return scenarios, plans, list(itertools.combinations(range(len(scenarios)), 2))
 
 
 _WORLD = None
