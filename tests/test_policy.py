@@ -104,8 +104,8 @@ def test_config_round_trip():
 
 def test_cctv_first_only_permutes_a_bidirectional_backbone():
     """docs/results.md (Table VI) states that CCTV tokens first cannot change our policy's output: attention
-    is bidirectional and positions are per modality. If the backbone ever gets a causal mask, this fails and
-    that ablation row needs rerunning."""
+    is bidirectional (``causal`` off, the default) and positions are per modality. If the default backbone
+    ever changes that, this fails and that ablation row needs rerunning."""
     torch.manual_seed(0)
     m = InfraVLAPolicy(InfraVLAConfig(**SMALL)).eval()
     first = copy.deepcopy(m)
