@@ -437,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--disturbance", type=float, default=0.0, metavar="RAD_S",
                    help="disturb the executed turn rate (std, rad/s) and label with the undisturbed supervisor (DART)")
     s.add_argument("--spatial-routes", type=int, default=2, metavar="N",
-                   help="spatial: N trajectories per scene on different A* routes, all pairs counterfactual "
+                   help="spatial: up to N trajectories per scene on different A* routes, all pairs counterfactual "
                         "(2, the paper's one pair; up to 4)")
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
