@@ -167,6 +167,25 @@ def test_action_tokens_carry_the_instruction():
     assert torch.allclose(za[:, sl["action"]], zb[:, sl["action"]])  # the paper's zero tokens
 
 
+def test_instruction_out_of_the_backbone_reaches_the_policy_only_as_relevance():
+    """instruction_in_backbone=False: with the relevance vector zeroed the instruction has no path left
+    (exactly), with it the instruction still steers; with the switch on it steers even without relevance."""
+    torch.manual_seed(0)
+    ob, goal, lang, cctv = batch()
+    other = torch.randn(2, 384, generator=torch.Generator().manual_seed(1))
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_relevance=True, instruction_in_backbone=False)).eval()
+    with torch.no_grad():
+        assert not torch.allclose(m(ob, goal, lang, cctv), m(ob, goal, other, cctv))
+        m.relevance_emb.zero_()
+        assert torch.equal(m(ob, goal, lang, cctv), m(ob, goal, other, cctv))
+        m.cfg.instruction_in_backbone = True  # the default: the language and action tokens carry it
+        assert not torch.allclose(m(ob, goal, lang, cctv), m(ob, goal, other, cctv))
+    for bad in (dict(cctv_relevance=False), dict(use_cctv=False)):
+        z = InfraVLAPolicy(InfraVLAConfig(**SMALL, instruction_in_backbone=False, **bad))
+        with pytest.raises(ValueError, match="instruction_in_backbone=False needs"):
+            z(ob, goal, lang, cctv if z.cfg.use_cctv else None)
+
+
 def test_incremental_stem_equals_the_full_computation():
     """Closed loop re-encodes only the cells near changed pixels; the features must be exactly the full ones."""
     import numpy as np

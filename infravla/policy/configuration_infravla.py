@@ -49,6 +49,11 @@ class InfraVLAConfig:
     # word-specific part, so it holds for any word MiniLM places near the object's name; the policy's
     # own language projection fits the training names as points (docs/results.md, Synonyms).
     cctv_relevance: bool = False
+    # Not in the paper, off by default; needs cctv_relevance. False keeps the instruction embedding out
+    # of the backbone (the language token carries none, the action tokens no instruction), so the
+    # instruction reaches the policy only as each CCTV cell's relevance: the policy cannot fit the
+    # training names as points, and an unseen word cannot reach the driving (docs/results.md, Synonyms).
+    instruction_in_backbone: bool = True
     # LoRA fine-tuning (paper: rank 16, alpha 8, all linear layers)
     lora_rank: int = 16
     lora_alpha: int = 8

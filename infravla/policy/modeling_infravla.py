@@ -165,9 +165,15 @@ class InfraVLAPolicy(nn.Module):
         """
         cfg = self.cfg
         b = onboard.shape[0]
+        instr = lang
+        if not cfg.instruction_in_backbone:
+            if not (cfg.use_cctv and cfg.cctv_relevance):
+                raise ValueError("instruction_in_backbone=False needs use_cctv and cctv_relevance: without the "
+                                 "relevance channel the policy would get no instruction at all")
+            instr = torch.zeros_like(lang)
         ob = self.token_proj(self.onboard.cells(onboard, 1)) + self.onboard_pos + self.type_emb[0]
         gt = self.goal_mlp(goal)[:, None] + self.type_emb[1]
-        lt = self.token_proj(lang)[:, None] + self.type_emb[2]
+        lt = self.token_proj(instr)[:, None] + self.type_emb[2]
         parts = {"onboard": ob, "goal": gt, "language": lt}
         if cfg.use_cctv:
             if cctv is None:
@@ -184,7 +190,7 @@ class InfraVLAPolicy(nn.Module):
             parts["cctv"] = c
         act = (self.action_pos + self.type_emb[4]).expand(b, -1, -1)
         if cfg.instructed_action_tokens:
-            act = act + self.token_proj(lang)[:, None]
+            act = act + self.token_proj(instr)[:, None]
         if cfg.use_cctv and cfg.cctv_relevance:
             act = act + self.relevance_emb  # the query for "the cells most like the instruction"
         order = ["onboard", "goal", "language", "cctv"] if not cfg.cctv_first else ["cctv", "onboard", "goal", "language"]
