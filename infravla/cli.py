@@ -228,7 +228,7 @@ def cmd_mine_recovery(a) -> int:
     task = Dataset(a.data).task
     if meta.get("task") and meta["task"] != task:
         raise CLIError(f"the checkpoint was trained on the {meta['task']} task; {a.data} is a {task} dataset")
-    cfg = RecoveryConfig(d_r=a.d_r, eps_on=a.eps_on, k=a.k, seed=a.seed)
+    cfg = RecoveryConfig(d_r=a.d_r, eps_on=a.eps_on, k=a.k, seed=a.seed, route_errors_only=a.route_errors_only)
     env = WarehouseEnv(task, SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size))
     try:
         r = mine(PolicyRunner(model), a.data, a.out, cfg, env=env, progress=not a.quiet)
@@ -487,6 +487,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--k", type=int, default=48, help="recovery trajectories (Table I: semantic 48, spatial 6-48)")
     s.add_argument("--d-r", type=float, default=0.5, help="derailment distance, m")
     s.add_argument("--eps-on", type=float, default=0.05, help="back-on-path distance, m")
+    s.add_argument("--route-errors-only", action="store_true",
+                   help="keep only derailments into an aisle the demonstration does not use (not the paper's rule)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")

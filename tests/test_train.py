@@ -235,6 +235,20 @@ def test_recovery_rule_finds_derailment_and_return():
     assert derailment(demo, demo, 0.5, 0.05) is None
 
 
+def test_route_error_rule_names_only_aisles_the_demonstration_never_uses():
+    from infravla import floorplan as fp
+    from infravla.data.recovery import foreign_aisles
+
+    def through(*aisles):  # a path visiting the aisles' centres in order (poses, yaw unused)
+        pts = [((r.x0 + r.x1) / 2, (r.y0 + r.y1) / 2) for r in (fp.AISLES[a] for a in aisles)]
+        return np.array([[x, y, 0.0] for x, y in pts])
+
+    demo = through("WN", "EN")
+    assert foreign_aisles(through("WN"), demo) == []  # fell short on its own route: a driving error
+    assert foreign_aisles(through("WS", "ES"), demo) == ["WS", "ES"]
+    assert foreign_aisles(through("WS", "WN", "EN"), demo) == ["WS"]  # wrong aisle first, then back
+
+
 def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
     """Base pretraining goals and cached stems, stage 1, recovery mining from it, stage 2 on the mixture."""
     monkeypatch.setenv("INFRAVLA_CACHE", str(tmp_path / "cache"))

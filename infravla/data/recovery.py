@@ -11,6 +11,11 @@ For each counterfactual snippet of the training split (in a seeded order):
    with the supervisor's own next H poses;
 4. stop after K recovery trajectories.
 
+``route_errors_only`` (not the paper's rule, off by default) keeps only derailments whose rollout enters
+an aisle the demonstration never uses: the wrong-route decisions. The paper's rule mines wherever the
+policy derails, mostly small driving errors, so a decision the policy gets wrong in a few scene types
+(a blocked aisle next to the start) gets a few of its K trajectories at best.
+
 The result is a dataset folder in the usual format (``kind: recovery`` in dataset.json), so the
 trainer mixes it with the demonstrations at the Table I stage-2 shares.
 """
@@ -27,6 +32,7 @@ from tqdm import tqdm
 from infravla.data import store
 from infravla.data.demos import Demonstration, run_supervisor, waypoint_labels
 from infravla.data.store import Dataset
+from infravla.supervisor.planner import route_aisles
 from infravla.tasks.scenario import Pose2D, Scenario, ScenarioError
 
 
@@ -38,6 +44,7 @@ class RecoveryConfig:
     seed: int = 0
     max_extra_steps: int = 45  # decision steps a rollout may run past the snippet's end
     max_return_frames: int = 30  # cap on a return segment that never comes back within eps_on
+    route_errors_only: bool = False  # keep only derailments into an aisle the demonstration does not use
 
 
 def path_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -61,6 +68,12 @@ def derailment(poses: np.ndarray, demo: np.ndarray, d_r: float, eps_on: float) -
     t_off = int(off[0])
     on = np.flatnonzero(d[:t_off] <= eps_on)
     return (int(on[-1]) if len(on) else 0), t_off
+
+
+def foreign_aisles(poses: np.ndarray, demo: np.ndarray) -> list[str]:
+    """The aisles a rollout enters that the demonstration never passes through, in order."""
+    used = set(route_aisles(demo[:, :2]))
+    return [a for a in route_aisles(poses[:, :2]) if a not in used]
 
 
 def return_segment(sup: Demonstration, demo: np.ndarray, eps_on: float, cap: int) -> Demonstration | None:
@@ -105,6 +118,7 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
         demo = g["pose"][()].astype(np.float64)
         inside = np.flatnonzero(g["snippet"][()])
         tried += 1
+        bar.set_postfix(tried=tried, refresh=False)
         found = None
         for spawn in (int(rng.choice(inside)), 0):
             sc = scenario if spawn == 0 else _respawn(scenario, demo[spawn])
@@ -113,6 +127,8 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
             steps = int(inside[-1] - spawn + 1 + cfg.max_extra_steps)
             rec = rollout(env, sc, policy, max_steps=steps)
             der = derailment(rec.poses, demo, cfg.d_r, cfg.eps_on)
+            if der is not None and cfg.route_errors_only and not foreign_aisles(rec.poses, demo):
+                der = None  # a driving error on the demonstration's own route
             if der is not None:
                 found = (spawn, rec, der)
                 break
@@ -135,7 +151,8 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
     bar.close()
     if kept == 0:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise RuntimeError(f"the policy never derailed on {tried} snippets: no recovery data to mine")
+        what = " into an aisle its demonstration does not use" if cfg.route_errors_only else ""
+        raise RuntimeError(f"the policy never derailed{what} on {tried} snippets: no recovery data to mine")
     meta = {"format": store.FORMAT, "task": ds.task, "kind": "recovery", "source": str(Path(data)),
             "recovery": asdict(cfg), "mined": kept, "snippets_tried": tried, "trajectories": stats,
             "sim": ds.meta.get("sim")}
