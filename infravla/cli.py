@@ -379,8 +379,9 @@ def cmd_checkpoints(a) -> int:
     if a.json:
         print(json.dumps(rows, indent=2))
     else:
+        w = max((len(r["name"]) for r in rows), default=0)
         for r in rows:
-            print(f"{r['name']:<20} {r['kind']:<15} {r['task'] or '-':<9} {r['about']}")
+            print(f"{r['name']:<{w}} {r['kind']:<15} {r['task'] or '-':<9} {r['about']}")
         if not any(r["kind"] == "policy" for r in rows):
             print("(no policy checkpoints are shipped yet)")
     return 0

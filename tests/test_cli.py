@@ -61,6 +61,18 @@ def test_bench_sim_prints_its_figures():
     assert cli("bench", "nonsense").returncode == 2
 
 
+def test_every_shipped_policy_loads_by_name_says_what_it_is_and_fits_the_size_bound():
+    from infravla.policy.checkpoint import SHIPPED, load_policy, shipped_policies
+
+    rows = shipped_policies()
+    assert {"base", "semantic-stage1", "semantic-stage2", "spatial-stage1", "spatial-stage2"} <= {r["name"] for r in rows}
+    for r in rows:
+        model, meta = load_policy(r["name"])
+        assert r["about"] and meta["task"] in (None, "semantic", "spatial") and model.cfg.use_cctv == r["use_cctv"]
+        size = sum(f.stat().st_size for f in (SHIPPED / r["name"]).iterdir())
+        assert size <= 10 * 2**20, f"{r['name']}: {size} bytes"
+
+
 def test_checkpoints_lists_the_shipped_vision_encoder():
     r = cli("checkpoints", "--json")
     assert r.returncode == 0, r.stderr
