@@ -363,19 +363,16 @@ def cmd_rollout(a) -> int:
 
 
 def cmd_checkpoints(a) -> int:
-    from infravla.policy.checkpoint import SHIPPED
+    from infravla.policy.checkpoint import SHIPPED, shipped_policies
 
-    rows = []
+    rows = [{"name": r["name"], "kind": "policy", "task": r["task"], "about": r["about"]} for r in shipped_policies()]
     for d in sorted(p for p in SHIPPED.iterdir() if p.is_dir()):
-        if (d / "config.json").exists():
-            meta = json.loads((d / "config.json").read_text()).get("meta", {})
-            about = meta.get("description") or meta.get("train", {}).get("about", "")
-            rows.append({"name": d.name, "kind": "policy", "task": meta.get("task"), "about": about})
-        elif (d / "vision.json").exists():
+        if not (d / "config.json").exists() and (d / "vision.json").exists():
             rep = json.loads((d / "vision.json").read_text())
             acc = rep["probe"]["canonical"]["pooled_cctv_tokens"]["accuracy"]
             rows.append({"name": d.name, "kind": "vision encoder", "task": None,
                          "about": f"miniature SigLIP (infravla pretrain vision); names held-out pooled CCTV tokens {100 * acc:.1f} %"})
+    rows.sort(key=lambda r: r["name"])
     if a.json:
         print(json.dumps(rows, indent=2))
     else:
