@@ -181,6 +181,8 @@ def bench_policy(repeats: int = 30) -> dict:
     # (354 tokens against 98 without CCTV) is most of the cost the default layout adds.
     runners = {k: PolicyRunner(m) for k, m in models.items()}
     runners["t16"] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(cctv_tokens_per_view=16)).eval())
+    # Our read-only layout (cctv_read_only): the 256 CCTV tokens as every block's keys and values only.
+    runners["ro"] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(cctv_read_only=True)).eval())
     lat_cl = {k: [] for k in runners}
     for i, o in enumerate(stream):
         for k, r in runners.items():
@@ -188,7 +190,7 @@ def bench_policy(repeats: int = 30) -> dict:
             r(o)
             if i >= 3:
                 lat_cl[k].append(time.perf_counter() - t)
-    no_cl, yes_cl, t16_cl = (statistics.median(lat_cl[k]) for k in (False, True, "t16"))
+    no_cl, yes_cl, t16_cl, ro_cl = (statistics.median(lat_cl[k]) for k in (False, True, "t16", "ro"))
     runner = PolicyRunner(models[True])
     obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
     runner(obs)
@@ -237,6 +239,8 @@ def bench_policy(repeats: int = 30) -> dict:
         "latency_ratio_cctv": round(yes_cl / no_cl, 2),
         "latency_ms_cctv_16_tokens_per_view": round(1000 * t16_cl, 2),
         "latency_ratio_cctv_16_tokens_per_view": round(t16_cl / no_cl, 2),
+        "latency_ms_cctv_read_only": round(1000 * ro_cl, 2),
+        "latency_ratio_cctv_read_only": round(ro_cl / no_cl, 2),
         "latency_ms_cctv_all_views_reencoded": round(1000 * yes, 2),
         "latency_ratio_cctv_all_views_reencoded": round(yes / no, 2),
         "decision_step_ms": round(step_ms, 2),

@@ -155,6 +155,77 @@ def test_causal_last_block_computes_only_the_action_tokens_exactly():
         assert torch.allclose(m(ob, goal, lang, cctv), full, atol=1e-6)
 
 
+def test_cctv_read_only_holds_the_cctv_tokens_at_their_input_in_every_block():
+    """``cctv_read_only``: the same as the paper's sequence with the CCTV tokens reset to their input
+    before every block, so they are read (keys and values) but never updated; the blocks process only
+    the other 98 tokens."""
+    torch.manual_seed(0)
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_read_only=True)).eval()
+    ob, goal, lang, cctv = batch()
+    seen = []
+    m.blocks[0].fc1.register_forward_hook(lambda mod, i, o: seen.append(i[0].shape[1]))
+    with torch.no_grad():
+        tokens, sl = m.embed_tokens(ob, goal, lang, cctv)
+        x, c = tokens.clone(), tokens[:, sl["cctv"]]
+        for blk in m.blocks:
+            x = blk(x)
+            x[:, sl["cctv"]] = c
+        ref = m.head(m.ln_f(x[:, sl["action"]])).view(-1, m.cfg.horizon, 4)
+        seen.clear()
+        out = m(ob, goal, lang, cctv)
+        assert torch.allclose(out, ref, atol=1e-5), (out - ref).abs().max()
+        assert seen == [m.n_tokens() - 4 * 64]
+        other = cctv.clone()
+        other[:, 2, 40:60, 40:60] = 0  # the ceiling views still reach the actions
+        assert (m(ob, goal, lang, other) - out).abs().max() > 1e-6
+        paper = copy.deepcopy(m)
+        paper.cfg.cctv_read_only = False
+        assert not torch.allclose(paper(ob, goal, lang, cctv), out, atol=1e-4)
+    m.train()
+    waypoint_loss(m(ob, goal, lang, cctv), torch.zeros(2, 8, 4)).backward()
+    assert m.cctv_pos.grad.abs().sum() > 0 and m.cctv.align.proj.weight.grad.abs().sum() > 0
+    m.cfg.causal = True
+    with pytest.raises(ValueError, match="cctv_read_only does not combine with causal"):
+        m(ob, goal, lang, cctv)
+
+
+@pytest.mark.parametrize("layout", ["paper", "read_only"])
+def test_cctv_token_cache_gives_the_full_computation(layout):
+    """Closed loop reuses the tokens (and, read-only, each block's keys and values) of unchanged cells."""
+    import numpy as np
+
+    from infravla.policy.inputs import PolicyRunner
+    from infravla.policy.modeling_infravla import CCTVTokenCache
+
+    torch.manual_seed(0)
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_read_only=layout == "read_only")).eval()
+    fast, full = PolicyRunner(m), PolicyRunner(m, incremental=False)
+    rng = np.random.default_rng(0)
+    obs = {"onboard": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8), "pose": np.zeros(3), "goal": np.zeros(3),
+           "instruction": None, "cctv": rng.integers(0, 255, (4, 128, 128, 3), dtype=np.uint8)}
+    for step in range(5):
+        if step:
+            obs = {**obs, "cctv": obs["cctv"].copy()}
+            obs["cctv"][step % 4, 30 * step : 30 * step + 6, 20:27] = rng.integers(0, 255, (6, 7, 3))  # a robot moves
+        a, b = fast(obs), full(obs)
+        assert np.allclose(a, b, atol=1e-5), (step, np.abs(a - b).max())
+        assert fast._tokens.recomputed_share == (1.0 if step == 0 else fast._tokens.recomputed_share)
+    assert 0 < fast._tokens.recomputed_share < 0.1
+    fast(obs)
+    assert fast._tokens.recomputed_share == 0.0
+    # Without the stem's hint the cache compares every cell itself.
+    cache, (ob, goal, lang, cctv) = CCTVTokenCache(m), batch(1)
+    with torch.no_grad():
+        for step in range(3):
+            cctv[0, step, 10:20, 10:20] = 255 - cctv[0, step, 10:20, 10:20]
+            assert torch.allclose(m(ob, goal, lang, cctv, cache), m(ob, goal, lang, cctv), atol=1e-5)
+            assert (0 < cache.recomputed_share < 0.2) if step else cache.recomputed_share == 1.0
+    rel = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_relevance=True))
+    with pytest.raises(ValueError, match="cctv_relevance"):
+        CCTVTokenCache(rel)
+    assert PolicyRunner(rel)._tokens is None
+
+
 def test_action_tokens_carry_the_instruction():
     m = InfraVLAPolicy(InfraVLAConfig(**SMALL))
     ob, goal, lang, cctv = batch()
@@ -206,6 +277,15 @@ def test_incremental_stem_equals_the_full_computation():
             full = enc(images_to_tensor(views))
         assert torch.allclose(got, full, atol=1e-5), (y, x, (got - full).abs().max())
         assert inc.recomputed_share < 0.2
+    # Several views at once, with windows of different sizes (one window size serves them all), at borders.
+    for (y0, x0), (y1, x1) in (((0, 0), (120, 121)), ((64, 2), (5, 100)), ((127, 127), (40, 40))):
+        views = views.copy()
+        views[0, y0 : y0 + 3, x0 : x0 + 2] = rng.integers(0, 255, (min(3, 128 - y0), min(2, 128 - x0), 3))
+        views[2, y1 : y1 + 11, x1 : x1 + 6] = rng.integers(0, 255, (min(11, 128 - y1), min(6, 128 - x1), 3))
+        got = inc(views).clone()
+        with torch.no_grad():
+            full = enc(images_to_tensor(views))
+        assert torch.allclose(got, full, atol=1e-5), (y0, x0, y1, x1, (got - full).abs().max())
     assert torch.equal(inc(views), got)  # nothing changed: nothing recomputed
     assert inc.recomputed_share == 0.0
 

@@ -37,6 +37,12 @@ class InfraVLAConfig:
     # order decides what each token can see. Our backbone attends both ways and its positions are
     # learned per modality, so without the mask ``cctv_first`` only permutes the sequence.
     causal: bool = False
+    # Not in the paper, off by default: the CCTV tokens are keys and values of every attention layer but
+    # are not themselves updated (cross-attention, as in Flamingo-style readers). The backbone then
+    # runs on the 98 tokens of the base model and each block reads the 256 CCTV tokens through its own
+    # norm and key/value projections, so the step costs far less than the paper's 354-token sequence
+    # (the latency target; docs/results.md). Same parameters, so it applies to any checkpoint.
+    cctv_read_only: bool = False
     freeze_onboard_encoder: bool = False  # Table VI
     freeze_encoder_and_backbone: bool = False  # Table VI ("frozen on-board encoder and LLM")
     # Not in the paper: keep the convolutional stems of both encoders at their language-aligned

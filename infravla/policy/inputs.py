@@ -42,7 +42,8 @@ class PolicyRunner:
     """``runner(obs) -> (H, 4)`` waypoints for a WarehouseEnv observation (batch of one, no gradients).
 
     With ``incremental`` (default) the ceiling views' cell features are updated only where pixels changed
-    since the previous step (``IncrementalStem``; exact), since in closed loop only the robot moves in them.
+    since the previous step (``IncrementalStem``; exact), since in closed loop only the robot moves in them,
+    and so are the CCTV tokens built from them (``CCTVTokenCache``; exact).
     """
 
     def __init__(self, model, incremental: bool = True):
@@ -54,6 +55,11 @@ class PolicyRunner:
 
             tok = model.onboard if model.cctv is None else model.cctv
             self._stem = IncrementalStem(tok.encoder)
+        self._tokens, self._pooled = None, None
+        if self.use_cctv and incremental and not model.cfg.cctv_relevance:
+            from infravla.policy.modeling_infravla import CCTVTokenCache
+
+            self._tokens = CCTVTokenCache(model)
 
     def _cctv(self, views: np.ndarray):
         if self._stem is None:
@@ -61,13 +67,23 @@ class PolicyRunner:
         from torch.nn import functional as F
 
         f = self._stem(views)
-        pool = self.model.cfg.cctv_pool
-        if pool > 1:
-            f = F.avg_pool2d(f, pool)
-        return f.flatten(2).transpose(1, 2)[None]  # (1, N, cells, C): the model skips its stem
+        p = self.model.cfg.cctv_pool
+        if p == 1:
+            pooled = f
+        elif self._stem.changed is None or self._pooled is None:
+            pooled = self._pooled = F.avg_pool2d(f, p)
+        else:  # pool again only the cells the stem changed (the same windows as the full pooling)
+            pooled, side, rows = self._pooled, self._pooled.shape[-1], []
+            for v, r0, r1, c0, c1 in self._stem.changed:
+                r0, c0, r1, c1 = r0 // p, c0 // p, -(-r1 // p), -(-c1 // p)
+                pooled[v, :, r0:r1, c0:c1] = F.avg_pool2d(f[v : v + 1, :, r0 * p : r1 * p, c0 * p : c1 * p], p)[0]
+                rows.append((v * side + np.arange(r0, r1))[:, None] * side + np.arange(c0, c1))
+            if self._tokens is not None:  # the only cells whose tokens can have changed
+                self._tokens.expect(np.concatenate([r.ravel() for r in rows]) if rows else np.zeros(0, np.int64))
+        return pooled.flatten(2).transpose(1, 2)[None]  # (1, N, cells, C): the model skips its stem
 
     @torch.no_grad()
     def __call__(self, obs) -> np.ndarray:
         ob, g, lang, _ = to_tensors(*policy_inputs(obs, use_cctv=False))
         cctv = self._cctv(np.asarray(obs["cctv"])) if self.use_cctv else None
-        return self.model(ob, g, lang, cctv)[0].numpy()
+        return self.model(ob, g, lang, cctv, self._tokens)[0].numpy()

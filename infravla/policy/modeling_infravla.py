@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -26,14 +27,19 @@ class Attention(nn.Module):
         self.heads = heads
         self.q, self.k, self.v, self.o = (nn.Linear(d, d) for _ in range(4))
 
-    def forward(self, x: torch.Tensor, queries: slice | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, queries: slice | None = None, mask: torch.Tensor | None = None,
+                context: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         """Self-attention over ``x``; with ``queries``, only those tokens' outputs (keys and values still
-        come from every token). ``mask``: (n, n) boolean, True where a token may attend (None: all)."""
+        come from every token). ``mask``: (n, n) boolean, True where a token may attend (None: all).
+        ``context``: (keys, values) (B, m, d) of tokens that are attended to but have no outputs."""
         b, n, d = x.shape
         h = self.heads
         xq = x if queries is None else x[:, queries]
         q = self.q(xq).view(b, xq.shape[1], h, d // h).transpose(1, 2)
-        k, v = (m(x).view(b, n, h, d // h).transpose(1, 2) for m in (self.k, self.v))
+        k, v = self.k(x), self.v(x)
+        if context is not None:
+            k, v = torch.cat([k, context[0]], 1), torch.cat([v, context[1]], 1)
+        k, v = (t.view(b, t.shape[1], h, d // h).transpose(1, 2) for t in (k, v))
         if mask is not None and queries is not None:
             mask = mask[queries]
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
@@ -48,8 +54,16 @@ class Block(nn.Module):
         hidden = int(d * mlp_ratio)
         self.fc1, self.fc2 = nn.Linear(d, hidden), nn.Linear(hidden, d)
 
-    def forward(self, x: torch.Tensor, queries: slice | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
-        h = self.attn(self.ln1(x), queries, mask)
+    def context_kv(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keys and values this block reads from read-only tokens (B, m, d): per token, through its own norm."""
+        c = self.ln1(context)
+        return self.attn.k(c), self.attn.v(c)
+
+    def forward(self, x: torch.Tensor, queries: slice | None = None, mask: torch.Tensor | None = None,
+                context: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """``context``: this block's (keys, values) of read-only tokens (``context_kv``), attended to by
+        ``x`` but not updated, so every block reads the same tokens."""
+        h = self.attn(self.ln1(x), queries, mask, context)
         x = (x if queries is None else x[:, queries]) + h
         return x + self.fc2(F.gelu(self.fc1(self.ln2(x))))
 
@@ -155,14 +169,18 @@ class InfraVLAPolicy(nn.Module):
         return n
 
     # --- forward -------------------------------------------------------------------------
-    def embed_tokens(self, onboard, goal, lang, cctv=None) -> tuple[torch.Tensor, dict]:
-        """Assemble the token sequence; returns it and the slice of each modality (for attribution).
+    def cctv_content(self, f: torch.Tensor) -> torch.Tensor:
+        """Pooled CCTV stem features (..., cells, width) -> the tokens' content (..., cells, d), cell by cell."""
+        tok = self.onboard if self.cctv is None else self.cctv
+        proj = self.token_proj if self.cctv_token_proj is None else self.cctv_token_proj
+        return proj(tok.align.proj(f))
 
-        onboard (B, h, w, 3) uint8; goal (B, 5): goal pose in the robot frame (x, y, cos, sin) and a
-        flag 1 when a pose goal is given; lang (B, 384) instruction embeddings (zeros when none);
-        cctv (B, N, H, W, 3) uint8. Instead of images, onboard (B, cells, width) and cctv
-        (B, N, cells, width) may be stem features from ``ImageTokenizer.stem`` (frozen-stem training).
-        """
+    def cctv_position(self, n: int) -> torch.Tensor:
+        """(n, cells, d): what each CCTV token adds for its cell and view (position, view, type)."""
+        return self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
+
+    def token_parts(self, onboard, goal, lang, cctv=None, cache=None) -> dict:
+        """Each modality's tokens (B, n_k, d), in sequence order (arguments as ``embed_tokens``)."""
         cfg = self.cfg
         b = onboard.shape[0]
         instr = lang
@@ -179,12 +197,13 @@ class InfraVLAPolicy(nn.Module):
             if cctv is None:
                 raise ValueError("this policy uses CCTV views: pass cctv=(B, N, H, W, 3)")
             tok = self.onboard if self.cctv is None else self.cctv
-            proj = self.token_proj if self.cctv_token_proj is None else self.cctv_token_proj
             n = cctv.shape[1]
             f = tok.features(cctv.flatten(0, 1), cfg.cctv_pool)
-            c = proj(tok.cells(f, cfg.cctv_pool))
-            c = c.view(b, n, -1, cfg.d_model) + self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
-            c = c.reshape(b, -1, cfg.d_model)
+            if cache is not None:
+                c = cache.tokens(f.view(b, n, *f.shape[1:]))
+            else:
+                c = self.cctv_content(f).view(b, n, -1, cfg.d_model) + self.cctv_position(n)
+                c = c.reshape(b, -1, cfg.d_model)
             if cfg.cctv_relevance:
                 c = c + self.relevance(f.view(b, n, *f.shape[1:]), lang)[..., None] * self.relevance_emb
             parts["cctv"] = c
@@ -196,12 +215,18 @@ class InfraVLAPolicy(nn.Module):
         order = ["onboard", "goal", "language", "cctv"] if not cfg.cctv_first else ["cctv", "onboard", "goal", "language"]
         order = [k for k in order if k in parts] + ["action"]
         parts["action"] = act
-        slices, start, seq = {}, 0, []
-        for k in order:
-            slices[k] = slice(start, start + parts[k].shape[1])
-            start += parts[k].shape[1]
-            seq.append(parts[k])
-        return torch.cat(seq, 1), slices
+        return {k: parts[k] for k in order}
+
+    def embed_tokens(self, onboard, goal, lang, cctv=None, cache=None) -> tuple[torch.Tensor, dict]:
+        """Assemble the token sequence; returns it and the slice of each modality (for attribution).
+
+        onboard (B, h, w, 3) uint8; goal (B, 5): goal pose in the robot frame (x, y, cos, sin) and a
+        flag 1 when a pose goal is given; lang (B, 384) instruction embeddings (zeros when none);
+        cctv (B, N, H, W, 3) uint8. Instead of images, onboard (B, cells, width) and cctv
+        (B, N, cells, width) may be stem features from ``ImageTokenizer.stem`` (frozen-stem training).
+        ``cache``: a ``CCTVTokenCache`` (closed loop, batch of one) that reuses the unchanged cells' tokens.
+        """
+        return _assemble(self.token_parts(onboard, goal, lang, cctv, cache))
 
     def load_aligned_vision(self, path) -> None:
         """Load the miniature SigLIP encoder and alignment head into the on-board tokenizer (and copy it to
@@ -236,21 +261,151 @@ class InfraVLAPolicy(nn.Module):
         m[a, a] = True
         return m
 
-    def backbone(self, tokens: torch.Tensor, slices: dict) -> torch.Tensor:
-        x = tokens
+    def backbone(self, tokens: torch.Tensor, slices: dict, cache=None) -> torch.Tensor:
+        """The blocks and the head over an ``embed_tokens`` sequence -> waypoints (B, H, 4)."""
+        if self.cfg.cctv_read_only and "cctv" in slices:
+            # The CCTV tokens leave the sequence and become every block's read-only keys and values.
+            c = slices["cctv"]
+            x = torch.cat([tokens[:, :c.start], tokens[:, c.stop:]], 1)
+            slices = {k: _shift(s, c) for k, s in slices.items() if k != "cctv"}
+            return self._blocks(x, slices, self._read_only_context(tokens[:, c], cache))
+        return self._blocks(tokens, slices)
+
+    def _read_only_context(self, cctv_tokens: torch.Tensor, cache=None) -> list:
+        if self.cfg.causal:
+            raise ValueError("cctv_read_only does not combine with causal: the CCTV tokens are no longer "
+                             "in the sequence the causal mask orders")
+        return cache.context_kv() if cache is not None else [blk.context_kv(cctv_tokens) for blk in self.blocks]
+
+    def _blocks(self, x: torch.Tensor, slices: dict, context: list | None = None) -> torch.Tensor:
+        context = context or [None] * len(self.blocks)
         mask = self.attention_mask(slices, x.shape[1], x.device)
-        for blk in self.blocks[:-1]:
-            x = blk(x, None, mask)
+        for blk, ctx in zip(self.blocks[:-1], context[:-1]):
+            x = blk(x, None, mask, ctx)
         # Only the action tokens are read out, so the last block computes just their outputs: the same
         # result for a fraction of that block's cost (the CCTV tokens make up most of the sequence).
-        x = self.blocks[-1](x, slices["action"], mask)
+        x = self.blocks[-1](x, slices["action"], mask, context[-1])
         a = self.head(self.ln_f(x)).squeeze(-1)  # (B, 4H)
         return a.view(-1, self.cfg.horizon, 4)
 
-    def forward(self, onboard, goal, lang, cctv=None) -> torch.Tensor:
-        """Predicted waypoints (B, H, 4): x forward, y left, cos, sin of the yaw, in the robot frame."""
-        tokens, slices = self.embed_tokens(onboard, goal, lang, cctv)
-        return self.backbone(tokens, slices)
+    def forward(self, onboard, goal, lang, cctv=None, cache=None) -> torch.Tensor:
+        """Predicted waypoints (B, H, 4): x forward, y left, cos, sin of the yaw, in the robot frame.
+        ``cache``: a ``CCTVTokenCache`` for closed-loop inference (the same result)."""
+        parts = self.token_parts(onboard, goal, lang, cctv, cache)
+        if self.cfg.cctv_read_only and "cctv" in parts:  # the sequence without them, built directly
+            c = parts.pop("cctv")
+            return self._blocks(*_assemble(parts), self._read_only_context(c, cache))
+        return self._blocks(*_assemble(parts))
+
+
+class CCTVTokenCache:
+    """The CCTV tokens of the last closed-loop step, recomputed only for the cells whose pooled stem
+    features changed (in closed loop, only the robot moves in a ceiling view); with ``cctv_read_only``
+    also every block's keys and values of them, which then depend on their own cell alone.
+
+    Every step is still computed in full from its inputs: a cell's token depends only on that cell's
+    features, view and position, so reusing an unchanged cell's token gives the same result (up to float
+    rounding); a test checks it. Inference only (batch of one, no gradients, weights fixed while the cache
+    lives). Not used with ``cctv_relevance``, whose standardisation over all cells ties each token to
+    every other cell.
+    """
+
+    def __init__(self, model: InfraVLAPolicy):
+        if model.cfg.cctv_relevance:
+            raise ValueError("CCTVTokenCache does not apply to cctv_relevance policies (each token depends on every cell)")
+        self.model = model
+        self.feats: torch.Tensor | None = None  # (N * cells, width) of the last step
+        self.tok: torch.Tensor | None = None  # (N * cells, d)
+        self.kv: torch.Tensor | None = None  # (N * cells, 2 * blocks * d): each block's keys, then values
+        self.recomputed_share = 1.0
+        self._rows = torch.zeros(0, dtype=torch.long)
+        self._fused = None
+        self._expected: np.ndarray | None = None
+
+    def expect(self, rows: np.ndarray) -> None:
+        """Tell the next ``tokens`` call that only these cells (flat view * cells + cell) can have changed
+        since the last one (the incremental stem knows which), so it skips comparing every cell."""
+        self._expected = np.asarray(rows, dtype=np.int64)
+
+    def _fuse(self) -> tuple[torch.Tensor, torch.Tensor, float] | None:
+        """Every block's key and value projections of its normed input as one matrix: LN_b(c) = n(c) * g_b + h_b
+        with n the plain standardisation, so K_b = n(c) (W_b * g_b)^T + (W_b h_b + bias_b), one product for
+        all blocks. None for adapted (unmerged LoRA) layers, which then run one by one."""
+        blocks = self.model.blocks
+        if not all(type(m) is nn.Linear for b in blocks for m in (b.attn.k, b.attn.v)):
+            return None
+        w, bias = [], []
+        for b in blocks:
+            for lin in (b.attn.k, b.attn.v):
+                w.append(lin.weight * b.ln1.weight)
+                bias.append(lin.weight @ b.ln1.bias + lin.bias)
+        return torch.cat(w).t().contiguous(), torch.cat(bias), blocks[0].ln1.eps
+
+    @torch.no_grad()
+    def tokens(self, f: torch.Tensor) -> torch.Tensor:
+        """(1, N, cells, width) pooled stem features -> (1, N * cells, d) CCTV tokens."""
+        if f.shape[0] != 1:
+            raise ValueError("CCTVTokenCache serves a batch of one")
+        m = self.model
+        expected, self._expected = self._expected, None
+        n_cells = f.shape[1] * f.shape[2]
+        if self.feats is None or self.feats.shape != (n_cells, f.shape[3]):
+            flat = f.reshape(-1, f.shape[-1])
+            rows = torch.arange(n_cells)
+            self.feats = flat.clone()
+            self.tok = torch.empty(n_cells, m.cfg.d_model)
+            self._pos = m.cctv_position(f.shape[1]).reshape(-1, m.cfg.d_model)
+            self.kv = None
+            new = flat
+        elif expected is not None:  # only these can differ: gather them alone (f is often a strided view)
+            rows = torch.from_numpy(expected)
+            new = f[0, rows // f.shape[2], rows % f.shape[2]]
+            self.feats[rows] = new
+        else:  # numpy compares these few hundred rows several times faster than torch at this size
+            flat = f.reshape(-1, f.shape[-1])
+            rows = torch.from_numpy(np.flatnonzero((flat.numpy() != self.feats.numpy()).any(-1)))
+            self.feats.copy_(flat)
+            new = flat[rows]
+        self.recomputed_share = len(rows) / n_cells
+        self._rows = rows
+        if len(rows):
+            self.tok[rows] = m.cctv_content(new) + self._pos[rows]
+        return self.tok[None]
+
+    @torch.no_grad()
+    def context_kv(self) -> list:
+        """Each block's (keys, values) (1, N * cells, d) of the tokens of the last ``tokens`` call."""
+        blocks, d = self.model.blocks, self.model.cfg.d_model
+        if self.kv is None:
+            self._fused = self._fuse()
+            rows = torch.arange(len(self.tok))
+            self.kv = torch.empty(len(self.tok), 2 * len(blocks) * d)
+        else:
+            rows = self._rows
+        if len(rows):
+            x = self.tok[rows]
+            if self._fused is not None:
+                w, bias, eps = self._fused
+                self.kv[rows] = torch.addmm(bias, F.layer_norm(x, (d,), eps=eps), w)
+            else:
+                self.kv[rows] = torch.cat([t for b in blocks for t in b.context_kv(x)], -1)
+        kv = self.kv[None]
+        return [(kv[..., 2 * i * d : (2 * i + 1) * d], kv[..., (2 * i + 1) * d : (2 * i + 2) * d]) for i in range(len(blocks))]
+
+
+def _assemble(parts: dict) -> tuple[torch.Tensor, dict]:
+    """The sequence of ``token_parts`` and each modality's slice of it."""
+    slices, start = {}, 0
+    for k, t in parts.items():
+        slices[k] = slice(start, start + t.shape[1])
+        start += t.shape[1]
+    return torch.cat(list(parts.values()), 1), slices
+
+
+def _shift(s: slice, removed: slice) -> slice:
+    """``s`` in a sequence from which the (disjoint) slice ``removed`` was cut out."""
+    n = removed.stop - removed.start
+    return s if s.stop <= removed.start else slice(s.start - n, s.stop - n)
 
 
 def waypoint_loss(pred: torch.Tensor, target: torch.Tensor, smooth_weight: float = 0.1) -> torch.Tensor:
@@ -298,4 +453,4 @@ def wrap_lora(model: InfraVLAPolicy):
     return peft_model
 
 
-__all__ = ["InfraVLAConfig", "InfraVLAPolicy", "waypoint_loss", "wrap_lora", "lora_targets"]
+__all__ = ["InfraVLAConfig", "InfraVLAPolicy", "CCTVTokenCache", "waypoint_loss", "wrap_lora", "lora_targets"]

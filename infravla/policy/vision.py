@@ -7,6 +7,7 @@ the frame it sits (the feasibility study's CNN needed them to find small objects
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -103,55 +104,95 @@ class IncrementalStem:
     """Cell features of a stream of fixed-camera views, recomputing only what a changed pixel reaches
     (in closed loop, only the robot moves in a ceiling view).
 
-    Every layer's activations are kept; a change is propagated layer by layer, each convolution
-    recomputing just the outputs whose window overlaps the changed region of its input, from the cached
-    input around it (zero-padded where the image ends, as the full convolution pads). So the costly
-    early, high-resolution layers touch only the pixels around the robot, and each later layer only the
-    region that grew from them. Exact up to float rounding; a test checks it against the full computation.
+    Every layer's activations are kept, each with the zero border its convolution pads with; a change is
+    propagated layer by layer, each convolution recomputing just the outputs whose window overlaps the
+    changed region of its input, from the cached input around it. So the costly early, high-resolution
+    layers touch only the pixels around the robot, and each later layer only the region that grew from
+    them. The changed views' windows are cut to one size and go through each convolution as one batch
+    (at batch one the per-call overhead is most of the cost). Exact up to float rounding; a test checks it
+    against the full computation.
     """
 
     def __init__(self, encoder: PatchEncoder):
         self.encoder = encoder
         self.prev: np.ndarray | None = None
-        self.acts: list[torch.Tensor] = []  # the stem's input (RGB + coordinates), then each layer's output
+        self.acts: list[torch.Tensor] = []  # the stem's input (RGB + coordinates), then each layer's output, padded
+        self.pads = [int(c.padding[0]) for c in encoder.convs] + [0]  # the border kept around acts[i]
         self.recomputed_share = 1.0  # share of the output cells recomputed by the last call
+        # Output cells the last call changed, as (view, r0, r1, c0, c1); None: all of them.
+        self.changed: list[tuple[int, int, int, int, int]] | None = None
 
     @torch.no_grad()
     def __call__(self, images: np.ndarray) -> torch.Tensor:
         """(N, H, W, 3) uint8 -> (N, C, H/8, W/8)."""
         if self.prev is None or self.prev.shape != images.shape:
-            self.acts = []
-            out = self.encoder(images_to_tensor(images), self.acts)
+            acts = []
+            out = self.encoder(images_to_tensor(images), acts)
+            # Kept as numpy arrays: slicing them costs a fraction of a tensor's indexing at these few-pixel
+            # windows, and torch.from_numpy shares their memory with the convolutions.
+            self.acts = [np.ascontiguousarray((F.pad(a, (p, p, p, p)) if p else a).numpy()) for a, p in zip(acts, self.pads)]
             self.prev = images.copy()
             self.recomputed_share = 1.0
+            self.changed = None
             return out
-        convs = self.encoder.convs
+        with _without_onednn():
+            return self._update(images)
+
+    def _update(self, images: np.ndarray) -> torch.Tensor:
+        convs, pads = self.encoder.convs, self.pads
         n, _, w_px = images.shape[:3]
         changed = (images != self.prev).reshape(n, -1)
-        done = 0
+        views, boxes = [], []
         for v in range(n):
             idx = np.flatnonzero(changed[v])  # few: the robot's pixels (faster than reducing the mask)
             if not len(idx):
                 continue
             rows, cols = idx // (3 * w_px), idx // 3 % w_px
             r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols.min()), int(cols.max()) + 1
-            self.acts[0][v, :3, r0:r1, c0:c1] = images_to_tensor(images[v, r0:r1, c0:c1])[0]
+            p = pads[0]
+            # The same scaling as images_to_tensor, in float32.
+            self.acts[0][v, :3, p + r0 : p + r1, p + c0 : p + c1] = (
+                images[v, r0:r1, c0:c1].transpose(2, 0, 1).astype(np.float32) / np.float32(127.5) - np.float32(1.0))
+            views.append(v)
+            boxes.append(((r0, r1), (c0, c1)))
+        np.copyto(self.prev, images)
+        out_pad = pads[-1]
+        if views:
             for i, conv in enumerate(convs):
-                (r0, r1, ri0, ri1), (c0, c1, ci0, ci1) = (
-                    _affected(a0, a1, conv.kernel_size[d], conv.stride[d], conv.padding[d], self.acts[i + 1].shape[2 + d])
-                    for d, (a0, a1) in enumerate(((r0, r1), (c0, c1))))
-                x, (h, w) = self.acts[i], self.acts[i].shape[2:]
-                crop = x[v : v + 1, :, max(0, ri0) : min(h, ri1), max(0, ci0) : min(w, ci1)]
-                pads = (max(0, -ci0), max(0, ci1 - w), max(0, -ri0), max(0, ri1 - h))
-                if any(pads):  # at the image's border: the zeros the full convolution pads with
-                    crop = F.pad(crop, pads)
-                y = F.conv2d(crop, conv.weight, conv.bias, stride=conv.stride)
-                self.acts[i + 1][v, :, r0:r1, c0:c1] = self.encoder.activation(i, y)[0]
-            done += (r1 - r0) * (c1 - c0)
-        self.prev = images.copy()
-        out = self.acts[-1]
+                k, s, n_out = conv.kernel_size[0], conv.stride[0], self.acts[i + 1].shape[2] - 2 * pads[i + 1]
+                spans = [[_affected(a0, a1, k, s, pads[i], n_out)[:2] for a0, a1 in box] for box in boxes]
+                size = [max(sp[d][1] - sp[d][0] for sp in spans) for d in (0, 1)]
+                # One window size for every changed view, moved inside the map where it would overrun:
+                # the extra outputs are recomputed from unchanged inputs, so they come out as they were.
+                starts = [[min(sp[d][0], n_out - size[d]) for d in (0, 1)] for sp in spans]
+                ext = [(size[d] - 1) * s + k for d in (0, 1)]
+                x = self.acts[i]
+                crops = np.stack([x[v, :, o[0] * s : o[0] * s + ext[0], o[1] * s : o[1] * s + ext[1]]
+                                  for v, o in zip(views, starts)])
+                y = self.encoder.activation(i, F.conv2d(torch.from_numpy(crops), conv.weight, conv.bias, stride=conv.stride))
+                y, q = y.numpy(), pads[i + 1]
+                for j, (v, o) in enumerate(zip(views, starts)):
+                    self.acts[i + 1][v, :, q + o[0] : q + o[0] + size[0], q + o[1] : q + o[1] + size[1]] = y[j]
+                boxes = spans  # what really changed: the rest of each window came out as it was
+            done = len(views) * size[0] * size[1]
+        else:
+            done = 0
+        self.changed = [(v, r0, r1, c0, c1) for v, ((r0, r1), (c0, c1)) in zip(views, boxes)]
+        out = torch.from_numpy(self.acts[-1])
         self.recomputed_share = done / (out.shape[0] * out.shape[2] * out.shape[3])
-        return out
+        return out if not out_pad else out[:, :, out_pad:-out_pad, out_pad:-out_pad]
+
+
+@contextmanager
+def _without_onednn():
+    """PyTorch's own convolution for the few-pixel windows, where oneDNN's took 1.6-4x as long here
+    (measured at the stem's window sizes, batch 2). Only speed differs; the flag is restored on exit."""
+    prev = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = prev
 
 
 def _affected(a0: int, a1: int, k: int, s: int, p: int, n_out: int) -> tuple[int, int, int, int]:

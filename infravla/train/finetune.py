@@ -238,7 +238,7 @@ class FrameBatcher:
 # (Table VI switches) and how LoRA adapts it. Anything else would change the pretrained weights' shapes.
 EXTENSION_FIELDS = {"cctv_tokens_per_view", "shared_cctv_encoder", "cctv_first", "n_cctv", "freeze_onboard_encoder",
                     "freeze_encoder_and_backbone", "freeze_vision_stem", "lora_rank", "lora_alpha", "lora_dropout",
-                    "cctv_relevance", "causal", "instruction_in_backbone"}
+                    "cctv_relevance", "causal", "instruction_in_backbone", "cctv_read_only"}
 STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv", "cctv_relevance"}
 
 
