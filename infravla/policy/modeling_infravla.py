@@ -175,9 +175,10 @@ class InfraVLAPolicy(nn.Module):
         proj = self.token_proj if self.cctv_token_proj is None else self.cctv_token_proj
         return proj(tok.align.proj(f))
 
-    def cctv_position(self, n: int) -> torch.Tensor:
-        """(n, cells, d): what each CCTV token adds for its cell and view (position, view, type)."""
-        return self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
+    def cctv_position(self, content: torch.Tensor, n: int) -> torch.Tensor:
+        """CCTV token content (..., n, cells, d) plus what each token adds for its cell and view (position,
+        view, type), added in this order so that a cached token rounds as the full computation does."""
+        return content + self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
 
     def token_parts(self, onboard, goal, lang, cctv=None, cache=None) -> dict:
         """Each modality's tokens (B, n_k, d), in sequence order (arguments as ``embed_tokens``)."""
@@ -202,7 +203,7 @@ class InfraVLAPolicy(nn.Module):
             if cache is not None:
                 c = cache.tokens(f.view(b, n, *f.shape[1:]))
             else:
-                c = self.cctv_content(f).view(b, n, -1, cfg.d_model) + self.cctv_position(n)
+                c = self.cctv_position(self.cctv_content(f).view(b, n, -1, cfg.d_model), n)
                 c = c.reshape(b, -1, cfg.d_model)
             if cfg.cctv_relevance:
                 c = c + self.relevance(f.view(b, n, *f.shape[1:]), lang)[..., None] * self.relevance_emb
@@ -354,7 +355,9 @@ class CCTVTokenCache:
             rows = torch.arange(n_cells)
             self.feats = flat.clone()
             self.tok = torch.empty(n_cells, m.cfg.d_model)
-            self._pos = m.cctv_position(f.shape[1]).reshape(-1, m.cfg.d_model)
+            n, d = f.shape[1], m.cfg.d_model
+            self._adds = (m.cctv_pos.expand(n, -1, -1).reshape(-1, d), m.view_emb[:n, None].expand(-1, f.shape[2], -1).reshape(-1, d),
+                          m.type_emb[3])  # the full computation's additions, row by row
             self.kv = None
             new = flat
         elif expected is not None:  # only these can differ: gather them alone (f is often a strided view)
@@ -369,7 +372,8 @@ class CCTVTokenCache:
         self.recomputed_share = len(rows) / n_cells
         self._rows = rows
         if len(rows):
-            self.tok[rows] = m.cctv_content(new) + self._pos[rows]
+            pos, view, typ = self._adds
+            self.tok[rows] = m.cctv_content(new) + pos[rows] + view[rows] + typ
         return self.tok[None]
 
     @torch.no_grad()

@@ -7,7 +7,6 @@ the frame it sits (the feasibility study's CNN needed them to find small objects
 """
 from __future__ import annotations
 
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -108,15 +107,14 @@ class IncrementalStem:
     propagated layer by layer, each convolution recomputing just the outputs whose window overlaps the
     changed region of its input, from the cached input around it. So the costly early, high-resolution
     layers touch only the pixels around the robot, and each later layer only the region that grew from
-    them. The changed views' windows are cut to one size and go through each convolution as one batch
-    (at batch one the per-call overhead is most of the cost). Exact up to float rounding; a test checks it
-    against the full computation.
+    them. The bookkeeping runs on numpy arrays (a tensor's indexing costs more than these few-pixel
+    convolutions). Exact up to float rounding; a test checks it against the full computation.
     """
 
     def __init__(self, encoder: PatchEncoder):
         self.encoder = encoder
         self.prev: np.ndarray | None = None
-        self.acts: list[torch.Tensor] = []  # the stem's input (RGB + coordinates), then each layer's output, padded
+        self.acts: list[np.ndarray] = []  # the stem's input (RGB + coordinates), then each layer's output, padded
         self.pads = [int(c.padding[0]) for c in encoder.convs] + [0]  # the border kept around acts[i]
         self.recomputed_share = 1.0  # share of the output cells recomputed by the last call
         # Output cells the last call changed, as (view, r0, r1, c0, c1); None: all of them.
@@ -135,8 +133,7 @@ class IncrementalStem:
             self.recomputed_share = 1.0
             self.changed = None
             return out
-        with _without_onednn():
-            return self._update(images)
+        return self._update(images)
 
     def _update(self, images: np.ndarray) -> torch.Tensor:
         convs, pads = self.encoder.convs, self.pads
@@ -157,42 +154,28 @@ class IncrementalStem:
             boxes.append(((r0, r1), (c0, c1)))
         np.copyto(self.prev, images)
         out_pad = pads[-1]
-        if views:
+        done = 0
+        # View by view, each window exactly the span its change reaches: batching the views' windows at one
+        # size, or PyTorch's own convolution in place of oneDNN's, would be faster here but round
+        # differently, and closed loop amplifies a 1e-7 difference into a different rollout now and then,
+        # which would move every result measured so far.
+        for j, v in enumerate(views):
+            box = boxes[j]
             for i, conv in enumerate(convs):
                 k, s, n_out = conv.kernel_size[0], conv.stride[0], self.acts[i + 1].shape[2] - 2 * pads[i + 1]
-                spans = [[_affected(a0, a1, k, s, pads[i], n_out)[:2] for a0, a1 in box] for box in boxes]
-                size = [max(sp[d][1] - sp[d][0] for sp in spans) for d in (0, 1)]
-                # One window size for every changed view, moved inside the map where it would overrun:
-                # the extra outputs are recomputed from unchanged inputs, so they come out as they were.
-                starts = [[min(sp[d][0], n_out - size[d]) for d in (0, 1)] for sp in spans]
-                ext = [(size[d] - 1) * s + k for d in (0, 1)]
-                x = self.acts[i]
-                crops = np.stack([x[v, :, o[0] * s : o[0] * s + ext[0], o[1] * s : o[1] * s + ext[1]]
-                                  for v, o in zip(views, starts)])
-                y = self.encoder.activation(i, F.conv2d(torch.from_numpy(crops), conv.weight, conv.bias, stride=conv.stride))
-                y, q = y.numpy(), pads[i + 1]
-                for j, (v, o) in enumerate(zip(views, starts)):
-                    self.acts[i + 1][v, :, q + o[0] : q + o[0] + size[0], q + o[1] : q + o[1] + size[1]] = y[j]
-                boxes = spans  # what really changed: the rest of each window came out as it was
-            done = len(views) * size[0] * size[1]
-        else:
-            done = 0
+                (o0, o1, i0, i1), (p0, p1, j0, j1) = (_affected(a0, a1, k, s, pads[i], n_out) for a0, a1 in box)
+                q0 = pads[i]
+                crop = self.acts[i][v : v + 1, :, q0 + i0 : q0 + i1, q0 + j0 : q0 + j1]
+                y = self.encoder.activation(i, F.conv2d(torch.from_numpy(crop), conv.weight, conv.bias, stride=conv.stride)).numpy()
+                q = pads[i + 1]
+                self.acts[i + 1][v, :, q + o0 : q + o1, q + p0 : q + p1] = y[0]
+                box = ((o0, o1), (p0, p1))
+            boxes[j] = box
+            done += (box[0][1] - box[0][0]) * (box[1][1] - box[1][0])
         self.changed = [(v, r0, r1, c0, c1) for v, ((r0, r1), (c0, c1)) in zip(views, boxes)]
         out = torch.from_numpy(self.acts[-1])
         self.recomputed_share = done / (out.shape[0] * out.shape[2] * out.shape[3])
         return out if not out_pad else out[:, :, out_pad:-out_pad, out_pad:-out_pad]
-
-
-@contextmanager
-def _without_onednn():
-    """PyTorch's own convolution for the few-pixel windows, where oneDNN's took 1.6-4x as long here
-    (measured at the stem's window sizes, batch 2). Only speed differs; the flag is restored on exit."""
-    prev = torch.backends.mkldnn.enabled
-    torch.backends.mkldnn.enabled = False
-    try:
-        yield
-    finally:
-        torch.backends.mkldnn.enabled = prev
 
 
 def _affected(a0: int, a1: int, k: int, s: int, p: int, n_out: int) -> tuple[int, int, int, int]:
