@@ -115,7 +115,7 @@ class IncrementalStem:
         self.encoder = encoder
         self.prev: np.ndarray | None = None
         self.acts: list[np.ndarray] = []  # the stem's input (RGB + coordinates), then each layer's output, padded
-        self.pads = [int(c.padding[0]) for c in encoder.convs] + [0]  # the border kept around acts[i]
+        self.pads = [int(c.padding[0]) for c in encoder.convs] + [0]  # the border kept around acts[i] (none on the output)
         self.recomputed_share = 1.0  # share of the output cells recomputed by the last call
         # Output cells the last call changed, as (view, r0, r1, c0, c1); None: all of them.
         self.changed: list[tuple[int, int, int, int, int]] | None = None
@@ -153,7 +153,6 @@ class IncrementalStem:
             views.append(v)
             boxes.append(((r0, r1), (c0, c1)))
         np.copyto(self.prev, images)
-        out_pad = pads[-1]
         done = 0
         # View by view, each window exactly the span its change reaches: batching the views' windows at one
         # size, or PyTorch's own convolution in place of oneDNN's, would be faster here but round
@@ -175,7 +174,7 @@ class IncrementalStem:
         self.changed = [(v, r0, r1, c0, c1) for v, ((r0, r1), (c0, c1)) in zip(views, boxes)]
         out = torch.from_numpy(self.acts[-1])
         self.recomputed_share = done / (out.shape[0] * out.shape[2] * out.shape[3])
-        return out if not out_pad else out[:, :, out_pad:-out_pad, out_pad:-out_pad]
+        return out
 
 
 def _affected(a0: int, a1: int, k: int, s: int, p: int, n_out: int) -> tuple[int, int, int, int]:
