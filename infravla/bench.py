@@ -134,6 +134,24 @@ def bench_visibility(scenes: int = 200) -> dict:
 BENCHES["visibility"] = bench_visibility
 
 
+def rollout_observations(env, n: int, scenario_index: int = 0) -> list:
+    """Up to ``n`` observations of the supervisor driving a test scenario of ``env``'s task (what a policy
+    sees in closed loop: the robot is all that moves in the ceiling views)."""
+    from infravla.eval.rollout import PlanFollower, waypoint_to_command
+    from infravla.tasks import generators as gen
+
+    sc = gen.testset(env.task, "test")[scenario_index]
+    obs, _ = env.reset(options={"scenario": sc})
+    follower, stream = PlanFollower(sc), []
+    for _ in range(n):
+        stream.append(obs)
+        wp = follower(obs)
+        obs, _, term, trunc, _ = env.step(list(waypoint_to_command(float(wp[4, 0]), float(wp[4, 1]), 5 / 3)))
+        if term or trunc:
+            break
+    return stream
+
+
 def bench_policy(repeats: int = 30) -> dict:
     """Policy step latency (batch 1, CPU) with four CCTV views and without, interleaved in one run: along a
     real rollout (the closed-loop case, CCTV stem incremental) and with every view re-encoded; one
@@ -165,18 +183,8 @@ def bench_policy(repeats: int = 30) -> dict:
     no, yes = statistics.median(lat[False]), statistics.median(lat[True])
     # Closed loop: the observations of a real rollout, so only the robot moves in the ceiling views and
     # the CCTV stem re-encodes just the cells around it (IncrementalStem, exact).
-    from infravla.eval.rollout import PlanFollower
-
     env = WarehouseEnv("semantic")
-    sc = gen.testset("semantic", "test")[0]
-    obs, _ = env.reset(options={"scenario": sc})
-    follower, stream = PlanFollower(sc), []
-    for _ in range(repeats + 3):
-        stream.append(obs)
-        wp = follower(obs)
-        obs, _, term, trunc, _ = env.step(list(waypoint_to_command(float(wp[4, 0]), float(wp[4, 1]), 5 / 3)))
-        if term or trunc:
-            break
+    stream = rollout_observations(env, repeats + 3)
     # The Table VI layout with 16 tokens per view (pooled 4x4) runs beside them: the backbone's sequence
     # (354 tokens against 98 without CCTV) is most of the cost the default layout adds.
     runners = {k: PolicyRunner(m) for k, m in models.items()}
