@@ -77,7 +77,8 @@ class PolicyRunner:
             for v, r0, r1, c0, c1 in self._stem.changed:
                 r0, c0, r1, c1 = r0 // p, c0 // p, -(-r1 // p), -(-c1 // p)
                 pooled[v, :, r0:r1, c0:c1] = F.avg_pool2d(f[v : v + 1, :, r0 * p : r1 * p, c0 * p : c1 * p], p)[0]
-                rows.append((v * side + np.arange(r0, r1))[:, None] * side + np.arange(c0, c1))
+                if self._tokens is not None:
+                    rows.append((v * side + np.arange(r0, r1))[:, None] * side + np.arange(c0, c1))
             if self._tokens is not None:  # the only cells whose tokens can have changed
                 self._tokens.expect(np.concatenate([r.ravel() for r in rows]) if rows else np.zeros(0, np.int64))
         return pooled.flatten(2).transpose(1, 2)[None]  # (1, N, cells, C): the model skips its stem
