@@ -23,6 +23,7 @@ from tqdm import tqdm
 from infravla import floorplan as fp
 from infravla.data.store import ConcatFrames, Dataset
 from infravla.policy.checkpoint import load_policy
+from infravla.policy.modeling_infravla import _shift
 from infravla.tasks.scenario import Scenario
 from infravla.train.finetune import FrameBatcher
 
@@ -84,7 +85,8 @@ def policy_features(ckpt: str, ds: Dataset, idx: np.ndarray, batch: int = 32) ->
         tokens, sl = policy.embed_tokens(ob, g, lt, stem)
         last_in.clear()
         wp = policy.backbone(tokens, sl)
-        act = last_in[0][:, sl["action"]]
+        # A read-only policy's blocks run without the CCTV tokens: its action tokens sit earlier.
+        act = last_in[0][:, _shift(sl["action"], sl["cctv"]) if cfg.cctv_read_only else sl["action"]]
         out["stem"].append(_pool(stem.flatten(1, 2), n))
         out["cctv_tokens"].append(_pool(tokens[:, sl["cctv"]], n))
         out["action_tokens"].append(torch.cat([act.mean(1), act.amax(1)], -1))

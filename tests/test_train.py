@@ -270,9 +270,19 @@ def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
                       recovery=str(tmp_path / "rec"), mix=[0.8, 0.0, 0.2], val_every=3)
     s2 = train(cfg, tmp_path / "s2", progress=False)
     assert s2["use_cctv"] and load_policy(tmp_path / "s2" / "policy")[1]["task"] == "semantic"
-    # A demonstration dataset is not recovery data.
-    with pytest.raises(ValueError, match="not a recovery dataset"):
-        train(TrainConfig(**{**cfg.__dict__, "recovery": str(data)}), tmp_path / "bad", progress=False)
+    # A demonstration dataset is not recovery data, alone or in a list of them.
+    for bad in (str(data), [str(tmp_path / "rec"), str(data)]):
+        with pytest.raises(ValueError, match="not a recovery dataset"):
+            train(TrainConfig(**{**cfg.__dict__, "recovery": bad}), tmp_path / "bad", progress=False)
+    # Several recovery datasets share the recovery share by their frames, as one would.
+    from infravla.data.store import ConcatFrames, Dataset
+    from infravla.train.finetune import frame_weights
+
+    demos, rec = Dataset(data, split="train"), Dataset(tmp_path / "rec")
+    w = frame_weights(TrainConfig(mix=[0.8, 0.0, 0.2]), ConcatFrames([demos, rec, rec]))
+    n = len(demos)
+    assert w[n:].sum() == pytest.approx(0.2) and w[n:n + len(rec)].sum() == pytest.approx(0.1)
+    assert w[n:n + len(rec)].tolist() == w[n + len(rec):].tolist()
 
 
 def test_stem_cache_keeps_each_cctv_pooling_apart(tmp_path, data, monkeypatch):

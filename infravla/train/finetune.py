@@ -64,8 +64,9 @@ class TrainConfig:
     goals: str = "scenario"
     # Stage 2 (paper §III-D): a recovery dataset from `infravla mine-recovery` and the sampling shares
     # of (counterfactual snippets, other demonstration frames, recovery frames); Table I: semantic
-    # 0.8/0/0.2, spatial 0.5/0/0.5.
-    recovery: str | None = None
+    # 0.8/0/0.2, spatial 0.5/0/0.5. A list of recovery datasets (not the paper's recipe) shares the
+    # recovery share between them in proportion to their frames, as one dataset would.
+    recovery: str | list[str] | None = None
     mix: list[float] | None = None
     # Std of Gaussian noise added to each training instruction embedding (unit norm, renormalised after):
     # four names alone let the language token's projection fit four points, and an unseen synonym
@@ -166,7 +167,7 @@ def frame_weights(cfg: TrainConfig, ds: ConcatFrames) -> np.ndarray:
     snippet share (stage 1), optionally with the decision frames' own share, or uniform."""
     if cfg.mix is not None:
         snip = ds.snippet & (ds.source == 0)
-        return mixture_weights([snip, ~ds.snippet & (ds.source == 0), ds.source == 1], cfg.mix)
+        return mixture_weights([snip, ~ds.snippet & (ds.source == 0), ds.source >= 1], cfg.mix)
     if cfg.recovery:
         raise ValueError("a recovery dataset needs mix: [snippets, other, recovery] shares")
     share = (cfg.snippet_share if cfg.snippet_share is not None else UPSAMPLED_SHARE[ds.task]) if cfg.upsample else None
@@ -321,10 +322,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         raise ValueError(f"{cfg.data}: the training split has no frames")
     val = Dataset(cfg.data, split="val")
     parts = [demos]
-    if cfg.recovery:
-        rec = Dataset(cfg.recovery)
+    for path in [cfg.recovery] if isinstance(cfg.recovery, str) else cfg.recovery or []:
+        rec = Dataset(path)
         if rec.meta.get("kind") != "recovery":
-            raise ValueError(f"{cfg.recovery}: not a recovery dataset (infravla mine-recovery writes one)")
+            raise ValueError(f"{path}: not a recovery dataset (infravla mine-recovery writes one)")
         parts.append(rec)
     ds = ConcatFrames(parts)
     weights = frame_weights(cfg, ds)
