@@ -381,6 +381,54 @@ def test_decision_share_splits_the_snippet_mass(data):
         TrainConfig(decision_share=0.3, mix=[0.5, 0.0, 0.5])
 
 
+def test_decision_frames_know_their_counterfactual_partner(data):
+    """Each decision frame points at the same step of its pair's other trajectory, itself a decision
+    frame; no other frame has a partner; a ConcatFrames moves the partners with their part's offset."""
+    from infravla.data.store import ConcatFrames, Dataset
+
+    part = Dataset(data, split="train")
+    has = part.partner >= 0
+    assert has.any() and (has == part.decision).all()
+    k, p = np.flatnonzero(has), part.partner[has]
+    assert (part.frame_step[k] == part.frame_step[p]).all() and (part.frame_scene[k] == part.frame_scene[p]).all()
+    assert (part.frame_traj[k] != part.frame_traj[p]).all() and part.decision[p].all()
+    pairs = {(part.frame_scene[i], *sorted((part.frame_traj[i], part.frame_traj[j]))) for i, j in zip(k, p)}
+    for si, path in enumerate(part.files):  # only real pairs of the scene file are partners
+        import h5py
+
+        with h5py.File(path) as f:
+            real = {(si, *sorted((int(a), int(b)))) for a, b in f["pairs"][()]}
+        assert {q for q in pairs if q[0] == si} <= real
+    both = ConcatFrames([part, part])
+    n = len(part)
+    assert (both.partner[:n] == part.partner).all()
+    assert (both.partner[n:][has] == part.partner[has] + n).all() and (both.partner[n:][~has] == -1).all()
+
+
+def test_pair_loss_fits_the_difference_and_adds_to_the_first_step(tmp_path, data):
+    from infravla.data.store import ConcatFrames, Dataset
+    from infravla.train.finetune import frame_weights, pair_difference_loss
+
+    t = torch.randn(5, 8, 4)
+    u = torch.randn(5, 8, 4)
+    # Predictions off by a common error but with the labels' difference cost nothing; a policy blind to
+    # what tells the pair apart (the same prediction for both) pays the labels' difference.
+    assert float(pair_difference_loss(t + 0.3, u + 0.3, t, u)) == pytest.approx(0.0, abs=1e-6)
+    assert float(pair_difference_loss(t, t, t, u)) == pytest.approx(float(((t - u) ** 2).sum(-1).mean()), rel=1e-5)
+    with pytest.raises(ValueError, match="pair_weight"):
+        TrainConfig(pair_weight=-1.0)
+    base = train(TrainConfig(data=str(data), steps=1, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=POLICY,
+                             val_every=100, vision_init=None), tmp_path / "base", progress=False)
+    assert base["steps"] == 1
+    cfg = dict(data=str(data), steps=1, batch=16, lr=1e-3, init=str(tmp_path / "base" / "policy"), val_every=100)
+    ds = ConcatFrames([Dataset(data, split="train")])
+    idx = np.random.default_rng([0, 0]).choice(len(ds), 16, p=frame_weights(TrainConfig(**cfg), ds))
+    assert (ds.partner[idx] >= 0).any()  # the first batch holds decision frames, so the pair term acts
+    plain = train(TrainConfig(**cfg), tmp_path / "plain", progress=False)["final"]["loss"]
+    paired = train(TrainConfig(**cfg, pair_weight=1.0), tmp_path / "paired", progress=False)["final"]["loss"]
+    assert paired > plain + 1e-4  # the same first batch and weights: the waypoint loss plus the pair term
+
+
 def test_blocker_probe_reads_a_label_the_features_carry_and_not_one_they_lack():
     import importlib.util
 

@@ -135,6 +135,7 @@ class Dataset:
         self._open: OrderedDict[Path, h5py.File] = OrderedDict()
         self._max_open = max_open_files
         scene_ids, traj_ids, steps, snippet, decision = [], [], [], [], []
+        pair_steps: list[tuple[int, int, int]] = []  # (global traj a, global traj b, split) per pair
         before = int((self.meta.get("snippet_rule") or {}).get("before", 0))
         self.trajectories: list[dict] = []
         self.pairs: list[tuple[int, int]] = []  # global trajectory ids
@@ -164,6 +165,7 @@ class Dataset:
                     pre[lo:hi] = True
                 decision.append(pre)
             self.pairs += [(base + int(a), base + int(b)) for a, b in pairs]
+            pair_steps += [(base + int(a), base + int(b), int(t)) for (a, b), t in zip(pairs, splits) if t >= 0]
         cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt))
         self.frame_scene = cat(scene_ids, np.int32)
         self.frame_traj = cat(traj_ids, np.int32)
@@ -172,6 +174,21 @@ class Dataset:
         # The snippet frames before their pair's split: both trajectories still see (nearly) the same
         # on-board view but their waypoints part, so mainly the ceiling views tell them apart.
         self.decision = cat(decision, bool)
+        self.partner = self._decision_partners(pair_steps, before)
+
+    def _decision_partners(self, pair_steps, before: int) -> np.ndarray:
+        """Per frame, the same step of its pair's other trajectory if the frame is a decision frame, else -1.
+
+        A trajectory in several pairs (three routes per scene) keeps its first pair's partner."""
+        start = np.cumsum([0] + [t["frames"] for t in self.trajectories])
+        partner = np.full(len(self.frame_step), -1, np.int64)
+        for a, b, t in pair_steps:
+            lo = max(0, t - before)
+            for k, other in ((a, b), (b, a)):
+                rows = np.arange(start[k] + lo, start[k] + t)
+                free = partner[rows] < 0
+                partner[rows[free]] = start[other] + np.arange(lo, t)[free]
+        return partner
 
     def _file(self, si: int) -> h5py.File:
         path = self.files[si]
@@ -272,6 +289,8 @@ class ConcatFrames:
         self.source = np.concatenate([np.full(len(p), i, np.int32) for i, p in enumerate(parts)])
         self.snippet = np.concatenate([p.snippet for p in parts])
         self.decision = np.concatenate([p.decision for p in parts])
+        self.partner = np.concatenate([np.where(p.partner >= 0, p.partner + off, -1)
+                                       for p, off in zip(parts, self.offsets)])
 
     def __len__(self) -> int:
         return int(self.offsets[-1])

@@ -49,6 +49,12 @@ class TrainConfig:
     # where mainly the ceiling views tell the two trajectories apart), taken out of the snippet share.
     # None: their natural share within the snippets (the paper's recipe).
     decision_share: float | None = None
+    # Weight of the counterfactual difference loss (not the paper's recipe; 0: off). Each sampled decision
+    # frame is batched with the same step of its pair's other trajectory, and the difference of the two
+    # predictions is fitted to the difference of the two labels. The pair's on-board views are nearly the
+    # same there, so this difference is what the ceiling views must explain; the plain waypoint loss
+    # sees it only beside the common driving error, which dominates these frames.
+    pair_weight: float = 0.0
     init: str | None = None  # checkpoint to start from (name or folder)
     vision_init: str | None = "shipped"  # a fresh policy's encoders: the shipped aligned encoder, a file, or None
     use_cctv: bool = True
@@ -88,6 +94,8 @@ class TrainConfig:
                 raise ValueError("decision_share needs upsample: true and no mix (it splits the snippet share)")
             if not (math.isfinite(self.decision_share) and 0 < self.decision_share < 1):
                 raise ValueError(f"decision_share: {self.decision_share!r} must be a share in (0, 1)")
+        if not (math.isfinite(self.pair_weight) and self.pair_weight >= 0):
+            raise ValueError(f"pair_weight: {self.pair_weight!r} must be a finite number >= 0")
         if not 0 <= self.warmup < max(1, self.steps):
             raise ValueError(f"warmup: {self.warmup} must lie in [0, steps = {self.steps})")
 
@@ -119,6 +127,12 @@ def noisy_instructions(lang: torch.Tensor, std: float, rng: np.random.Generator)
     moved = lang + noise
     moved = moved / moved.norm(dim=1, keepdim=True).clamp_min(1e-8)
     return torch.where(has, moved, lang)
+
+
+def pair_difference_loss(pred_a, pred_b, target_a, target_b) -> torch.Tensor:
+    """Squared error of the predicted difference between two counterfactual frames against their labels'
+    difference, summed over x/y and averaged over waypoints and pairs as the waypoint loss is."""
+    return (((pred_a - pred_b) - (target_a - target_b)) ** 2).sum(-1).mean(-1).mean()
 
 
 def sampling_weights(snippet: np.ndarray, share: float | None) -> np.ndarray:
@@ -355,7 +369,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     for step in bar:
         step_rng = np.random.default_rng([cfg.seed, step])  # resumable: step k draws the same batch
         idx = step_rng.choice(len(ds), cfg.batch, p=weights)
-        x, target, _ = batcher(idx)
+        paired = np.flatnonzero(ds.partner[idx] >= 0) if cfg.pair_weight > 0 else np.zeros(0, np.int64)
+        x, target, _ = batcher(np.concatenate([idx, ds.partner[idx[paired]]]))
         if aliases is not None:
             x = (*x[:2], aliases.apply(x[2], cfg.instruction_aliases, step_rng), *x[3:])
         if cfg.instruction_noise > 0:
@@ -363,7 +378,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         for g in opt.param_groups:
             g["lr"] = learning_rate(cfg, step)
         model.train()
-        loss = waypoint_loss(model(*x), target, cfg.smooth_weight)
+        pred = model(*x)
+        b = len(idx)
+        loss = waypoint_loss(pred[:b], target[:b], cfg.smooth_weight)
+        if len(paired):
+            loss = loss + cfg.pair_weight * pair_difference_loss(pred[paired], pred[b:], target[paired], target[b:])
         opt.zero_grad()
         loss.backward()
         opt.step()
