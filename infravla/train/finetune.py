@@ -131,7 +131,8 @@ def noisy_instructions(lang: torch.Tensor, std: float, rng: np.random.Generator)
 
 def pair_difference_loss(pred_a, pred_b, target_a, target_b) -> torch.Tensor:
     """Squared error of the predicted difference between two counterfactual frames against their labels'
-    difference, summed over x/y and averaged over waypoints and pairs as the waypoint loss is."""
+    difference, summed over each waypoint's components and averaged over waypoints and pairs, as the
+    waypoint loss is."""
     return (((pred_a - pred_b) - (target_a - target_b)) ** 2).sum(-1).mean(-1).mean()
 
 
