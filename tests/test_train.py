@@ -384,6 +384,8 @@ def test_decision_share_splits_the_snippet_mass(data):
 def test_decision_frames_know_their_counterfactual_partner(data):
     """Each decision frame points at the same step of its pair's other trajectory, itself a decision
     frame; no other frame has a partner; a ConcatFrames moves the partners with their part's offset."""
+    import h5py
+
     from infravla.data.store import ConcatFrames, Dataset
 
     part = Dataset(data, split="train")
@@ -394,8 +396,6 @@ def test_decision_frames_know_their_counterfactual_partner(data):
     assert (part.frame_traj[k] != part.frame_traj[p]).all() and part.decision[p].all()
     pairs = {(part.frame_scene[i], *sorted((part.frame_traj[i], part.frame_traj[j]))) for i, j in zip(k, p)}
     for si, path in enumerate(part.files):  # only real pairs of the scene file are partners
-        import h5py
-
         with h5py.File(path) as f:
             real = {(si, *sorted((int(a), int(b)))) for a, b in f["pairs"][()]}
         assert {q for q in pairs if q[0] == si} <= real

@@ -135,7 +135,7 @@ class Dataset:
         self._open: OrderedDict[Path, h5py.File] = OrderedDict()
         self._max_open = max_open_files
         scene_ids, traj_ids, steps, snippet, decision = [], [], [], [], []
-        pair_steps: list[tuple[int, int, int]] = []  # (global traj a, global traj b, split) per pair
+        pair_windows: list[tuple[int, int, int, int]] = []  # (global traj, lo, hi, global partner traj)
         before = int((self.meta.get("snippet_rule") or {}).get("before", 0))
         self.trajectories: list[dict] = []
         self.pairs: list[tuple[int, int]] = []  # global trajectory ids
@@ -161,11 +161,11 @@ class Dataset:
                 steps.append(np.arange(T, dtype=np.int32))
                 snippet.append(mask)
                 pre = np.zeros(T, bool)
-                for lo, hi in windows.get(ti, ()):
+                for lo, hi, other in windows.get(ti, ()):
                     pre[lo:hi] = True
+                    pair_windows.append((base + ti, lo, hi, base + other))
                 decision.append(pre)
             self.pairs += [(base + int(a), base + int(b)) for a, b in pairs]
-            pair_steps += [(base + int(a), base + int(b), int(t)) for (a, b), t in zip(pairs, splits) if t >= 0]
         cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt))
         self.frame_scene = cat(scene_ids, np.int32)
         self.frame_traj = cat(traj_ids, np.int32)
@@ -174,20 +174,18 @@ class Dataset:
         # The snippet frames before their pair's split: both trajectories still see (nearly) the same
         # on-board view but their waypoints part, so mainly the ceiling views tell them apart.
         self.decision = cat(decision, bool)
-        self.partner = self._decision_partners(pair_steps, before)
+        self.partner = self._decision_partners(pair_windows)
 
-    def _decision_partners(self, pair_steps, before: int) -> np.ndarray:
+    def _decision_partners(self, pair_windows) -> np.ndarray:
         """Per frame, the same step of its pair's other trajectory if the frame is a decision frame, else -1.
 
         A trajectory in several pairs (three routes per scene) keeps its first pair's partner."""
         start = np.cumsum([0] + [t["frames"] for t in self.trajectories])
         partner = np.full(len(self.frame_step), -1, np.int64)
-        for a, b, t in pair_steps:
-            lo = max(0, t - before)
-            for k, other in ((a, b), (b, a)):
-                rows = np.arange(start[k] + lo, start[k] + t)
-                free = partner[rows] < 0
-                partner[rows[free]] = start[other] + np.arange(lo, t)[free]
+        for k, lo, hi, other in pair_windows:
+            rows = np.arange(start[k] + lo, start[k] + hi)
+            free = partner[rows] < 0
+            partner[rows[free]] = start[other] + np.arange(lo, hi)[free]
         return partner
 
     def _file(self, si: int) -> h5py.File:
@@ -264,13 +262,14 @@ class Dataset:
         }
 
 
-def _pre_split_windows(pairs: np.ndarray, splits: np.ndarray, before: int) -> dict[int, list[tuple[int, int]]]:
-    """Per trajectory index, the step windows [split - before, split) of every pair it belongs to."""
-    out: dict[int, list[tuple[int, int]]] = {}
+def _pre_split_windows(pairs: np.ndarray, splits: np.ndarray, before: int) -> dict[int, list[tuple[int, int, int]]]:
+    """Per trajectory index, the step windows [split - before, split) of every pair it belongs to, each
+    with the pair's other trajectory index, in pair order."""
+    out: dict[int, list[tuple[int, int, int]]] = {}
     for (a, b), t in zip(pairs, splits):
         if t >= 0:
-            for k in (int(a), int(b)):
-                out.setdefault(k, []).append((max(0, int(t) - before), int(t)))
+            for k, other in ((int(a), int(b)), (int(b), int(a))):
+                out.setdefault(k, []).append((max(0, int(t) - before), int(t), other))
     return out
 
 
