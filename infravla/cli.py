@@ -327,6 +327,19 @@ def cmd_eval(a) -> int:
     return 0
 
 
+def cmd_failures(a) -> int:
+    from infravla.eval.report import failure_report, format_report, load_records, plot_report
+
+    try:
+        rep = failure_report(load_records(a.report))
+        if a.png:
+            plot_report(rep, a.png)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    print(json.dumps(rep, indent=2) if a.json else format_report(rep))
+    return 0
+
+
 def cmd_rollout(a) -> int:
     from tqdm import tqdm
 
@@ -520,6 +533,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "(closed loop is chaotic: the spread of SR over passes is the evaluation's noise)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_eval)
+
+    s = sub.add_parser("failures", help="where an evaluation fails: its rollouts by start and blocking pattern "
+                                        "(spatial) or instruction (semantic), each failure given a kind")
+    s.add_argument("report", help="a JSON file written by infravla eval --json")
+    s.add_argument("--png", help="spatial: also draw the success per start and pattern as a heat map here")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(fn=cmd_failures)
 
     s = sub.add_parser("rollout", help="roll a checkpoint out on one scenario and save it as a Rerun recording")
     s.add_argument("--checkpoint", required=True, help="a shipped name (infravla checkpoints) or a folder")

@@ -137,6 +137,11 @@ def test_base_then_infravla_then_eval(tmp_path, data):
     assert ev["rollouts"] == 4 and len(ev["records"]) == 4 and "sr" in ev and "clearance_m" in ev
     assert len(ev["sr_per_repeat"]) == 2 and [rec["repeat"] for rec in ev["records"]] == [0, 0, 1, 1]
     assert np.array(ev["records"][0]["predictions"]).shape[1:] == (8, 4)
+    # ... and read back by the failure report, every rollout counted once.
+    r = cli("failures", str(tmp_path / "eval.json"), "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["rollouts"] == 4 and rep["success"] + sum(rep["failures"].values()) == 4
 
 
 def _two_scenarios(tmp_path):

@@ -18,7 +18,7 @@ from infravla.data.demos import to_robot_frame
 from infravla.sim.robot import clip_command
 from infravla.supervisor.planner import plan as make_plan, route_aisles
 from infravla.supervisor.pursuit import PurePursuit
-from infravla.tasks.scenario import Pose2D, Scenario
+from infravla.tasks.scenario import Pose2D, Scenario, default_instruction
 
 EXECUTED_WAYPOINT = 5  # paper: "its fifth predicted waypoint"
 DECISION_MARGIN_M = 0.5  # semantic decision: the rollout must end this far from the hall's centre lines
@@ -82,10 +82,19 @@ class RolloutRecord:
             "astar_aisles": self.astar_aisles,
             "same_route": self.same_route,
             **({"right_quadrant": right_quadrant(self.scenario, self.poses)} if self.scenario.task == "semantic" else {}),
+            **scenario_fields(self.scenario),
             "poses": np.round(self.poses, 4).tolist(),
             "predictions": np.round(self.predictions, 4).tolist(),
             **self.extra,
         }
+
+
+def scenario_fields(scenario: Scenario) -> dict:
+    """What a record names of its scenario besides the name, for grouping results (``eval.report``):
+    the instruction (semantic) or the blocked aisles (spatial)."""
+    if scenario.task == "semantic":
+        return {"instruction": scenario.instruction or default_instruction(scenario.target)}
+    return {"blocked": [b.aisle for b in scenario.blockers]}
 
 
 def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_step=None, stop=None) -> RolloutRecord:
