@@ -46,6 +46,8 @@ def test_spatial_failures_are_grouped_by_start_and_pattern():
     # A report from before the records carried their pattern: found by name in the fixed test sets.
     old = [{k: v for k, v in r.items() if k != "blocked"} for r in recs]
     assert failure_report(old) == rep
+    with pytest.raises(ValueError, match="record 1: missing aisles"):
+        failure_report([recs[0], {k: v for k, v in recs[1].items() if k != "aisles"}])
     with pytest.raises(ValueError, match="not a test-set scenario"):
         failure_report([{**old[0], "scenario": "my-own-scene"}])
 

@@ -18,6 +18,7 @@ from infravla import floorplan as fp
 
 SPATIAL_KINDS = ("wrong aisle", "collision before any aisle", "collision on the route", "timeout")
 SEMANTIC_KINDS = ("wrong side", "collision", "timeout")
+REQUIRED = {"scenario", "task", "success", "collision", "aisles", "astar_aisles", "poses"}
 
 
 def failure_kind(rec: dict) -> str | None:
@@ -69,6 +70,12 @@ def failure_report(records: list[dict]) -> dict:
     """Counts per group and failure kind over ``records`` (dicts as ``infravla eval --json`` writes them)."""
     if not records:
         raise ValueError("no rollout records to report on (infravla eval --json writes one per rollout)")
+    for i, r in enumerate(records):
+        missing = sorted(REQUIRED - set(r)) if isinstance(r, dict) else ["(not an object)"]
+        if not missing and r["task"] == "semantic" and "right_quadrant" not in r:
+            missing = ["right_quadrant"]
+        if missing:
+            raise ValueError(f"record {i}: missing {', '.join(missing)} (not a record infravla eval --json wrote)")
     tasks = {r["task"] for r in records}
     if len(tasks) != 1:
         raise ValueError(f"the records mix tasks: {sorted(tasks)}")
