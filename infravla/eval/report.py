@@ -15,10 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from infravla import floorplan as fp
+from infravla.tasks import generators as gen
 
 SPATIAL_KINDS = ("wrong aisle", "collision before any aisle", "collision on the route", "timeout")
 SEMANTIC_KINDS = ("wrong side", "collision", "timeout")
 REQUIRED = {"scenario", "task", "success", "collision", "aisles", "astar_aisles", "poses"}
+GROUP_FIELD = {"spatial": "blocked", "semantic": "instruction"}  # what ``scenario_fields`` adds to a record
 
 
 def failure_kind(rec: dict) -> str | None:
@@ -40,7 +42,7 @@ def failure_kind(rec: dict) -> str | None:
 def _scenario_fields(rec: dict, lookup: dict) -> dict:
     """The record's blocking pattern or instruction, from the record (written since this module) or,
     for older reports, from the fixed test sets by scenario name."""
-    key = "blocked" if rec["task"] == "spatial" else "instruction"
+    key = GROUP_FIELD[rec["task"]]
     if key in rec:
         return rec
     sc = lookup.get(rec["scenario"])
@@ -53,8 +55,6 @@ def _scenario_fields(rec: dict, lookup: dict) -> dict:
 
 
 def _test_scenarios(task: str) -> dict:
-    from infravla.tasks import generators as gen
-
     splits = ("test", "ood") if task == "spatial" else ("test", "ood", "synonyms")
     return {sc.name: sc for split in splits for sc in gen.testset(task, split)}
 
@@ -80,13 +80,13 @@ def failure_report(records: list[dict]) -> dict:
     if len(tasks) != 1:
         raise ValueError(f"the records mix tasks: {sorted(tasks)}")
     task = tasks.pop()
-    lookup = {} if all(("blocked" if task == "spatial" else "instruction") in r for r in records) else _test_scenarios(task)
+    lookup = {} if all(GROUP_FIELD[task] in r for r in records) else _test_scenarios(task)
     kinds = SPATIAL_KINDS if task == "spatial" else SEMANTIC_KINDS
     groups: dict[tuple, Counter] = {}
     for rec in records:
         rec = _scenario_fields(rec, lookup)
         if task == "spatial":
-            pattern = "+".join(sorted(rec["blocked"], key=fp.AISLE_NAMES.index)) or "none"  # as the test sets name it
+            pattern = gen.pattern_name(sorted(rec["blocked"], key=fp.AISLE_NAMES.index))  # as the test sets name it
             key = (int(np.round(rec["poses"][0][1])), pattern)
         else:
             key = (rec["instruction"],)
@@ -101,9 +101,7 @@ def failure_report(records: list[dict]) -> dict:
         c = groups[key]
         head = {"start_y": key[0], "blocked": key[1]} if task == "spatial" else {"instruction": key[0]}
         rows.append({**head, "rollouts": c["rollouts"], "success": c["success"], **{k: c[k] for k in kinds}})
-    total = Counter()
-    for row in rows:
-        total.update({k: row[k] for k in ("rollouts", "success", *kinds)})
+    total = sum(groups.values(), Counter())
     return {"task": task, "rollouts": total["rollouts"], "success": total["success"],
             "failures": {k: total[k] for k in kinds}, "groups": rows}
 
