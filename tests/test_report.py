@@ -48,6 +48,8 @@ def test_spatial_failures_are_grouped_by_start_and_pattern():
     assert failure_report(old) == rep
     with pytest.raises(ValueError, match="record 1: missing aisles"):
         failure_report([recs[0], {k: v for k, v in recs[1].items() if k != "aisles"}])
+    with pytest.raises(ValueError, match="record 0: task 'navigation' is not one infravla eval writes"):
+        failure_report([{**recs[0], "task": "navigation"}])
     with pytest.raises(ValueError, match="not a test-set scenario"):
         failure_report([{**old[0], "scenario": "my-own-scene"}])
 
@@ -62,6 +64,8 @@ def test_semantic_failures_name_the_wrong_side():
     assert rep["failures"] == {"wrong side": 1, "collision": 1, "timeout": 0}
     with pytest.raises(ValueError, match="mix tasks"):
         failure_report(recs + [record(spatial("WN", 0))])
+    with pytest.raises(ValueError, match="record 1: missing right_quadrant"):  # semantic records need it
+        failure_report([recs[0], {k: v for k, v in recs[1].items() if k != "right_quadrant"}])
 
 
 def test_failures_cli(tmp_path, capsys):

@@ -20,6 +20,7 @@ from infravla.tasks import generators as gen
 SPATIAL_KINDS = ("wrong aisle", "collision before any aisle", "collision on the route", "timeout")
 SEMANTIC_KINDS = ("wrong side", "collision", "timeout")
 REQUIRED = {"scenario", "task", "success", "collision", "aisles", "astar_aisles", "poses"}
+TASK_REQUIRED = {"spatial": REQUIRED, "semantic": REQUIRED | {"right_quadrant"}}  # what failure_kind reads
 GROUP_FIELD = {"spatial": "blocked", "semantic": "instruction"}  # what ``scenario_fields`` adds to a record
 
 
@@ -71,11 +72,11 @@ def failure_report(records: list[dict]) -> dict:
     if not records:
         raise ValueError("no rollout records to report on (infravla eval --json writes one per rollout)")
     for i, r in enumerate(records):
-        missing = sorted(REQUIRED - set(r)) if isinstance(r, dict) else ["(not an object)"]
-        if not missing and r["task"] == "semantic" and "right_quadrant" not in r:
-            missing = ["right_quadrant"]
+        missing = sorted(TASK_REQUIRED.get(r.get("task"), REQUIRED) - set(r)) if isinstance(r, dict) else ["(not an object)"]
         if missing:
             raise ValueError(f"record {i}: missing {', '.join(missing)} (not a record infravla eval --json wrote)")
+        if r["task"] not in TASK_REQUIRED:
+            raise ValueError(f"record {i}: task {r['task']!r} is not one infravla eval writes ({', '.join(TASK_REQUIRED)})")
     tasks = {r["task"] for r in records}
     if len(tasks) != 1:
         raise ValueError(f"the records mix tasks: {sorted(tasks)}")
