@@ -452,3 +452,37 @@ def test_blocker_probe_reads_a_label_the_features_carry_and_not_one_they_lack():
         assert res[f"carried/{target}"]["all"] > 0.95
         # Cross-validated over scenes: what identifies a scene cannot carry its label into a held-out fold.
         assert res[f"noise/{target}"]["all"] < 0.7
+
+
+def _script(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_pair_error_probe_splits_the_error_into_common_and_differential_parts(data):
+    from infravla.data.store import Dataset
+
+    pe = _script("pair_error_probe")
+    rng = np.random.default_rng(0)
+    la, lb = rng.standard_normal((50, 32)), rng.standard_normal((50, 32))
+    mean = (la + lb) / 2  # a policy that cannot tell the pair apart predicts their mean
+    blind = pe.split(mean - la, mean - lb)
+    assert blind["common_share"] == 0.0 and blind["differential_mse"] == blind["mse"] > 0
+    offset = rng.standard_normal((50, 32))  # tells them apart exactly, both shifted alike
+    shifted = pe.split(offset, offset)
+    assert shifted["common_share"] == 1.0 and shifted["mse"] == pytest.approx(float((offset ** 2).mean()), abs=1e-5)
+    ea, eb = rng.standard_normal((50, 32)), rng.standard_normal((50, 32))
+    s = pe.split(ea, eb)
+    assert s["mse"] == pytest.approx((ea ** 2 + eb ** 2).mean() / 2, abs=1e-5)
+    assert s["common_mse"] + s["differential_mse"] == pytest.approx(s["mse"], abs=2e-5)
+    # Every decision frame with a partner, each unordered pair once.
+    ds = Dataset(data)
+    frames = pe.pair_frames(ds, stride=1)
+    pairs = {frozenset((int(k), int(ds.partner[k]))) for k in np.flatnonzero(ds.partner >= 0)}
+    got = [frozenset((int(a), int(b))) for a, b in zip(frames["a"], frames["b"])]
+    assert len(got) == len(set(got)) == len(pairs) > 0 and set(got) == pairs
+    assert (ds.partner[frames["a"]] == frames["b"]).all()
