@@ -434,13 +434,17 @@ def test_pair_loss_fits_the_difference_and_adds_to_the_first_step(tmp_path, data
     assert paired > plain + 1e-4  # the same first batch and weights: the waypoint loss plus the pair term
 
 
-def test_blocker_probe_reads_a_label_the_features_carry_and_not_one_they_lack():
+def _script(name):
     import importlib.util
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "blocker_probe.py"
-    spec = importlib.util.spec_from_file_location("blocker_probe", path)
-    bp = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bp)
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_blocker_probe_reads_a_label_the_features_carry_and_not_one_they_lack():
+    bp = _script("blocker_probe")
     rng = np.random.default_rng(0)
     scenes = np.repeat(np.arange(40), 10)  # a label holds for a whole scene, as a blocking pattern does
     labels = rng.random((40, 3)) < 0.4
@@ -452,15 +456,6 @@ def test_blocker_probe_reads_a_label_the_features_carry_and_not_one_they_lack():
         assert res[f"carried/{target}"]["all"] > 0.95
         # Cross-validated over scenes: what identifies a scene cannot carry its label into a held-out fold.
         assert res[f"noise/{target}"]["all"] < 0.7
-
-
-def _script(name):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_pair_error_probe_splits_the_error_into_common_and_differential_parts(data):
