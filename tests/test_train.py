@@ -290,6 +290,26 @@ def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
     assert w[n:n + len(rec)].tolist() == w[n + len(rec):].tolist()
 
 
+def test_batcher_gathers_cached_stems_across_parts_as_one_sequence(data):
+    """Stage 2's stems stay one tensor per part (no concatenated copy); a batch mixing the parts must read
+    exactly what indexing their concatenation would."""
+    from infravla.data.store import ConcatFrames, Dataset
+    from infravla.train.finetune import FrameBatcher
+
+    ds = Dataset(data)
+    cf = ConcatFrames([ds, ds])
+    g = torch.Generator().manual_seed(0)
+    stems = [{"onboard": torch.randn(len(ds), 4, 3, generator=g).half(),
+              "cctv": torch.randn(len(ds), 2, 4, 3, generator=g).half()} for _ in range(2)]
+    idx = np.array([len(ds) + 3, 0, 2 * len(ds) - 1, 5, len(ds)])
+    x, _, _ = FrameBatcher(cf, use_cctv=True, stems=stems)(idx)
+    for k, got in (("onboard", x[0]), ("cctv", x[3])):
+        want = torch.cat([s[k] for s in stems])[torch.from_numpy(idx)].float()
+        assert got.dtype == torch.float32 and torch.equal(got, want)
+    with pytest.raises(ValueError, match="stems for 1 parts"):
+        FrameBatcher(cf, use_cctv=True, stems=stems[:1])
+
+
 def test_stem_cache_keeps_each_cctv_pooling_apart(tmp_path, data, monkeypatch):
     """The Table VI 16-tokens layout must not read the 64-token features another run cached for the same
     data and stems (it crashed on them), and a cached file of the wrong shape is recomputed."""

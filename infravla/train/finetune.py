@@ -197,12 +197,16 @@ def frame_weights(cfg: TrainConfig, ds: ConcatFrames) -> np.ndarray:
 class FrameBatcher:
     """Collates the frames of a ``ConcatFrames`` into policy inputs; goal and instruction features cached per frame.
 
-    ``stems``: per-frame stem features from ``train.stems.encode_dataset``, used instead of images.
+    ``stems``: per-frame stem features from ``train.stems.encode_dataset``, one dict per part of ``ds``, used
+    instead of images. Kept per part and gathered per batch: concatenating them would hold the demonstration
+    part's features twice (9.3 GB each on a 528-scene spatial set).
     """
 
-    def __init__(self, ds: ConcatFrames, use_cctv: bool, goals: str = "scenario", stems: dict | None = None):
+    def __init__(self, ds: ConcatFrames, use_cctv: bool, goals: str = "scenario", stems: list[dict] | None = None):
         if goals not in ("scenario", "base"):
             raise ValueError(f"goals must be 'scenario' or 'base', not {goals!r}")
+        if stems is not None and len(stems) != len(ds.parts):
+            raise ValueError(f"stems for {len(stems)} parts, the frames have {len(ds.parts)}")
         self.ds, self.use_cctv, self.goals, self.stems = ds, use_cctv, goals, stems
         self._scenarios: dict = {}
         self._end_pose: dict = {}
@@ -240,14 +244,27 @@ class FrameBatcher:
             wp.append(f["waypoints"])
             snip.append(f["snippet"])
         if self.stems is not None:
-            ix = torch.as_tensor(np.asarray(idx, np.int64))
-            ob = self.stems["onboard"][ix].float()
-            cctv = self.stems["cctv"][ix].float() if self.use_cctv else None
+            ix = np.asarray(idx, np.int64)
+            ob = self._gather("onboard", ix)
+            cctv = self._gather("cctv", ix) if self.use_cctv else None
             x = (ob, torch.from_numpy(np.stack(goal)), torch.from_numpy(np.stack(lang)), cctv)
         else:
             x = to_tensors(np.stack([f["onboard"] for f in frames]), np.stack(goal), np.stack(lang),
                            np.stack([f["cctv"] for f in frames]) if self.use_cctv else None)
         return x, torch.from_numpy(np.stack(wp)), np.array(snip)
+
+    def _gather(self, key: str, ix: np.ndarray) -> torch.Tensor:
+        """The cached features of frames ``ix`` (indices into ``ds``), as float32."""
+        if len(self.stems) == 1:
+            return self.stems[0][key][torch.from_numpy(ix)].float()
+        src = self.ds.source[ix]
+        first = self.stems[0][key]
+        out = torch.empty((len(ix), *first.shape[1:]), dtype=first.dtype)
+        for i, part in enumerate(self.stems):
+            m = src == i
+            if m.any():
+                out[torch.from_numpy(m)] = part[key][torch.from_numpy(ix[m] - self.ds.offsets[i])]
+        return out.float()
 
 
 # Fields a fine-tuning config may set on top of an initial checkpoint: how the CCTV branch is added
@@ -351,9 +368,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     if base_model.cfg.freeze_vision_stem:
         from infravla.train.stems import encode_dataset
 
-        enc = [encode_dataset(base_model, p, "train" if i == 0 else None, use_cctv, progress=progress)
-               for i, p in enumerate(parts)]
-        stems = {k: torch.cat([e[k] for e in enc]) for k in enc[0]}
+        stems = [encode_dataset(base_model, p, "train" if i == 0 else None, use_cctv, progress=progress)
+                 for i, p in enumerate(parts)]
     batcher = FrameBatcher(ds, use_cctv, cfg.goals, stems)
     val_batcher = _val_batcher(base_model, val, use_cctv, cfg.goals, progress) if len(val) else None
     params = [p for p in model.parameters() if p.requires_grad]
@@ -411,7 +427,7 @@ def _val_batcher(policy, val: Dataset, use_cctv: bool, goals: str, progress: boo
     if policy.cfg.freeze_vision_stem:
         from infravla.train.stems import encode_dataset
 
-        stems = encode_dataset(policy, val, "val", use_cctv, progress=progress)
+        stems = [encode_dataset(policy, val, "val", use_cctv, progress=progress)]
     return FrameBatcher(ConcatFrames([val]), use_cctv, goals, stems)
 
 

@@ -65,20 +65,22 @@ def encode_dataset(policy, ds: Dataset, split: str | None, use_cctv: bool, batch
             pass
     was_training = policy.training
     policy.eval()
-    ob_parts, cc_parts = [], []
+    # Written into tensors allocated once at full size: collecting per-batch parts and concatenating them
+    # held the features twice, which on a 528-scene spatial set (9.3 GB) no longer fits beside training.
+    out: dict[str, torch.Tensor] = {}
     for i in tqdm(range(0, len(ds), batch), desc="encode frames (frozen stems)", disable=not progress):
         frames = [ds[k] for k in range(i, min(i + batch, len(ds)))]
-        ob = torch.from_numpy(np.stack([f["onboard"] for f in frames]))
-        ob_parts.append(policy.onboard.stem(ob, 1).half())
+        feats = {"onboard": policy.onboard.stem(torch.from_numpy(np.stack([f["onboard"] for f in frames])), 1)}
         if use_cctv:
             cc = torch.from_numpy(np.stack([f["cctv"] for f in frames]))
             tok = policy.onboard if policy.cctv is None else policy.cctv
             s = tok.stem(cc.flatten(0, 1), pool)
-            cc_parts.append(s.view(len(frames), cc.shape[1], *s.shape[1:]).half())
+            feats["cctv"] = s.view(len(frames), cc.shape[1], *s.shape[1:])
+        for k, v in feats.items():
+            if k not in out:
+                out[k] = torch.empty((len(ds), *v.shape[1:]), dtype=torch.float16)
+            out[k][i : i + len(frames)] = v
     policy.train(was_training)
-    out = {"onboard": torch.cat(ob_parts)}
-    if use_cctv:
-        out["cctv"] = torch.cat(cc_parts)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp")
     save_file(out, str(tmp), metadata={"dataset": str(ds.root), "split": json.dumps(split)})
