@@ -501,3 +501,15 @@ def test_pair_error_probe_splits_the_error_into_common_and_differential_parts(da
     got = [frozenset((int(a), int(b))) for a, b in zip(frames["a"], frames["b"])]
     assert len(got) == len(set(got)) == len(pairs) > 0 and set(got) == pairs
     assert (ds.partner[frames["a"]] == frames["b"]).all()
+
+
+def test_seed_summary_gives_the_mean_and_sample_std_and_names_a_missing_run():
+    ss = _script("seed_summary")
+    runs = {"a": {"sr": 1.0, "route_share": 0.9}, "b": {"sr": 0.5, "route_share": 0.7}, "c": {"sr": 0.9}}
+    s = ss.summarize(runs, ["a", "b"])
+    assert s["runs"] == 2 and "clearance_m" not in s
+    assert s["sr"]["mean"] == pytest.approx(0.75) and s["sr"]["std"] == pytest.approx(0.5 / 2 ** 0.5)
+    with pytest.raises(KeyError, match="missing"):
+        ss.summarize(runs, ["a", "missing"])
+    with pytest.raises(ValueError, match="route_share is in only 2 of the 3"):
+        ss.summarize(runs, ["a", "b", "c"])
