@@ -10,7 +10,8 @@ import json
 import statistics
 import sys
 
-METRICS = ("sr", "route_share", "clearance_m")
+# metric: (scale, format, unit) for printing; shares as percentages, clearance in metres
+METRICS = {"sr": (100, ".1f", " %"), "route_share": (100, ".1f", " %"), "clearance_m": (1, ".2f", " m")}
 
 
 def summarize(results: dict, keys: list[str]) -> dict:
@@ -40,15 +41,11 @@ def main() -> None:
         s = summarize(results, a.keys)
     except (KeyError, ValueError) as e:
         sys.exit(f"seed_summary: {e.args[0]}")
-    scale = {"sr": 100, "route_share": 100, "clearance_m": 1}
-    unit = {"sr": " %", "route_share": " %", "clearance_m": " m"}
     print(f"{s['runs']} runs (mean ± sample std)")
-    for m in METRICS:
+    for m, (k, fmt, unit) in METRICS.items():
         if m in s:
-            k, u = scale[m], unit[m]
-            vals = " / ".join(f"{v * k:.1f}" if k == 100 else f"{v:.2f}" for v in s[m]["values"])
-            fmt = ".1f" if k == 100 else ".2f"
-            print(f"  {m}: {s[m]['mean'] * k:{fmt}} ± {s[m]['std'] * k:{fmt}}{u} ({vals})")
+            vals = " / ".join(f"{v * k:{fmt}}" for v in s[m]["values"])
+            print(f"  {m}: {s[m]['mean'] * k:{fmt}} ± {s[m]['std'] * k:{fmt}}{unit} ({vals})")
 
 
 if __name__ == "__main__":
