@@ -9,9 +9,17 @@ import argparse
 import json
 import statistics
 import sys
+from decimal import ROUND_HALF_UP, Decimal
 
-# metric: (scale, format, unit) for printing; shares as percentages, clearance in metres
-METRICS = {"sr": (100, ".1f", " %"), "route_share": (100, ".1f", " %"), "clearance_m": (1, ".2f", " m")}
+# metric: (scale, decimal places, unit) for printing; shares as percentages, clearance in metres
+METRICS = {"sr": (100, 1, " %"), "route_share": (100, 1, " %"), "clearance_m": (1, 2, " m")}
+
+
+def fmt(value: float, scale: int, places: int) -> str:
+    """``value * scale`` rounded half up, as the docs write figures: a route share of 117/144 = 0.8125 is
+    81.3 %, where float formatting (round half to even) gives 81.2. Scaled in decimal from the stored
+    figure so that the float product cannot move it across the half."""
+    return str((Decimal(repr(value)) * scale).quantize(Decimal(1).scaleb(-places), rounding=ROUND_HALF_UP))
 
 
 def summarize(results: dict, keys: list[str]) -> dict:
@@ -42,10 +50,10 @@ def main() -> None:
     except (KeyError, ValueError) as e:
         sys.exit(f"seed_summary: {e.args[0]}")
     print(f"{s['runs']} runs (mean ± sample std)")
-    for m, (k, fmt, unit) in METRICS.items():
+    for m, (k, places, unit) in METRICS.items():
         if m in s:
-            vals = " / ".join(f"{v * k:{fmt}}" for v in s[m]["values"])
-            print(f"  {m}: {s[m]['mean'] * k:{fmt}} ± {s[m]['std'] * k:{fmt}}{unit} ({vals})")
+            vals = " / ".join(fmt(v, k, places) for v in s[m]["values"])
+            print(f"  {m}: {fmt(s[m]['mean'], k, places)} ± {fmt(s[m]['std'], k, places)}{unit} ({vals})")
 
 
 if __name__ == "__main__":

@@ -513,3 +513,6 @@ def test_seed_summary_gives_the_mean_and_sample_std_and_names_a_missing_run():
         ss.summarize(runs, ["a", "missing"])
     with pytest.raises(ValueError, match="route_share is in only 2 of the 3"):
         ss.summarize(runs, ["a", "b", "c"])
+    # figures are rounded half up, as the docs write them (float formatting would give 81.2 and 31.2)
+    assert ss.fmt(0.8125, 100, 1) == "81.3" and ss.fmt(0.3125, 100, 1) == "31.3"
+    assert ss.fmt(0.3646, 100, 1) == "36.5" and ss.fmt(1.0, 100, 1) == "100.0" and ss.fmt(1.172, 1, 2) == "1.17"
