@@ -191,6 +191,12 @@ def bench_policy(repeats: int = 30) -> dict:
     runners["t16"] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(cctv_tokens_per_view=16)).eval())
     # Our read-only layout (cctv_read_only): the 256 CCTV tokens as every block's keys and values only.
     runners["ro"] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(cctv_read_only=True)).eval())
+    # What else would cut the step, measured beside it: read-only with 16 tokens per view (a model change),
+    # and the stem's batched variant (IncrementalStem.batch_views: other rounding than the release's).
+    ro16 = InfraVLAPolicy(InfraVLAConfig(cctv_read_only=True, cctv_tokens_per_view=16)).eval()
+    runners["ro16"] = PolicyRunner(ro16)
+    runners["ro_batched"] = PolicyRunner(runners["ro"].model, batch_views=True)
+    runners["ro16_batched"] = PolicyRunner(ro16, batch_views=True)
     lat_cl = {k: [] for k in runners}
     for i, o in enumerate(stream):
         for k, r in runners.items():
@@ -199,6 +205,9 @@ def bench_policy(repeats: int = 30) -> dict:
             if i >= 3:
                 lat_cl[k].append(time.perf_counter() - t)
     no_cl, yes_cl, t16_cl, ro_cl = (statistics.median(lat_cl[k]) for k in (False, True, "t16", "ro"))
+    levers = {name: statistics.median(lat_cl[k]) for k, name in (
+        ("ro16", "read_only_16_tokens_per_view"), ("ro_batched", "read_only_batched_stem"),
+        ("ro16_batched", "read_only_16_tokens_per_view_batched_stem"))}
     runner = PolicyRunner(models[True])
     obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
     runner(obs)
@@ -249,6 +258,8 @@ def bench_policy(repeats: int = 30) -> dict:
         "latency_ratio_cctv_16_tokens_per_view": round(t16_cl / no_cl, 2),
         "latency_ms_cctv_read_only": round(1000 * ro_cl, 2),
         "latency_ratio_cctv_read_only": round(ro_cl / no_cl, 2),
+        **{f"latency_{unit}_cctv_{k}": round(1000 * v, 2) if unit == "ms" else round(v / no_cl, 2)
+           for k, v in levers.items() for unit in ("ms", "ratio")},
         "latency_ms_cctv_all_views_reencoded": round(1000 * yes, 2),
         "latency_ratio_cctv_all_views_reencoded": round(yes / no, 2),
         "decision_step_ms": round(step_ms, 2),

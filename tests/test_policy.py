@@ -257,8 +257,10 @@ def test_instruction_out_of_the_backbone_reaches_the_policy_only_as_relevance():
             z(ob, goal, lang, cctv if z.cfg.use_cctv else None)
 
 
-def test_incremental_stem_equals_the_full_computation():
-    """Closed loop re-encodes only the cells near changed pixels; the features must be exactly the full ones."""
+@pytest.mark.parametrize("batch_views", [False, True])
+def test_incremental_stem_equals_the_full_computation(batch_views):
+    """Closed loop re-encodes only the cells near changed pixels; the features must be exactly the full ones
+    (up to rounding), and the cells it reports changed must cover every cell that moved."""
     import numpy as np
 
     from infravla.policy.vision import IncrementalStem, PatchEncoder, images_to_tensor
@@ -267,7 +269,7 @@ def test_incremental_stem_equals_the_full_computation():
     enc = PatchEncoder().eval()
     rng = np.random.default_rng(0)
     views = rng.integers(0, 255, (4, 128, 128, 3), dtype=np.uint8)
-    inc = IncrementalStem(enc)
+    inc = IncrementalStem(enc, batch_views)
     inc(views)
     for y, x in ((3, 5), (60, 61), (110, 118), (0, 120)):  # a robot-sized change, including at the borders
         views = views.copy()
@@ -282,10 +284,16 @@ def test_incremental_stem_equals_the_full_computation():
         views = views.copy()
         views[0, y0 : y0 + 3, x0 : x0 + 2] = rng.integers(0, 255, (min(3, 128 - y0), min(2, 128 - x0), 3))
         views[2, y1 : y1 + 11, x1 : x1 + 6] = rng.integers(0, 255, (min(11, 128 - y1), min(6, 128 - x1), 3))
+        before = inc.acts[-1].copy()
         got = inc(views).clone()
         with torch.no_grad():
             full = enc(images_to_tensor(views))
         assert torch.allclose(got, full, atol=1e-5), (y0, x0, y1, x1, (got - full).abs().max())
+        reported = np.zeros((before.shape[0], *before.shape[2:]), bool)
+        for v, r0, r1, c0, c1 in inc.changed:
+            reported[v, r0:r1, c0:c1] = True
+        moved = (got.numpy() != before).any(1)
+        assert not (moved & ~reported).any(), (y0, x0, y1, x1)  # what pooling and the token cache recompute
     assert torch.equal(inc(views), got)  # nothing changed: nothing recomputed
     assert inc.recomputed_share == 0.0
 

@@ -43,10 +43,11 @@ class PolicyRunner:
 
     With ``incremental`` (default) the ceiling views' cell features are updated only where pixels changed
     since the previous step (``IncrementalStem``; exact), since in closed loop only the robot moves in them,
-    and so are the CCTV tokens built from them (``CCTVTokenCache``; exact).
+    and so are the CCTV tokens built from them (``CCTVTokenCache``; exact). ``batch_views`` (off): the
+    stem's faster variant that rounds differently from the release (``IncrementalStem``).
     """
 
-    def __init__(self, model, incremental: bool = True):
+    def __init__(self, model, incremental: bool = True, batch_views: bool = False):
         self.model = model.eval()
         self.use_cctv = model.cfg.use_cctv
         self._stem = None
@@ -54,7 +55,7 @@ class PolicyRunner:
             from infravla.policy.vision import IncrementalStem
 
             tok = model.onboard if model.cctv is None else model.cctv
-            self._stem = IncrementalStem(tok.encoder)
+            self._stem = IncrementalStem(tok.encoder, batch_views)  # batch_views: not the release's rounding
         self._tokens, self._pooled = None, None
         if self.use_cctv and incremental and not model.cfg.cctv_relevance:
             from infravla.policy.modeling_infravla import CCTVTokenCache

@@ -111,8 +111,13 @@ class IncrementalStem:
     convolutions). Exact up to float rounding; a test checks it against the full computation.
     """
 
-    def __init__(self, encoder: PatchEncoder):
+    def __init__(self, encoder: PatchEncoder, batch_views: bool = False):
         self.encoder = encoder
+        # Off by default: one convolution per layer for every changed view, windows cut to one size, through
+        # PyTorch's own convolution. Faster (fewer calls at batch one), but it rounds differently from the
+        # release (up to 1e-7 in a cell), which closed loop turns into a different rollout now and then, so
+        # the documented results would not reproduce with it. Measured for the latency target only.
+        self.batch_views = batch_views
         self.prev: np.ndarray | None = None
         self.acts: list[np.ndarray] = []  # the stem's input (RGB + coordinates), then each layer's output, padded
         self.pads = [int(c.padding[0]) for c in encoder.convs] + [0]  # the border kept around acts[i] (none on the output)
@@ -136,7 +141,7 @@ class IncrementalStem:
         return self._update(images)
 
     def _update(self, images: np.ndarray) -> torch.Tensor:
-        convs, pads = self.encoder.convs, self.pads
+        pads = self.pads
         n, _, w_px = images.shape[:3]
         changed = (images != self.prev).reshape(n, -1)
         views, boxes = [], []
@@ -153,11 +158,19 @@ class IncrementalStem:
             views.append(v)
             boxes.append(((r0, r1), (c0, c1)))
         np.copyto(self.prev, images)
+        boxes, done = (self._propagate_batched if self.batch_views else self._propagate)(views, boxes)
+        self.changed = [(v, r0, r1, c0, c1) for v, ((r0, r1), (c0, c1)) in zip(views, boxes)]
+        out = torch.from_numpy(self.acts[-1])
+        self.recomputed_share = done / (out.shape[0] * out.shape[2] * out.shape[3])
+        return out
+
+    def _propagate(self, views: list, boxes: list) -> tuple[list, int]:
+        """Each changed view's region through every layer; -> its output cells' boxes and their count.
+
+        View by view, each window exactly the span its change reaches: the release's rounding (see
+        ``batch_views``), so every result measured so far reproduces."""
+        convs, pads = self.encoder.convs, self.pads
         done = 0
-        # View by view, each window exactly the span its change reaches: batching the views' windows at one
-        # size, or PyTorch's own convolution in place of oneDNN's, would be faster here but round
-        # differently, and closed loop amplifies a 1e-7 difference into a different rollout now and then,
-        # which would move every result measured so far.
         for j, v in enumerate(views):
             box = boxes[j]
             for i, conv in enumerate(convs):
@@ -171,10 +184,34 @@ class IncrementalStem:
                 box = ((o0, o1), (p0, p1))
             boxes[j] = box
             done += (box[0][1] - box[0][0]) * (box[1][1] - box[1][0])
-        self.changed = [(v, r0, r1, c0, c1) for v, ((r0, r1), (c0, c1)) in zip(views, boxes)]
-        out = torch.from_numpy(self.acts[-1])
-        self.recomputed_share = done / (out.shape[0] * out.shape[2] * out.shape[3])
-        return out
+        return boxes, done
+
+    def _propagate_batched(self, views: list, boxes: list) -> tuple[list, int]:
+        """As ``_propagate``, every changed view in one convolution per layer (``batch_views``)."""
+        if not views:
+            return boxes, 0
+        convs, pads = self.encoder.convs, self.pads
+        prev, torch.backends.mkldnn.enabled = torch.backends.mkldnn.enabled, False
+        try:
+            for i, conv in enumerate(convs):
+                k, s, n_out = conv.kernel_size[0], conv.stride[0], self.acts[i + 1].shape[2] - 2 * pads[i + 1]
+                spans = [[_affected(a0, a1, k, s, pads[i], n_out)[:2] for a0, a1 in box] for box in boxes]
+                size = [max(sp[d][1] - sp[d][0] for sp in spans) for d in (0, 1)]
+                # One window size for every view, moved inside the map where it would overrun: the extra
+                # outputs are recomputed from unchanged inputs, so they come out as they were.
+                starts = [[min(sp[d][0], n_out - size[d]) for d in (0, 1)] for sp in spans]
+                ext = [(size[d] - 1) * s + k for d in (0, 1)]
+                x = self.acts[i]  # padded by pads[i]: output o reads padded inputs from o * s on
+                crops = np.stack([x[v, :, o[0] * s : o[0] * s + ext[0], o[1] * s : o[1] * s + ext[1]] for v, o in zip(views, starts)])
+                y = self.encoder.activation(i, F.conv2d(torch.from_numpy(crops), conv.weight, conv.bias, stride=conv.stride)).numpy()
+                q = pads[i + 1]
+                for j, (v, o) in enumerate(zip(views, starts)):
+                    self.acts[i + 1][v, :, q + o[0] : q + o[0] + size[0], q + o[1] : q + o[1] + size[1]] = y[j]
+                # Every window written counts as changed: its extra outputs may round differently from before.
+                boxes = [tuple((o[d], o[d] + size[d]) for d in (0, 1)) for o in starts]
+        finally:
+            torch.backends.mkldnn.enabled = prev
+        return boxes, len(views) * size[0] * size[1]
 
 
 def _affected(a0: int, a1: int, k: int, s: int, p: int, n_out: int) -> tuple[int, int, int, int]:
