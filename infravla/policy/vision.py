@@ -198,7 +198,7 @@ class IncrementalStem:
                 spans = [[_affected(a0, a1, k, s, pads[i], n_out)[:2] for a0, a1 in box] for box in boxes]
                 size = [max(sp[d][1] - sp[d][0] for sp in spans) for d in (0, 1)]
                 # One window size for every view, moved inside the map where it would overrun: the extra
-                # outputs are recomputed from unchanged inputs, so they come out as they were.
+                # outputs are recomputed from unchanged inputs (the same values, up to rounding).
                 starts = [[min(sp[d][0], n_out - size[d]) for d in (0, 1)] for sp in spans]
                 ext = [(size[d] - 1) * s + k for d in (0, 1)]
                 x = self.acts[i]  # padded by pads[i]: output o reads padded inputs from o * s on
