@@ -419,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_scenario_validate)
     s = sc.add_parser("testset", help="write the fixed test scenarios, one JSON file each")
     s.add_argument("--task", choices=("semantic", "spatial"), required=True)
-    s.add_argument("--split", default="test", help="test | ood (both tasks) | synonyms (semantic)")
+    s.add_argument("--split", default="test", help="test | ood (both tasks) | synonyms | phrasing | phrasing-blind (semantic)")
     s.add_argument("--out", required=True)
     s.set_defaults(fn=cmd_scenario_testset)
 
@@ -523,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("eval", help="closed-loop evaluation of a checkpoint")
     s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
-    s.add_argument("--split", default="test", help="test | ood | synonyms")
+    s.add_argument("--split", default="test", help="test | ood | synonyms | phrasing | phrasing-blind")
     s.add_argument("--task", choices=("semantic", "spatial"), help="default: the checkpoint's task")
     s.add_argument("--scenarios", help="evaluate every scenario JSON file in this folder instead")
     s.add_argument("--json", dest="json_file", help="write metrics and one record per rollout to this file")

@@ -98,6 +98,71 @@ def test_instruction_aliases_replace_only_canonical_instructions_by_their_own_ob
         TrainConfig(instruction_aliases=1.5)
 
 
+def test_training_phrasings_are_disjoint_from_the_held_out_phrasing_splits():
+    from infravla.tasks.phrasings import BLIND_PHRASINGS, TEST_PHRASINGS, normalise
+    from infravla.train.align import TEMPLATES
+    from infravla.train.aliases import TRAINING_PHRASINGS
+
+    train_forms = [normalise(t) for t in TRAINING_PHRASINGS]
+    train_forms += [normalise(t.replace("{}", "{object}")) for t in TEMPLATES]  # stage 0 trains on these too
+    assert len(set(train_forms[: len(TRAINING_PHRASINGS)])) == len(TRAINING_PHRASINGS)
+    assert len(TEST_PHRASINGS) >= 12 and len(BLIND_PHRASINGS) >= 12
+    for held_out in (TEST_PHRASINGS, BLIND_PHRASINGS):
+        forms = [normalise(t) for t in held_out]
+        assert len(set(forms)) == len(forms)
+        assert not set(forms) & set(train_forms), sorted(set(forms) & set(train_forms))
+    for t in TRAINING_PHRASINGS + TEST_PHRASINGS + BLIND_PHRASINGS:
+        assert t.count("{object}") == 1, t
+
+
+def test_phrasing_splits_are_the_test_scenes_with_every_phrasing_3_times_per_object():
+    from collections import Counter
+
+    from infravla.geometry import OBJECT_NAMES
+    from infravla.tasks import generators as gen
+    from infravla.tasks.phrasings import PHRASING_SPLITS, phrase
+
+    test = {(tuple(s.objects), s.target) for s in gen.testset("semantic", "test")}
+    for split, templates in PHRASING_SPLITS.items():
+        scs = gen.testset("semantic", split)
+        assert len(scs) == 12 * len(templates) and len({s.name for s in scs}) == len(scs)
+        for p, t in enumerate(templates):
+            group = scs[12 * p: 12 * (p + 1)]
+            assert Counter(s.target for s in group) == {k: 3 for k in OBJECT_NAMES}
+            assert all(s.instruction == phrase(t, OBJECT_NAMES[s.target]) for s in group)
+            assert all((tuple(s.objects), s.target) in test for s in group)
+    assert phrase("GO TO THE {object} NOW", "traffic cone") == "GO TO THE TRAFFIC CONE NOW"
+
+
+def test_instruction_phrasings_replace_canonical_instructions_by_a_training_phrasing_of_the_same_object():
+    from infravla.policy import language
+    from infravla.tasks.scenario import default_instruction
+    from infravla.train.aliases import PhrasingTable
+
+    table = PhrasingTable()
+    kinds = ["box", "forklift", "traffic_cone", "barrel", None, "custom"]
+    rows = [instruction_features(default_instruction(k)) if k not in (None, "custom") else
+            instruction_features("go to the shelf" if k else None) for k in kinds]
+    lang = torch.from_numpy(np.stack(rows))
+    out = table.apply(lang, 1.0, 0.0, np.random.default_rng(3))
+    assert torch.equal(out, table.apply(lang, 1.0, 0.0, np.random.default_rng(3)))
+    assert torch.equal(out[4:], lang[4:])  # pose goal and custom text untouched
+    for i, k in enumerate(kinds[:4]):
+        names = table.bank[table.kinds.index(k)][0]  # the object's own name in every training phrasing
+        assert any(torch.equal(out[i], v) for v in names), k
+        assert (out[i] @ lang[i]) < 0.999 or torch.equal(out[i], lang[i])
+    aliased = table.apply(lang, 1.0, 1.0, np.random.default_rng(4))
+    for i, k in enumerate(kinds[:4]):
+        words = table.bank[table.kinds.index(k)][1:]
+        assert any(torch.equal(aliased[i], v) for w in words for v in w), k
+    assert torch.equal(table.apply(lang, 0.0, 1.0, np.random.default_rng(3)), lang)
+    # the bank holds the phrasings themselves, with the object's name in place
+    box = table.bank[table.kinds.index("box")][0]
+    assert torch.allclose(box[1], torch.from_numpy(language.embed("go to the box")))
+    with pytest.raises(ValueError, match="instruction_phrasings"):
+        TrainConfig(instruction_phrasings=float("nan"))
+
+
 def test_base_then_infravla_then_eval(tmp_path, data):
     base = train(TrainConfig(data=str(data), steps=6, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=POLICY,
                              val_every=3, save_every=100, vision_init=None), tmp_path / "base", progress=False)

@@ -56,7 +56,7 @@ def _scenario_fields(rec: dict, lookup: dict) -> dict:
 
 
 def _test_scenarios(task: str) -> dict:
-    splits = ("test", "ood") if task == "spatial" else ("test", "ood", "synonyms")
+    splits = ("test", "ood") if task == "spatial" else ("test", "ood", "synonyms", "phrasing", "phrasing-blind")
     return {sc.name: sc for split in splits for sc in gen.testset(task, split)}
 
 

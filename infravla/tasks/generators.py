@@ -12,6 +12,7 @@ import numpy as np
 
 from infravla import floorplan as fp
 from infravla import geometry as geo
+from infravla.tasks.phrasings import PHRASING_SPLITS, phrase
 from infravla.tasks.scenario import Blocker, PlacedObject, Pose2D, Scenario, default_instruction
 
 # --- semantic -------------------------------------------------------------------------------
@@ -144,7 +145,8 @@ SPATIAL_TEST_GOALS_Y = (-4.0, 0.0, 4.0)
 
 
 def semantic_testset(split: str = "test") -> list[Scenario]:
-    """``test``: 13 scenes x 4; ``ood``: 34 held-out scenes x 4; ``synonyms``: 8 words x 12 (3 per aisle)."""
+    """``test``: 13 scenes x 4; ``ood``: 34 held-out scenes x 4; ``synonyms``: 8 words x 12 (3 per aisle);
+    ``phrasing`` / ``phrasing-blind``: 16 / 24 held-out phrasings x 12 (three test scenes' 4 targets)."""
     if split == "test":
         out = []
         for i in range(N_SEMANTIC_TEST_SCENES):
@@ -176,7 +178,18 @@ def semantic_testset(split: str = "test") -> list[Scenario]:
                                                 {kind: f"move toward the {word}"})
                         out.append(next(s for s in sc if s.target == kind))
         return out
-    raise ValueError(f"unknown semantic split {split!r} (test, ood, synonyms)")
+    if split in PHRASING_SPLITS:
+        # Phrasing p: the 4 scenarios of test scenes 3p, 3p+1, 3p+2 (mod 13), 12 rollouts, 3 per object.
+        scenes = [semantic_scene(rng_for(TEST_SEED, i, stream=7)) for i in range(N_SEMANTIC_TEST_SCENES)]
+        out = []
+        for p, template in enumerate(PHRASING_SPLITS[split]):
+            for j in range(3):
+                i = (3 * p + j) % N_SEMANTIC_TEST_SCENES
+                objs = scenes[i]
+                instr = {o.kind: phrase(template, geo.OBJECT_NAMES[o.kind]) for o in objs}
+                out += semantic_scenarios(objs, f"semantic-{split}-p{p:02d}-{i:03d}", TEST_SEED, instr)
+        return out
+    raise ValueError(f"unknown semantic split {split!r} (test, ood, synonyms, {', '.join(PHRASING_SPLITS)})")
 
 
 def spatial_testset(split: str = "test") -> list[Scenario]:

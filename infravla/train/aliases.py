@@ -56,3 +56,114 @@ class AliasTable:
             if k >= 0 and swap[i]:
                 out[i] = self.alias[k][int(pick[i]) % len(self.alias[k])]
         return out
+
+
+# Training phrasings of "go to the {object}" (issue 36): verbs, polite forms, questions, extra words,
+# word orders. Written before any training on them; disjoint, word for word after
+# ``infravla.tasks.phrasings.normalise``, from the held-out ``phrasing`` and ``phrasing-blind`` splits
+# (the test checks it). Two phrasings the blind split's writer also happened to write were dropped here.
+TRAINING_PHRASINGS: tuple[str, ...] = (
+    "move toward the {object}",  # the template of the recorded demonstrations, kept in the mix
+    "go to the {object}",
+    "go towards the {object}",
+    "move to the {object}",
+    "navigate toward the {object}",
+    "head to the {object}",
+    "head over to the {object} now",
+    "travel to the {object}",
+    "get to the {object}",
+    "reach the {object}",
+    "go find the {object}",
+    "go near the {object}",
+    "drive toward the {object}",
+    "roll to the {object}",
+    "make your way over to the {object}",
+    "please go to the {object}",
+    "please move to the {object}",
+    "could you go to the {object}",
+    "can you drive to the {object}?",
+    "would you head to the {object} please",
+    "go to the {object} please",
+    "go to the {object} now",
+    "now go to the {object}",
+    "the {object} is your goal",
+    "your target is the {object}",
+    "go and stand by the {object}",
+    "stop at the {object}",
+    "park next to the {object}",
+    "bring yourself to the {object}",
+    "I'd like you to go to the {object}",
+    "we need you at the {object}",
+    "go over there to the {object}",
+    "quickly move to the {object}",
+    "carefully drive to the {object}",
+    "move next to the {object}",
+    "go up to the {object}",
+    "where's the {object}? head there",
+    "{object}: go there",
+    "destination: {object}",
+    "proceed toward the {object}",
+    "your next goal is the {object}, go",
+    "hey robot, go to the {object}",
+    "go look for the {object}",
+    "drive until you are at the {object}",
+    "take yourself over to the {object}",
+    "go see the {object}",
+    "the {object} please",
+    "i need to get to the {object}",
+)
+
+
+def typo(text: str, rng: np.random.Generator) -> str:
+    """``text`` with two neighbouring letters of one word (4+ letters, not ``{object}``) swapped."""
+    words = text.split(" ")
+    spots = [i for i, w in enumerate(words) if len(w) >= 4 and "{" not in w and w.isalpha()]
+    if not spots:
+        return text
+    i = spots[int(rng.integers(len(spots)))]
+    j = int(rng.integers(len(words[i]) - 1))
+    w = words[i]
+    words[i] = w[:j] + w[j + 1] + w[j] + w[j + 2:]
+    return " ".join(words)
+
+
+class PhrasingTable:
+    """Per object, the embeddings of every training instruction that names it: each training phrasing
+    and one typo variant of it (a fixed draw), with the object's name or one of its training aliases.
+    ``apply`` replaces canonical instructions by one of these, so the language token sees the object
+    said in many ways rather than in one template."""
+
+    def __init__(self, phrasings=TRAINING_PHRASINGS, aliases: dict[str, tuple[str, ...]] = TRAINING_ALIASES,
+                 typo_seed: int = 0):
+        from infravla.policy import language
+        from infravla.tasks.phrasings import phrase
+
+        self.kinds = sorted(aliases)
+        self.canonical = torch.from_numpy(language.embed([default_instruction(k) for k in self.kinds]))
+        rng = np.random.default_rng(typo_seed)
+        templates = list(phrasings) + [typo(t, rng) for t in phrasings]
+        self.n_templates = len(templates)
+        # [kind][word][template]: word 0 is the object's own name, 1.. its aliases
+        self.bank = []
+        for k in self.kinds:
+            words = (OBJECT_NAMES[k],) + tuple(aliases[k])
+            self.bank.append([torch.from_numpy(language.embed([phrase(t, w) for t in templates])) for w in words])
+
+    kind_of = AliasTable.kind_of
+
+    def apply(self, lang: torch.Tensor, share: float, alias_share: float, rng: np.random.Generator) -> torch.Tensor:
+        """Each canonical row is replaced, with probability ``share``, by a training phrasing drawn
+        uniformly, naming its object by an alias with probability ``alias_share`` (else by its name)."""
+        kind = self.kind_of(lang)
+        swap = rng.random(len(lang)) < share
+        use_alias = rng.random(len(lang)) < alias_share
+        pick_w = rng.integers(0, 1 << 30, len(lang))
+        pick_t = rng.integers(0, self.n_templates, len(lang))
+        out = lang.clone()
+        for i in range(len(lang)):
+            k = int(kind[i])
+            if k >= 0 and swap[i]:
+                words = self.bank[k]
+                w = 1 + int(pick_w[i]) % (len(words) - 1) if use_alias[i] else 0
+                out[i] = words[w][int(pick_t[i])]
+        return out

@@ -81,8 +81,15 @@ class TrainConfig:
     # Share of training instructions replaced by an alias of the same object (train.aliases; a
     # vocabulary disjoint from the synonym test split). 0: off (the paper's recipe).
     instruction_aliases: float = 0.0
+    # Share of training instructions replaced by one of ``train.aliases.TRAINING_PHRASINGS`` (and a
+    # typo variant of each) naming the same object, so the policy follows instructions as people type
+    # them, not one template (issue 36; held-out splits ``phrasing`` and ``phrasing-blind``). With it,
+    # ``instruction_aliases`` is the share of those phrasings that name the object by an alias. 0: off.
+    instruction_phrasings: float = 0.0
 
     def __post_init__(self):
+        if not (math.isfinite(self.instruction_phrasings) and 0 <= self.instruction_phrasings <= 1):
+            raise ValueError(f"instruction_phrasings: {self.instruction_phrasings!r} must be a share in [0, 1]")
         if not (math.isfinite(self.instruction_aliases) and 0 <= self.instruction_aliases <= 1):
             raise ValueError(f"instruction_aliases: {self.instruction_aliases!r} must be a share in [0, 1]")
         if not (math.isfinite(self.instruction_noise) and self.instruction_noise >= 0):
@@ -375,8 +382,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr)
     start, curve = _load_resume(out, model, opt)
-    aliases = None
-    if cfg.instruction_aliases > 0:
+    aliases = phrasings = None
+    if cfg.instruction_phrasings > 0:
+        from infravla.train.aliases import PhrasingTable
+
+        phrasings = PhrasingTable()
+    elif cfg.instruction_aliases > 0:
         from infravla.train.aliases import AliasTable
 
         aliases = AliasTable()
@@ -388,7 +399,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         idx = step_rng.choice(len(ds), cfg.batch, p=weights)
         paired = np.flatnonzero(ds.partner[idx] >= 0) if cfg.pair_weight > 0 else np.zeros(0, np.int64)
         x, target, _ = batcher(np.concatenate([idx, ds.partner[idx[paired]]]))
-        if aliases is not None:
+        if phrasings is not None:
+            x = (*x[:2], phrasings.apply(x[2], cfg.instruction_phrasings, cfg.instruction_aliases, step_rng), *x[3:])
+        elif aliases is not None:
             x = (*x[:2], aliases.apply(x[2], cfg.instruction_aliases, step_rng), *x[3:])
         if cfg.instruction_noise > 0:
             x = (*x[:2], noisy_instructions(x[2], cfg.instruction_noise, step_rng), *x[3:])
