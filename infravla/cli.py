@@ -113,7 +113,7 @@ def cmd_datagen(a) -> int:
     try:
         cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, SimConfig(**overrides),
                             start_jitter_m=a.start_jitter_m, start_jitter_deg=a.start_jitter_deg,
-                            disturbance=a.disturbance, spatial_routes=a.spatial_routes)
+                            disturbance=a.disturbance, spatial_routes=a.spatial_routes, start=a.start)
     except ValueError as e:
         raise CLIError(f"datagen: {e}") from None
     s = generate(cfg, a.out, workers=a.workers, progress=not a.quiet)
@@ -447,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--start-jitter-deg", type=float, default=0.0, metavar="DEG", help="and turn it by up to DEG")
     s.add_argument("--disturbance", type=float, default=0.0, metavar="RAD_S",
                    help="disturb the executed turn rate (std, rad/s) and label with the undisturbed supervisor (DART)")
+    s.add_argument("--start", choices=("default", "any"), default="default",
+                   help="default: the paper's starts; any: anywhere on the free floor, any heading")
     s.add_argument("--spatial-routes", type=int, default=2, metavar="N",
                    help="spatial: up to N trajectories per scene on different A* routes, all pairs counterfactual "
                         "(2, the paper's one pair; up to 4)")

@@ -190,3 +190,39 @@ def test_datagen_cli_refuses_a_negative_disturbance(tmp_path):
     r = _cli(*DATAGEN_ARGS, "--out", str(tmp_path / "x"), "--disturbance", "-0.5")
     assert r.returncode == 2 and "disturbance must be a finite number >= 0" in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_any_start_scenes_start_anywhere_clear_and_keep_their_pairs(tmp_path):
+    from infravla import floorplan as fp
+    from infravla.data.datagen import scene_scenarios
+    from infravla.supervisor.planner import route_aisles
+    from infravla.tasks import generators as gen
+
+    sem = DatagenConfig("semantic", 8, seed=3, start="any")
+    starts = []
+    for i in range(4):
+        scs, _, pairs = scene_scenarios(sem, i)
+        assert len({sc.start for sc in scs}) == 1 and len(pairs) == 6  # one start per scene: still counterfactual
+        s = scs[0].start
+        assert float(scs[0].obstacles().distance(s.x, s.y)) >= gen.START_CLEARANCE
+        assert scs[0].objects == scene_scenarios(DatagenConfig("semantic", 8, seed=3), i)[0][0].objects
+        starts.append(s)
+    assert len(set(starts)) == 4 and not any(s == fp.SEMANTIC_START for s in starts)
+    assert scene_scenarios(sem, 2)[0][0].start == starts[2]  # seeded
+    spa = DatagenConfig("spatial", 8, seed=3, start="any")
+    for i in range(3):
+        scs, plans, _ = scene_scenarios(spa, i)
+        assert len({sc.start for sc in scs}) == 1
+        assert len({tuple(route_aisles(p.path)) for p in plans}) == len(scs) >= 2
+    with pytest.raises(ValueError, match="start must be"):
+        DatagenConfig("semantic", 8, start="anywhere")
+    with pytest.raises(ValueError, match="start 'any' draws the whole start pose"):
+        DatagenConfig("semantic", 8, start="any", start_jitter_m=0.3)
+    # Written and resumed like any dataset; the default leaves dataset.json as it was.
+    out = tmp_path / "any"
+    generate(DatagenConfig("spatial", 1, seed=3, sim=TINY_SIM, start="any"), out, progress=False)
+    assert json.loads((out / "dataset.json").read_text())["start"] == "any"
+    assert Dataset(out).stats()["supervisor_success"] == 1.0
+    with pytest.raises(DatasetError, match="start: 'any' there, 'default' now"):
+        generate(DatagenConfig("spatial", 1, seed=3, sim=TINY_SIM), out, progress=False)
+    assert "start" not in DatagenConfig("spatial", 1).to_meta()

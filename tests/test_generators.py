@@ -78,3 +78,41 @@ def test_test_scenes_repeat_no_training_scene():
     test_objs = {s.objects for s in gen.testset("semantic", "test")}
     for i in range(200):
         assert gen.sample_semantic(0, i)[0].objects not in test_objs
+
+
+@pytest.mark.parametrize("task", ["semantic", "spatial"])
+def test_anystart_split_has_starts_beside_shelf_ends_and_walls_and_facing_away(task):
+    import math
+
+    from infravla import floorplan as fp
+    from infravla import geometry as geo
+    from infravla.supervisor.planner import plan
+    from infravla.tasks import generators as gen
+    from infravla.tasks.scenario import Scenario
+
+    pairs = gen.anystart_scenarios(task)
+    scs = [sc for sc, _ in pairs]
+    assert len(scs) >= 48 and len({sc.name for sc in scs}) == len(scs)
+    assert scs == gen.testset(task, "anystart") == [sc for sc, _ in gen.anystart_scenarios(task)]  # seeded
+    near = fp.ROBOT_RADIUS + gen.NEAR_M
+    away = 0
+    for sc, kind in pairs:
+        Scenario.from_dict(sc.to_dict())  # a valid scenario: the start is on the floor and free
+        s = sc.start
+        assert float(sc.obstacles().distance(s.x, s.y)) >= gen.START_CLEARANCE
+        if kind == "wall":
+            assert float(geo.wall_distance(s.x, s.y)) <= near
+        if kind == "shelf_end":  # beside a shelf's short end, within its y span
+            assert any(r.y0 <= s.y <= r.y1 and min(abs(s.x - r.x0), abs(s.x - r.x1)) <= near for r in fp.SHELVES.values())
+        goal = next((o.x, o.y) for o in sc.objects if o.kind == sc.target) if task == "semantic" else (sc.goal.x, sc.goal.y)
+        away += gen.facing_away(s, goal)
+        assert plan(sc).path is not None
+    kinds = [k for _, k in pairs]
+    assert kinds.count("shelf_end") >= 16 and kinds.count("wall") >= 16
+    assert away >= 24
+    # not the generators' own starts: most lie outside the area the task's training starts come from
+    if task == "spatial":
+        west = fp.OPEN_AREAS["west"]
+        assert sum(not west.contains(s.start.x, s.start.y) for s in scs) >= 24
+    else:
+        assert sum(math.hypot(s.start.x, s.start.y) > 1.0 for s in scs) >= 40

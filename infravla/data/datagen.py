@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from infravla import floorplan as fp
 from infravla.data import store
 from infravla.data.demos import HORIZON, run_supervisor
 from infravla.data.snippets import SNIPPET_RULES, snippet_masks
@@ -38,7 +39,8 @@ VAL_FRACTION = 0.08  # 48 / 600 (paper)
 DISTURBANCE_CORRELATION = 0.7  # AR(1) per decision step: a disturbance lasts about a second
 DISTURBANCE_STEPS = 1200  # longer than any demonstration (max_seconds x 3 Hz)
 # Meta keys added after the first datasets were written, with the value those datasets were made with.
-_META_DEFAULTS = {"start_jitter_m": 0.0, "start_jitter_deg": 0.0, "disturbance": 0.0, "spatial_routes": 2}
+_META_DEFAULTS = {"start_jitter_m": 0.0, "start_jitter_deg": 0.0, "disturbance": 0.0, "spatial_routes": 2,
+                  "start": "default"}
 
 
 @dataclass(frozen=True)
@@ -55,8 +57,17 @@ class DatagenConfig:
     # positions), every two of them a counterfactual pair. 2 is the paper's one pair per scene; up to 4
     # (two west aisles x two east aisles) gives each start more decisions to contrast.
     spatial_routes: int = 2
+    # "default": the paper's starts (semantic: the middle of the hall facing east; spatial: the west end
+    # area facing east). "any": each scene's start anywhere on the free floor in any heading, half of
+    # them drawn beside a shelf end or a wall (generators.START_KINDS), shared by the scene's
+    # trajectories; spatial starts are redrawn until the blocking patterns give two A* routes.
+    start: str = "default"
 
     def __post_init__(self):
+        if self.start not in ("default", "any"):
+            raise ValueError(f"start must be 'default' or 'any', got {self.start!r}")
+        if self.start == "any" and (self.start_jitter_m or self.start_jitter_deg):
+            raise ValueError("start 'any' draws the whole start pose: leave start_jitter_m/start_jitter_deg at 0")
         for name in ("start_jitter_m", "start_jitter_deg", "disturbance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -88,6 +99,8 @@ class DatagenConfig:
             "start_jitter_deg": self.start_jitter_deg,
             "disturbance": self.disturbance,
             "spatial_routes": self.spatial_routes,
+            # written only when not the default, so that earlier datasets keep their bytes
+            **({"start": self.start} if self.start != "default" else {}),
         }
 
 
@@ -125,6 +138,10 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
     if cfg.task == "semantic":
         ood = "train" if cfg.holdout_ood else "all"
         scs = gen.sample_semantic(cfg.seed, index, ood=ood)
+        if cfg.start == "any":
+            start = gen.any_start(gen.rng_for(cfg.seed, index, stream=4), scs[0].obstacles(), _start_kind(cfg, index))
+            return ([sc.with_start(start) for sc in scs], [None] * len(scs),
+                    list(itertools.combinations(range(len(scs)), 2)))
         scs = [sc.with_start(_moved(sc.start, offset)) for sc in scs]
         return scs, [None] * len(scs), list(itertools.combinations(range(len(scs)), 2))
     rng = gen.rng_for(cfg.seed, index, stream=2)
@@ -133,8 +150,18 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
     patterns = [p for p in gen.PATTERNS if not (cfg.holdout_ood and p in gen.OOD_SPATIAL_PATTERNS)]
     order = [patterns[int(i)] for i in rng.permutation(len(patterns))]
     name = f"spatial-s{cfg.seed}-{index:05d}"
+    if cfg.start == "any":
+        return _any_start_spatial(cfg, index, goal, xs, order, name)
+    scenarios, plans, routes = _distinct_routes(cfg, start, goal, xs, order, name)
+    if len(scenarios) < 2:
+        raise RuntimeError(f"spatial scene {index}: no blocking pattern changes the A* route {routes[0]}")
+    return scenarios, plans, list(itertools.combinations(range(len(scenarios)), 2))
+
+
+def _distinct_routes(cfg: DatagenConfig, start, goal, xs, order, name: str):
+    """The first pattern of ``order``, then each next one whose A* route is new, up to ``spatial_routes``."""
     scenarios, plans, routes = [], [], []
-    for pattern in order:  # the first pattern, then each next one whose A* route is new
+    for pattern in order:
         sc = gen.spatial_scenario(start, goal, pattern, xs, f"{name}-{gen.pattern_name(pattern)}", cfg.seed)
         pl = plan(sc)
         route = route_aisles(pl.path)
@@ -144,9 +171,25 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
             routes.append(route)
             if len(scenarios) == cfg.spatial_routes:
                 break
-    if len(scenarios) < 2:
-        raise RuntimeError(f"spatial scene {index}: no blocking pattern changes the A* route {routes[0]}")
-    return scenarios, plans, list(itertools.combinations(range(len(scenarios)), 2))
+    return scenarios, plans, routes
+
+
+def _start_kind(cfg: DatagenConfig, index: int) -> str:
+    """Half the any-start scenes start anywhere, a quarter beside a shelf end, a quarter beside a wall."""
+    return ("free", "shelf_end", "free", "wall")[index % 4]
+
+
+def _any_start_spatial(cfg: DatagenConfig, index: int, goal, xs, order, name: str):
+    """A spatial scene from a start anywhere: drawn clear of every aisle's blocker, and redrawn (same
+    stream) until its blocking patterns give at least two A* routes, so the scene still has a pair."""
+    rng = gen.rng_for(cfg.seed, index, stream=4)
+    every = gen.spatial_scenario(goal, goal, fp.AISLE_NAMES, xs, name).obstacles()
+    for _ in range(100):
+        start = gen.any_start(rng, every, _start_kind(cfg, index))
+        scenarios, plans, _ = _distinct_routes(cfg, start, goal, xs, order, name)
+        if len(scenarios) >= 2:
+            return scenarios, plans, list(itertools.combinations(range(len(scenarios)), 2))
+    raise RuntimeError(f"spatial scene {index}: no start with two A* routes in 100 draws")
 
 
 _WORLD = None
@@ -197,10 +240,10 @@ def prepare(cfg: DatagenConfig, root: Path) -> list[int]:
             old = json.loads(meta_path.read_text())
         except json.JSONDecodeError:
             raise store.DatasetError(f"{meta_path} is corrupt; delete the folder and generate again") from None
-        old = {**_META_DEFAULTS, **old}
-        diff = sorted(k for k in meta if old.get(k) != meta[k])
+        old, now = {**_META_DEFAULTS, **old}, {**_META_DEFAULTS, **meta}
+        diff = sorted(k for k in now if old.get(k) != now[k])
         if diff:
-            shown = ", ".join(f"{k}: {old.get(k)!r} there, {meta[k]!r} now" for k in diff)
+            shown = ", ".join(f"{k}: {old.get(k)!r} there, {now[k]!r} now" for k in diff)
             raise store.DatasetError(f"{root} holds a dataset made with other settings ({shown}); "
                                      f"use another --out or delete it")
     else:

@@ -136,6 +136,53 @@ def pattern_name(pattern) -> str:
     return "+".join(pattern) if pattern else "none"
 
 
+# --- any start pose (issue 36: the paper's fixed starts are a limitation, not a rule) ----------------
+START_KINDS = ("free", "shelf_end", "wall")
+START_CLEARANCE = fp.ROBOT_RADIUS + 0.1  # m, robot centre to the nearest obstacle: the disc 10 cm clear
+NEAR_M = 0.5  # m, "near": the robot's disc within this of a shelf end or a wall
+
+
+def start_kind_ok(x: float, y: float, obstacles: geo.Obstacles, kind: str) -> bool:
+    """Whether (x, y) is a start of ``kind``: ``free`` anywhere clear, ``shelf_end`` beside the short
+    end of a shelf, ``wall`` beside the hall's wall, each with the disc within ``NEAR_M`` of it."""
+    if float(obstacles.distance(x, y)) < START_CLEARANCE:
+        return False
+    near = fp.ROBOT_RADIUS + NEAR_M
+    if kind == "free":
+        return True
+    if kind == "wall":
+        return float(geo.wall_distance(x, y)) <= near
+    if kind == "shelf_end":
+        return any(r.y0 <= y <= r.y1 and (r.x0 - near <= x < r.x0 or r.x1 < x <= r.x1 + near)
+                   for r in fp.SHELVES.values())
+    raise ValueError(f"unknown start kind {kind!r} ({', '.join(START_KINDS)})")
+
+
+def any_start(rng: np.random.Generator, obstacles: geo.Obstacles, kind: str = "free",
+              toward: tuple[float, float] | None = None) -> Pose2D:
+    """A start of ``kind`` on the free floor (rejection sampling, uniform over the allowed area) and a
+    heading uniform in every direction, or, given ``toward`` (x, y), facing away from it (within 30 deg)."""
+    m = START_CLEARANCE
+    for _ in range(100_000):
+        x = float(rng.uniform(fp.X_MIN + m, fp.X_MAX - m))
+        y = float(rng.uniform(fp.Y_MIN + m, fp.Y_MAX - m))
+        if start_kind_ok(x, y, obstacles, kind):
+            break
+    else:  # pragma: no cover - the allowed areas are metres wide
+        raise RuntimeError(f"no {kind} start found")
+    if toward is None:
+        yaw = float(rng.uniform(-math.pi, math.pi))
+    else:
+        yaw = math.atan2(toward[1] - y, toward[0] - x) + math.pi + float(rng.uniform(-math.pi / 6, math.pi / 6))
+    return Pose2D(round(x, 3), round(y, 3), round(float(fp.wrap_angle(yaw)), 4))
+
+
+def facing_away(start: Pose2D, toward: tuple[float, float], min_deg: float = 120.0) -> bool:
+    """Whether the start heading points at least ``min_deg`` away from the direction to ``toward``."""
+    to = math.atan2(toward[1] - start.y, toward[0] - start.x)
+    return abs(fp.wrap_angle(start.yaw - to)) >= math.radians(min_deg)
+
+
 # --- fixed test sets ------------------------------------------------------------------------
 TEST_SEED = 20_260_421  # disjoint from any training seed stream (stream 7)
 N_SEMANTIC_TEST_SCENES = 13  # x 4 instructions (paper: 13 scenes, 50 rollouts after discarding 2)
@@ -189,14 +236,18 @@ def semantic_testset(split: str = "test") -> list[Scenario]:
                 instr = {o.kind: phrase(template, geo.OBJECT_NAMES[o.kind]) for o in objs}
                 out += semantic_scenarios(objs, f"semantic-{split}-p{p:02d}-{i:03d}", TEST_SEED, instr)
         return out
-    raise ValueError(f"unknown semantic split {split!r} (test, ood, synonyms, {', '.join(PHRASING_SPLITS)})")
+    if split == "anystart":
+        return [sc for sc, _ in anystart_scenarios("semantic")]
+    raise ValueError(f"unknown semantic split {split!r} (test, ood, synonyms, {', '.join(PHRASING_SPLITS)}, anystart)")
 
 
 def spatial_testset(split: str = "test") -> list[Scenario]:
     """``test``: the 72 systematic scenarios (8 blocking patterns x 3 starts x 3 goals);
     ``ood``: the 18 of them whose pattern the OOD split holds out of training."""
+    if split == "anystart":
+        return [sc for sc, _ in anystart_scenarios("spatial")]
     if split not in ("test", "ood"):
-        raise ValueError(f"unknown spatial split {split!r} (test, ood)")
+        raise ValueError(f"unknown spatial split {split!r} (test, ood, anystart)")
     west, east = fp.OPEN_AREAS["west"], fp.OPEN_AREAS["east"]
     sx, gx = west.center[0], east.center[0]
     xs = {a: round(float(np.mean(blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
@@ -209,6 +260,45 @@ def spatial_testset(split: str = "test") -> list[Scenario]:
                 name = f"spatial-{split}-{pattern_name(pattern)}-s{si}-g{gi}"
                 out.append(spatial_scenario(Pose2D(sx, sy, 0.0), Pose2D(gx, gy, 0.0), pattern, xs, name, TEST_SEED))
     return out
+
+
+N_ANYSTART = 48  # scenarios per task
+
+
+def anystart_scenarios(task: str) -> list[tuple[Scenario, str]]:
+    """The ``anystart`` split with each scenario's start kind: 48 scenarios whose starts cycle through
+    ``START_KINDS`` (a third beside a shelf end, a third beside a wall), every other one facing away from
+    its goal (the target object or the goal pose), the rest in any heading. Semantic: the test scenes'
+    objects, one scenario per (scene, target); spatial: the test set's 8 blocking patterns x 6, goals in
+    the east end area as in the test set."""
+    out = []
+    if task == "semantic":
+        scenes = [semantic_scene(rng_for(TEST_SEED, i, stream=7)) for i in range(N_SEMANTIC_TEST_SCENES)]
+        for j in range(N_ANYSTART):
+            objs = scenes[j // 4 % N_SEMANTIC_TEST_SCENES]
+            base = semantic_scenarios(objs, f"semantic-anystart-{j:03d}", TEST_SEED)[j % 4]
+            target = next(o for o in objs if o.kind == base.target)
+            kind = START_KINDS[j % 3]
+            rng = rng_for(TEST_SEED, j, stream=10)
+            start = any_start(rng, base.obstacles(), kind, (target.x, target.y) if j % 2 == 0 else None)
+            out.append((base.with_start(start), kind))
+        return out
+    if task == "spatial":
+        west, east = fp.OPEN_AREAS["west"], fp.OPEN_AREAS["east"]
+        xs = {a: round(float(np.mean(blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
+        every = Scenario("spatial", Pose2D(west.center[0], 0.0, 0.0), (), spatial_blockers(fp.AISLE_NAMES, xs),
+                         None, None, Pose2D(east.center[0], 0.0, 0.0))
+        for j in range(N_ANYSTART):
+            pattern = PATTERNS[1 + j % 8]
+            goal = Pose2D(east.center[0], SPATIAL_TEST_GOALS_Y[j // 8 % 3], 0.0)
+            kind = START_KINDS[j % 3]
+            rng = rng_for(TEST_SEED, j, stream=11)
+            # clear of every aisle's blocker, so the start is free whatever the pattern
+            start = any_start(rng, every.obstacles(), kind, (goal.x, goal.y) if j % 2 == 0 else None)
+            name = f"spatial-anystart-{j:03d}-{pattern_name(pattern)}"
+            out.append((spatial_scenario(start, goal, pattern, xs, name, TEST_SEED), kind))
+        return out
+    raise ValueError(f"unknown task {task!r}")
 
 
 def testset(task: str, split: str = "test") -> list[Scenario]:
