@@ -74,6 +74,11 @@ def test_training_aliases_are_disjoint_from_the_synonym_test_split():
     train_words = [w for ws in TRAINING_ALIASES.values() for w in ws]
     assert len(set(train_words)) == len(train_words) and not test_words & set(train_words)
     assert set(TRAINING_ALIASES) == set(SYNONYMS)
+    from infravla.tasks.generators import BLIND_SYNONYMS
+
+    blind = [w for ws in BLIND_SYNONYMS.values() for w in ws]
+    assert set(BLIND_SYNONYMS) == set(SYNONYMS) and len(set(blind)) == len(blind) == 24
+    assert not set(blind) & (test_words | set(train_words))
 
 
 def test_instruction_aliases_replace_only_canonical_instructions_by_their_own_objects_aliases():

@@ -30,6 +30,16 @@ SYNONYMS: dict[str, tuple[str, str]] = {
 }
 
 
+# Not in the paper: six words per object written by a helper who saw neither this repository nor the
+# training aliases (told only which words not to use), kept verbatim; split ``synonyms-blind``, 24 x 4.
+BLIND_SYNONYMS: dict[str, tuple[str, ...]] = {
+    "forklift": ("hi-lo", "towmotor", "hyster", "yellow loader", "counterbalance truck", "materials handler"),
+    "barrel": ("blue cylinder", "steel tank", "water butt", "firkin", "metal tub", "blue bin"),
+    "box": ("cardboard", "corrugated", "shipper", "brown cube", "tote", "mailer"),
+    "traffic_cone": ("bollard", "delineator", "channelizer", "dunce cap", "orange marker", "striped marker"),
+}
+
+
 def rng_for(seed: int, index: int, stream: int = 0) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(stream), int(index)]))
 
@@ -191,8 +201,31 @@ SPATIAL_TEST_STARTS_Y = (-4.0, 0.0, 4.0)
 SPATIAL_TEST_GOALS_Y = (-4.0, 0.0, 4.0)
 
 
+def _word_split(words_of: dict[str, tuple[str, ...]], tag: str, reps: int, stream: int) -> list[Scenario]:
+    """Each word as "move toward the {word}", ``reps`` rollouts with the named object in each aisle."""
+    out = []
+    j = 0
+    for kind, words in words_of.items():
+        for word in words:
+            for aisle in fp.AISLE_NAMES:
+                for rep in range(reps):
+                    rng = rng_for(TEST_SEED, j, stream=stream)
+                    j += 1
+                    # Draw assignments until the named object stands in this aisle.
+                    while True:
+                        objs = semantic_scene(rng)
+                        if fp.aisle_at(*next((o.x, o.y) for o in objs if o.kind == kind)) == aisle:
+                            break
+                    slug = word.replace(" ", "_").replace("'", "")
+                    sc = semantic_scenarios(objs, f"semantic-{tag}-{slug}-{aisle}-{rep}", TEST_SEED,
+                                            {kind: f"move toward the {word}"})
+                    out.append(next(s for s in sc if s.target == kind))
+    return out
+
+
 def semantic_testset(split: str = "test") -> list[Scenario]:
     """``test``: 13 scenes x 4; ``ood``: 34 held-out scenes x 4; ``synonyms``: 8 words x 12 (3 per aisle);
+    ``synonyms-blind``: 24 words x 4 (one per aisle); ``anystart``: 48 starts anywhere (``anystart_scenarios``);
     ``phrasing`` / ``phrasing-blind``: 16 / 24 held-out phrasings x 12 (three test scenes' 4 targets)."""
     if split == "test":
         out = []
@@ -207,24 +240,9 @@ def semantic_testset(split: str = "test") -> list[Scenario]:
             out += semantic_scenarios(objs, f"semantic-ood-{i:03d}", TEST_SEED)
         return out
     if split == "synonyms":
-        out = []
-        j = 0
-        for kind, words in SYNONYMS.items():
-            for w, word in enumerate(words):
-                for aisle_i, aisle in enumerate(fp.AISLE_NAMES):
-                    for rep in range(3):
-                        rng = rng_for(TEST_SEED, j, stream=9)
-                        j += 1
-                        # Draw assignments until the named object stands in this aisle (3 per aisle).
-                        while True:
-                            objs = semantic_scene(rng)
-                            if fp.aisle_at(*next((o.x, o.y) for o in objs if o.kind == kind)) == aisle:
-                                break
-                        slug = word.replace(" ", "_").replace("'", "")
-                        sc = semantic_scenarios(objs, f"semantic-syn-{slug}-{aisle}-{rep}", TEST_SEED,
-                                                {kind: f"move toward the {word}"})
-                        out.append(next(s for s in sc if s.target == kind))
-        return out
+        return _word_split(SYNONYMS, "syn", reps=3, stream=9)
+    if split == "synonyms-blind":
+        return _word_split(BLIND_SYNONYMS, "synblind", reps=1, stream=12)
     if split in PHRASING_SPLITS:
         # Phrasing p: the 4 scenarios of test scenes 3p, 3p+1, 3p+2 (mod 13), 12 rollouts, 3 per object.
         scenes = [semantic_scene(rng_for(TEST_SEED, i, stream=7)) for i in range(N_SEMANTIC_TEST_SCENES)]
@@ -238,7 +256,7 @@ def semantic_testset(split: str = "test") -> list[Scenario]:
         return out
     if split == "anystart":
         return [sc for sc, _ in anystart_scenarios("semantic")]
-    raise ValueError(f"unknown semantic split {split!r} (test, ood, synonyms, {', '.join(PHRASING_SPLITS)}, anystart)")
+    raise ValueError(f"unknown semantic split {split!r} (test, ood, synonyms, synonyms-blind, {', '.join(PHRASING_SPLITS)}, anystart)")
 
 
 def spatial_testset(split: str = "test") -> list[Scenario]:
