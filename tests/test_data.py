@@ -214,6 +214,12 @@ def test_any_start_scenes_start_anywhere_clear_and_keep_their_pairs(tmp_path):
         scs, plans, _ = scene_scenarios(spa, i)
         assert len({sc.start for sc in scs}) == 1
         assert len({tuple(route_aisles(p.path)) for p in plans}) == len(scs) >= 2
+    # mixed: the even scenes are the default-start scenes of the same seed and settings, the odd ones start anywhere
+    mixed = DatagenConfig("semantic", 8, seed=3, start="mixed", start_jitter_m=0.3, start_jitter_deg=20)
+    jittered = DatagenConfig("semantic", 8, seed=3, start_jitter_m=0.3, start_jitter_deg=20)
+    assert scene_scenarios(mixed, 2)[0] == scene_scenarios(jittered, 2)[0]
+    odd = scene_scenarios(mixed, 3)[0][0].start
+    assert math.hypot(odd.x, odd.y) > 0.3 + 1e-3 and [mixed.any_start(i) for i in range(4)] == [False, True, False, True]
     with pytest.raises(ValueError, match="start must be"):
         DatagenConfig("semantic", 8, start="anywhere")
     with pytest.raises(ValueError, match="start 'any' draws the whole start pose"):

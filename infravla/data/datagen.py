@@ -61,13 +61,15 @@ class DatagenConfig:
     # area facing east). "any": each scene's start anywhere on the free floor in any heading, half of
     # them drawn beside a shelf end or a wall (generators.START_KINDS), shared by the scene's
     # trajectories; spatial starts are redrawn until the blocking patterns give two A* routes.
+    # "mixed": the odd scenes start anywhere, the even ones at the task's start (moved by the jitter).
     start: str = "default"
 
     def __post_init__(self):
-        if self.start not in ("default", "any"):
-            raise ValueError(f"start must be 'default' or 'any', got {self.start!r}")
+        if self.start not in ("default", "any", "mixed"):
+            raise ValueError(f"start must be 'default', 'any' or 'mixed', got {self.start!r}")
         if self.start == "any" and (self.start_jitter_m or self.start_jitter_deg):
-            raise ValueError("start 'any' draws the whole start pose: leave start_jitter_m/start_jitter_deg at 0")
+            raise ValueError("start 'any' draws the whole start pose: leave start_jitter_m/start_jitter_deg at 0 "
+                             "(or use start 'mixed', whose default-start scenes are jittered)")
         for name in ("start_jitter_m", "start_jitter_deg", "disturbance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -76,6 +78,10 @@ class DatagenConfig:
             raise ValueError(f"spatial_routes must be 2, 3 or 4 (routes per scene), got {self.spatial_routes!r}")
         if self.task != "spatial" and self.spatial_routes != 2:
             raise ValueError("spatial_routes is a spatial-task setting (a semantic scene has one trajectory per object)")
+
+    def any_start(self, index: int) -> bool:
+        """Whether scene ``index`` starts anywhere (``start`` "any", or "mixed" and an odd index)."""
+        return self.start == "any" or (self.start == "mixed" and index % 2 == 1)
 
     @property
     def val_scenes(self) -> int:
@@ -138,7 +144,7 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
     if cfg.task == "semantic":
         ood = "train" if cfg.holdout_ood else "all"
         scs = gen.sample_semantic(cfg.seed, index, ood=ood)
-        if cfg.start == "any":
+        if cfg.any_start(index):
             start = gen.any_start(gen.rng_for(cfg.seed, index, stream=4), scs[0].obstacles(), _start_kind(cfg, index))
             return ([sc.with_start(start) for sc in scs], [None] * len(scs),
                     list(itertools.combinations(range(len(scs)), 2)))
@@ -150,7 +156,7 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
     patterns = [p for p in gen.PATTERNS if not (cfg.holdout_ood and p in gen.OOD_SPATIAL_PATTERNS)]
     order = [patterns[int(i)] for i in rng.permutation(len(patterns))]
     name = f"spatial-s{cfg.seed}-{index:05d}"
-    if cfg.start == "any":
+    if cfg.any_start(index):
         return _any_start_spatial(cfg, index, goal, xs, order, name)
     scenarios, plans, routes = _distinct_routes(cfg, start, goal, xs, order, name)
     if len(scenarios) < 2:
@@ -176,7 +182,7 @@ def _distinct_routes(cfg: DatagenConfig, start, goal, xs, order, name: str):
 
 def _start_kind(cfg: DatagenConfig, index: int) -> str:
     """Half the any-start scenes start anywhere, a quarter beside a shelf end, a quarter beside a wall."""
-    return ("free", "shelf_end", "free", "wall")[index % 4]
+    return ("free", "shelf_end", "free", "wall")[(index if cfg.start == "any" else index // 2) % 4]
 
 
 def _any_start_spatial(cfg: DatagenConfig, index: int, goal, xs, order, name: str):
