@@ -26,7 +26,6 @@ and the reason. Whether the goal can be reached is the supervisor's question
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,19 +33,29 @@ import numpy as np
 
 from infravla import floorplan as fp
 from infravla import geometry as geo
+from infravla.errors import UserError, is_finite, parse_json, show
 
 SCHEMA = "infravla.scenario/1"
 TASKS = ("semantic", "spatial")
 _TOP_FIELDS = {"schema", "task", "name", "seed", "start", "objects", "blockers", "target", "instruction", "goal"}
 
 
-class ScenarioError(ValueError):
-    """An invalid scenario; ``field`` is a path such as ``objects[2].x``."""
+class ScenarioError(UserError):
+    """An invalid scenario; ``field`` is a path such as ``objects[2].x``; ``source`` the file, if any."""
 
-    def __init__(self, field: str, reason: str):
+    def __init__(self, field: str, reason: str, source: str | None = None):
         self.field = field
         self.reason = reason
-        super().__init__(f"invalid scenario: {field}: {reason}")
+        self.source = source
+        whole = field in ("<document>", "<file>")  # the file as a whole: no field to name
+        if source:
+            super().__init__(f"{source}: {reason}" if whole else f"{source}: {field}: {reason}")
+        else:
+            super().__init__(f"invalid scenario: {field}: {reason}")
+
+    def in_file(self, source) -> "ScenarioError":
+        """The same error, naming the file it came from."""
+        return ScenarioError(self.field, self.reason, str(source))
 
 
 @dataclass(frozen=True)
@@ -152,21 +161,29 @@ class Scenario:
         return self if start == self.start else _parse({**self.to_dict(), "start": start.to_dict()})
 
     @classmethod
-    def from_json(cls, text: str) -> "Scenario":
+    def from_json(cls, text: str | bytes) -> "Scenario":
         try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise ScenarioError("<document>", f"not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+            doc = parse_json(text)
+        except UserError as e:
+            raise ScenarioError("<document>", str(e)) from None
         return _parse(doc)
 
     @classmethod
     def load(cls, path: str | Path) -> "Scenario":
+        """Read a scenario file; a ScenarioError names the file, the field and the reason."""
         p = Path(path)
         try:
-            text = p.read_text()
+            data = p.read_bytes()
+        except FileNotFoundError:
+            raise ScenarioError("<file>", "cannot read it: no such file", str(p)) from None
+        except IsADirectoryError:
+            raise ScenarioError("<file>", "cannot read it: a folder, not a scenario file", str(p)) from None
         except OSError as e:
-            raise ScenarioError("<file>", f"cannot read {p}: {e.strerror}") from None
-        return cls.from_json(text)
+            raise ScenarioError("<file>", f"cannot read it ({e.strerror or e})", str(p)) from None
+        try:
+            return cls.from_json(data)
+        except ScenarioError as e:
+            raise e.in_file(p) from None
 
 
 # --- validation -----------------------------------------------------------------------------
@@ -178,9 +195,9 @@ def _number(doc: dict, key: str, where: str, default=None) -> float:
     v = doc[key]
     path = f"{where}.{key}" if where else key
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ScenarioError(path, f"must be a number, got {type(v).__name__} {v!r}")
-    if not math.isfinite(v):
-        raise ScenarioError(path, f"must be finite, got {v!r}")
+        raise ScenarioError(path, f"must be a number, got {type(v).__name__} {show(v)}")
+    if not is_finite(v):
+        raise ScenarioError(path, f"{show(v)} is not a finite number")
     return float(v)
 
 
@@ -248,20 +265,22 @@ def _entries(doc: dict, key: str, allowed: set[str]):
 
 def _parse(doc) -> Scenario:
     if not isinstance(doc, dict):
-        raise ScenarioError("<document>", f"must be a JSON object, got {type(doc).__name__}")
+        raise ScenarioError("<document>", f"must be a JSON object (a scenario), got {type(doc).__name__}")
     _check_keys(doc, _TOP_FIELDS, "")
     schema = doc.get("schema", SCHEMA)
     if schema != SCHEMA:
-        raise ScenarioError("schema", f"unsupported schema {schema!r} (this version reads {SCHEMA!r})")
+        raise ScenarioError("schema", f"unsupported schema {show(schema)} (this version reads {SCHEMA!r})")
     task = doc.get("task")
     if task not in TASKS:
-        raise ScenarioError("task", f"must be one of {', '.join(TASKS)}, got {task!r}")
+        raise ScenarioError("task", f"must be one of {', '.join(TASKS)}, got {show(task)}")
     name = doc.get("name")
     if name is not None and not isinstance(name, str):
         raise ScenarioError("name", f"must be a string, got {type(name).__name__}")
     seed = doc.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-        raise ScenarioError("seed", f"must be an integer, got {seed!r}")
+        raise ScenarioError("seed", f"must be an integer, got {show(seed)}")
+    if seed is not None and not -2**63 <= seed < 2**64:
+        raise ScenarioError("seed", f"{show(seed)} is out of range (a 64-bit integer)")
     if "start" not in doc:
         raise ScenarioError("start", "is required")
     start = _pose(doc["start"], "start")
@@ -270,7 +289,7 @@ def _parse(doc) -> Scenario:
     for where, o in _entries(doc, "objects", {"kind", "x", "y", "yaw"}):
         kind = o.get("kind")
         if kind not in geo.OBJECT_KINDS:
-            raise ScenarioError(f"{where}.kind", f"unknown object {kind!r} (known: {', '.join(geo.OBJECT_KINDS)})")
+            raise ScenarioError(f"{where}.kind", f"unknown object {show(kind)} (known: {', '.join(geo.OBJECT_KINDS)})")
         if any(p.kind == kind for p in objects):
             raise ScenarioError(f"{where}.kind", f"{kind!r} appears twice; each object kind may appear once")
         obj = PlacedObject(kind, _number(o, "x", where), _number(o, "y", where), _number(o, "yaw", where, default=0.0))
@@ -286,7 +305,7 @@ def _parse(doc) -> Scenario:
     for where, b in _entries(doc, "blockers", {"aisle", "x"}):
         aisle = b.get("aisle")
         if aisle not in fp.AISLE_NAMES:
-            raise ScenarioError(f"{where}.aisle", f"unknown aisle {aisle!r} (known: {', '.join(fp.AISLE_NAMES)})")
+            raise ScenarioError(f"{where}.aisle", f"unknown aisle {show(aisle)} (known: {', '.join(fp.AISLE_NAMES)})")
         if any(p.aisle == aisle for p in blockers):
             raise ScenarioError(f"{where}.aisle", f"aisle {aisle} is blocked twice")
         x = _number(b, "x", where)
@@ -321,9 +340,9 @@ def _parse(doc) -> Scenario:
         if target is None:
             raise ScenarioError("target", "is required for the semantic task")
         if target not in geo.OBJECT_KINDS:
-            raise ScenarioError("target", f"unknown object {target!r} (known: {', '.join(geo.OBJECT_KINDS)})")
+            raise ScenarioError("target", f"unknown object {show(target)} (known: {', '.join(geo.OBJECT_KINDS)})")
         if not any(o.kind == target for o in objects):
-            raise ScenarioError("target", f"{target!r} is not among the scenario's objects")
+            raise ScenarioError("target", f"{show(target)} is not among the scenario's objects")
         instruction = doc.get("instruction")
         if instruction is None:
             instruction = default_instruction(target)
