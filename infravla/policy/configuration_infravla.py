@@ -4,7 +4,13 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field, fields
 
-from infravla.policy.vision import VisionConfig
+from infravla.errors import ConfigError, check_types, require
+from infravla.policy.vision import PATCH, VisionConfig
+
+# Upper bounds that no CPU-scale policy comes near; they stop a typo (or a 400-digit number) before
+# torch tries to allocate it.
+_MAX = {"d_model": 8192, "n_layers": 256, "n_heads": 256, "horizon": 256, "text_dim": 8192, "onboard_size": 2048,
+        "cctv_size": 2048, "n_cctv": 64, "cctv_tokens_per_view": 65536, "lora_rank": 8192, "lora_alpha": 65536}
 
 
 @dataclass
@@ -65,6 +71,30 @@ class InfraVLAConfig:
     lora_alpha: int = 8
     lora_dropout: float = 0.0
 
+    def __post_init__(self):
+        """Reject a config the policy cannot be built from, naming the field, when it is loaded (not on the
+        first forward pass)."""
+        check_types(self)
+        for name, hi in _MAX.items():
+            v = getattr(self, name)
+            require(1 <= v <= hi, name, v, f"must be an integer in [1, {hi}]")
+        require(self.d_model % self.n_heads == 0, "n_heads", self.n_heads,
+                f"does not divide d_model = {self.d_model} (each head gets d_model / n_heads channels)")
+        for name in ("onboard_size", "cctv_size"):
+            v = getattr(self, name)
+            require(v % PATCH == 0, name, v, f"must be a multiple of {PATCH} px (the encoder's patch size)")
+        require(0 < self.mlp_ratio <= 64, "mlp_ratio", self.mlp_ratio, "must lie in (0, 64]")
+        require(abs(self.similarity_gain) <= 1e3, "similarity_gain", self.similarity_gain, "must lie in [-1000, 1000]")
+        require(0 <= self.lora_dropout < 1, "lora_dropout", self.lora_dropout, "must be a probability in [0, 1)")
+        check_types(self.vision, "vision.")
+        for name in ("width", "text_dim"):
+            v = getattr(self.vision, name)
+            require(1 <= v <= 8192, f"vision.{name}", v, "must be an integer in [1, 8192]")
+        try:
+            self.cctv_pool
+        except ValueError as e:
+            raise ConfigError(f"cctv_tokens_per_view: {e}") from None
+
     @property
     def n_action_tokens(self) -> int:
         return 4 * self.horizon
@@ -89,11 +119,22 @@ class InfraVLAConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "InfraVLAConfig":
+        """Build from a JSON object; a ConfigError names the first bad field."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"must be an object of InfraVLAConfig fields, got {type(d).__name__}")
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
+        unknown = sorted(map(str, set(d) - known))
         if unknown:
-            raise ValueError(f"unknown InfraVLAConfig fields: {unknown}")
+            raise ConfigError(f"unknown InfraVLAConfig fields: {unknown}")
         d = dict(d)
-        if "vision" in d and isinstance(d["vision"], dict):
-            d["vision"] = VisionConfig(**d["vision"])
+        if "vision" in d:
+            v = d["vision"]
+            if isinstance(v, dict):
+                extra = sorted(map(str, set(v) - {f.name for f in fields(VisionConfig)}))
+                if extra:
+                    raise ConfigError(f"vision.{extra[0]}: unknown field (allowed: "
+                                      f"{', '.join(f.name for f in fields(VisionConfig))})")
+                d["vision"] = VisionConfig(**v)
+            elif not isinstance(v, VisionConfig):
+                raise ConfigError(f"vision: must be an object with width and text_dim, got {type(v).__name__}")
         return cls(**d)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from infravla.errors import check_types, require
 from infravla.probes.counterfactual import ProbeError, ablation_probe, swap_probe
 
 PROBE_SEED = 4242
@@ -32,6 +33,12 @@ class Thresholds:
     # ... and the swap score must be above chance with this confidence (one-sided Wilson bound > 0.5),
     # so that a handful of lucky votes cannot pass a policy
     confidence: float = 0.95
+
+    def __post_init__(self):
+        check_types(self)
+        require(0 <= self.swap_min <= 1, "swap_min", self.swap_min, "must be a share in [0, 1]")
+        require(self.ablation_min_m >= 0, "ablation_min_m", self.ablation_min_m, "must be a distance >= 0 m")
+        require(0 < self.confidence < 1, "confidence", self.confidence, "must be a probability in (0, 1)")
 
 
 def wilson_lower(successes: int, n: int, confidence: float) -> float:

@@ -3,6 +3,10 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from infravla.errors import ConfigError, check_types, require
+
+MAX_IMAGE_SIZE = 2048  # px; the renderer holds a few images of this size per camera
+
 
 @dataclass(frozen=True)
 class SimConfig:
@@ -20,12 +24,28 @@ class SimConfig:
     onboard_fov_deg: float = 90.0
     onboard_far_m: float = 10.0  # the paper places blockers where the on-board camera does not see them early
 
+    def __post_init__(self):
+        """Reject a setting the renderer cannot use (a negative size aborts pybullet) before anything runs."""
+        check_types(self, "sim.")
+        for name in ("cctv_size", "onboard_size"):
+            v = getattr(self, name)
+            require(1 <= v <= MAX_IMAGE_SIZE, f"sim.{name}", v, f"must be an image size in [1, {MAX_IMAGE_SIZE}] px")
+        for name in ("cctv_fov_deg", "onboard_fov_deg"):
+            v = getattr(self, name)
+            require(0 < v < 180, f"sim.{name}", v, "must be a field of view in (0, 180) degrees")
+        require(0 <= self.cctv_aim_fraction <= 1, "sim.cctv_aim_fraction", self.cctv_aim_fraction,
+                "must lie in [0, 1] (0: near end of the aisle, 1: far end)")
+        require(self.onboard_far_m > 0.05, "sim.onboard_far_m", self.onboard_far_m,
+                "must be beyond the near plane (0.05 m)")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "SimConfig":
+        if not isinstance(d, dict):
+            raise ConfigError(f"sim: must be an object of SimConfig fields, got {type(d).__name__}")
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
-            raise ValueError(f"unknown SimConfig fields: {sorted(unknown)}")
+            raise ConfigError(f"unknown SimConfig fields: {sorted(map(str, unknown))}")
         return cls(**d)
