@@ -37,6 +37,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from infravla.errors import UserError, read_json, show
+
 FORMAT = "infravla.dataset/1"
 META = "dataset.json"
 SCENES = "scenes"
@@ -44,8 +46,35 @@ PARTIAL = ".partial"
 COMPRESSION = dict(compression="gzip", compression_opts=3)
 
 
-class DatasetError(RuntimeError):
-    pass
+class DatasetError(UserError, RuntimeError):
+    """A dataset folder or scene file that cannot be read (a UserError; still a RuntimeError for old callers)."""
+
+
+TASKS = ("semantic", "spatial")
+
+
+def read_meta(root: str | Path) -> dict:
+    """A dataset folder's ``dataset.json``, checked: a JSON object of this format naming a known task."""
+    meta_path = Path(root) / META
+    if not meta_path.exists():
+        raise DatasetError(f"{root} is not a dataset folder: {META} is missing")
+    try:
+        meta = read_json(meta_path)
+    except UserError as e:
+        raise DatasetError(f"{e}; the dataset is corrupt") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{meta_path}: must be a JSON object (format, task, ...), got {type(meta).__name__}")
+    if meta.get("format") != FORMAT:
+        raise DatasetError(f"{meta_path}: format: unsupported {show(meta.get('format'))} (expected {FORMAT})")
+    if "task" not in meta:
+        raise DatasetError(f"{meta_path}: task: is required ({' or '.join(TASKS)})")
+    if meta["task"] not in TASKS:
+        raise DatasetError(f"{meta_path}: task: {show(meta['task'])} is not one of {', '.join(TASKS)}")
+    rule = meta.get("snippet_rule")
+    if rule is not None and not (isinstance(rule, dict) and isinstance(rule.get("before", 0), int)
+                                 and not isinstance(rule.get("before", 0), bool) and 0 <= rule.get("before", 0) < 10**6):
+        raise DatasetError(f"{meta_path}: snippet_rule: {show(rule)} must be an object whose 'before' is a step count")
+    return meta
 
 
 def scene_filename(index: int) -> str:
@@ -121,15 +150,7 @@ class Dataset:
 
     def __init__(self, root: str | Path, split: str | None = None, max_open_files: int = 32):
         self.root = Path(root)
-        meta_path = self.root / META
-        if not meta_path.exists():
-            raise DatasetError(f"{self.root} is not a dataset folder: {META} is missing")
-        try:
-            self.meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
-            raise DatasetError(f"{meta_path} is corrupt: {e}") from None
-        if self.meta.get("format") != FORMAT:
-            raise DatasetError(f"{meta_path}: unsupported format {self.meta.get('format')!r} (expected {FORMAT})")
+        self.meta = read_meta(self.root)
         self.task = self.meta["task"]
         self.files = sorted((self.root / SCENES).glob("scene_*.h5"))
         self._open: OrderedDict[Path, h5py.File] = OrderedDict()
@@ -141,11 +162,10 @@ class Dataset:
         self.pairs: list[tuple[int, int]] = []  # global trajectory ids
         for si, path in enumerate(self.files):
             f = self._file(si)
+            keys, pairs, splits = _check_scene(f, path)
             if split is not None and f.attrs["split"] != split:
                 continue
             base = len(self.trajectories)
-            keys = sorted((k for k in f if k.startswith("traj_")), key=lambda k: int(k.split("_")[1]))
-            pairs, splits = f["pairs"][()], f["pair_split"][()]
             windows = _pre_split_windows(pairs, splits, before)
             for k in keys:
                 g, ti = f[k], int(k.split("_")[1])
@@ -260,6 +280,49 @@ class Dataset:
             "min_clearance_m": round(float(min(t["min_clearance_m"] for t in tr)), 3) if tr else 0.0,
             "content_hash": self.content_hash(),
         }
+
+
+_TRAJ_ATTRS = ("success", "shelf_clearance_m", "min_clearance_m", "scenario")
+_TRAJ_ARRAYS = ("onboard", "cctv", "pose", "waypoints", "snippet")
+
+
+def _check_scene(f: h5py.File, path: Path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """A scene file's trajectory keys (in index order), pairs and pair splits, after checking that it
+    has everything a reader takes from it; a DatasetError names the file and what is missing."""
+    def bad(what: str):
+        return DatasetError(f"{path}: {what} (not a scene file written by infravla datagen)")
+
+    if str(f.attrs.get("split", "")) not in ("train", "val"):
+        raise bad(f"split: {show(f.attrs.get('split'))} is not 'train' or 'val'")
+    keys = [k for k in f if k.startswith("traj_")]
+    for k in keys:
+        if not k[5:].isdigit() or not isinstance(f[k], h5py.Group):
+            raise bad(f"{k}: not a trajectory group traj_<number>")
+        g = f[k]
+        for name in _TRAJ_ARRAYS:
+            if not isinstance(g.get(name), h5py.Dataset):
+                raise bad(f"{k}/{name}: is missing")
+        for name in _TRAJ_ATTRS:
+            if name not in g.attrs:
+                raise bad(f"{k}: attribute {name} is missing")
+        if g["snippet"].ndim != 1:
+            raise bad(f"{k}/snippet: must be one flag per frame, has shape {g['snippet'].shape}")
+    keys.sort(key=lambda k: int(k[5:]))
+    for name in ("pairs", "pair_split"):
+        if not isinstance(f.get(name), h5py.Dataset):
+            raise bad(f"{name}: is missing")
+    pairs, splits = f["pairs"][()], f["pair_split"][()]
+    if pairs.ndim != 2 or pairs.shape[1] != 2 or splits.shape != (len(pairs),):
+        raise bad(f"pairs {pairs.shape} / pair_split {splits.shape}: expected shapes (P, 2) and (P,)")
+    if not (np.issubdtype(pairs.dtype, np.integer) and np.issubdtype(splits.dtype, np.integer)):
+        raise bad("pairs and pair_split must hold integers")
+    have = {int(k[5:]) for k in keys}
+    if have != set(range(len(keys))):
+        raise bad(f"trajectories {sorted(have)[:6]}: expected traj_0 ... traj_{len(keys) - 1}")
+    missing = sorted({int(i) for i in pairs.ravel()} - have)
+    if missing:
+        raise bad(f"pairs: refers to trajectory {missing[0]}, which the file does not hold")
+    return keys, pairs, splits
 
 
 def _pre_split_windows(pairs: np.ndarray, splits: np.ndarray, before: int) -> dict[int, list[tuple[int, int, int]]]:

@@ -8,13 +8,13 @@ These are the counts behind docs/results.md's failure tables (e.g. "southern sta
 """
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from infravla import floorplan as fp
+from infravla.errors import UserError, read_json
 from infravla.tasks import generators as gen
 
 SPATIAL_KINDS = ("wrong aisle", "collision before any aisle", "collision on the route", "timeout")
@@ -22,6 +22,10 @@ SEMANTIC_KINDS = ("wrong side", "collision", "timeout")
 REQUIRED = {"scenario", "task", "success", "collision", "aisles", "astar_aisles", "poses"}
 TASK_REQUIRED = {"spatial": REQUIRED, "semantic": REQUIRED | {"right_quadrant"}}  # what failure_kind reads
 GROUP_FIELD = {"spatial": "blocked", "semantic": "instruction"}  # what ``scenario_fields`` adds to a record
+
+
+class ReportError(UserError):
+    """An evaluation report that cannot be read or drawn (a ValueError, as before)."""
 
 
 def failure_kind(rec: dict) -> str | None:
@@ -48,7 +52,7 @@ def _scenario_fields(rec: dict, lookup: dict) -> dict:
         return rec
     sc = lookup.get(rec["scenario"])
     if sc is None:
-        raise ValueError(f"record {rec['scenario']!r} has no {key!r} field and is not a test-set scenario: "
+        raise ReportError(f"record {rec['scenario']!r} has no {key!r} field and is not a test-set scenario: "
                          "re-run infravla eval --json to write it")
     from infravla.eval.rollout import scenario_fields
 
@@ -56,7 +60,7 @@ def _scenario_fields(rec: dict, lookup: dict) -> dict:
 
 
 def _test_scenarios(task: str) -> dict:
-    splits = ("test", "ood") if task == "spatial" else ("test", "ood", "synonyms", "phrasing", "phrasing-blind")
+    splits = ("test", "ood", "anystart") if task == "spatial" else ("test", "ood", "anystart", "synonyms", "synonyms-blind", "phrasing", "phrasing-blind")
     return {sc.name: sc for split in splits for sc in gen.testset(task, split)}
 
 
@@ -70,16 +74,16 @@ def _pattern_order(pattern: str) -> tuple:
 def failure_report(records: list[dict]) -> dict:
     """Counts per group and failure kind over ``records`` (dicts as ``infravla eval --json`` writes them)."""
     if not records:
-        raise ValueError("no rollout records to report on (infravla eval --json writes one per rollout)")
+        raise ReportError("no rollout records to report on (infravla eval --json writes one per rollout)")
     for i, r in enumerate(records):
         missing = sorted(TASK_REQUIRED.get(r.get("task"), REQUIRED) - set(r)) if isinstance(r, dict) else ["(not an object)"]
         if missing:
-            raise ValueError(f"record {i}: missing {', '.join(missing)} (not a record infravla eval --json wrote)")
+            raise ReportError(f"record {i}: missing {', '.join(missing)} (not a record infravla eval --json wrote)")
         if r["task"] not in TASK_REQUIRED:
-            raise ValueError(f"record {i}: task {r['task']!r} is not one infravla eval writes ({', '.join(TASK_REQUIRED)})")
+            raise ReportError(f"record {i}: task {r['task']!r} is not one infravla eval writes ({', '.join(TASK_REQUIRED)})")
     tasks = {r["task"] for r in records}
     if len(tasks) != 1:
-        raise ValueError(f"the records mix tasks: {sorted(tasks)}")
+        raise ReportError(f"the records mix tasks: {sorted(tasks)}")
     task = tasks.pop()
     lookup = {} if all(GROUP_FIELD[task] in r for r in records) else _test_scenarios(task)
     kinds = SPATIAL_KINDS if task == "spatial" else SEMANTIC_KINDS
@@ -108,14 +112,9 @@ def failure_report(records: list[dict]) -> dict:
 
 
 def load_records(path: str | Path) -> list[dict]:
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such file") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(doc, dict) or "records" not in doc:
-        raise ValueError(f"{path}: no per-rollout records (write them with infravla eval --json FILE)")
+    doc = read_json(path, ReportError)
+    if not isinstance(doc, dict) or not isinstance(doc.get("records"), list):
+        raise ReportError(f"{path}: no per-rollout records (write them with infravla eval --json FILE)")
     return doc["records"]
 
 
@@ -139,7 +138,7 @@ def plot_report(rep: dict, path: str | Path) -> None:
     import cv2
 
     if rep["task"] != "spatial":
-        raise ValueError("the heat map is drawn for spatial reports (start x blocking pattern)")
+        raise ReportError("the heat map is drawn for spatial reports (start x blocking pattern)")
     starts = sorted({g["start_y"] for g in rep["groups"]}, reverse=True)  # north at the top, as in the plan view
     patterns = sorted({g["blocked"] for g in rep["groups"]}, key=_pattern_order)
     cell, left, top = 78, 90, 60
@@ -165,4 +164,4 @@ def plot_report(rep: dict, path: str | Path) -> None:
             cv2.putText(img, f"{g['success']}/{g['rollouts']}", (x0 + 12, y0 + cell // 2 + 5), font, 0.5,
                         (0, 0, 0), 1, cv2.LINE_AA)
     if not cv2.imwrite(str(path), img):
-        raise ValueError(f"{path}: could not write the image (a .png path in an existing folder?)")
+        raise ReportError(f"{path}: could not write the image (a .png path in an existing folder?)")

@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 
 
+from infravla.errors import UserError, read_json, show
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.modeling_infravla import InfraVLAPolicy
 
@@ -17,8 +18,8 @@ FORMAT = "infravla.policy/1"
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints"
 
 
-class CheckpointError(RuntimeError):
-    pass
+class CheckpointError(UserError, RuntimeError):
+    """A checkpoint that cannot be found or read (a UserError; still a RuntimeError for old callers)."""
 
 
 def save_policy(model: InfraVLAPolicy, out_dir: str | Path, meta: dict | None = None) -> Path:
@@ -58,17 +59,25 @@ def load_policy(name_or_path: str | Path) -> tuple[InfraVLAPolicy, dict]:
     from safetensors.torch import load_file
 
     d = resolve(name_or_path)
+    if not (d / "config.json").exists():
+        raise CheckpointError(f"{d}: config.json is missing")
     try:
-        doc = json.loads((d / "config.json").read_text())
-    except FileNotFoundError:
-        raise CheckpointError(f"{d}: config.json is missing") from None
-    except json.JSONDecodeError as e:
-        raise CheckpointError(f"{d / 'config.json'} is corrupt: {e}") from None
+        doc = read_json(d / "config.json")
+    except UserError as e:
+        raise CheckpointError(f"{e}; the checkpoint is corrupt") from None
+    if not isinstance(doc, dict):
+        raise CheckpointError(f"{d / 'config.json'}: must be a JSON object with format, policy and meta, "
+                              f"got {type(doc).__name__}")
     if doc.get("format") != FORMAT:
-        raise CheckpointError(f"{d / 'config.json'}: format {doc.get('format')!r}, expected {FORMAT!r}")
+        raise CheckpointError(f"{d / 'config.json'}: format {show(doc.get('format'))}, expected {FORMAT!r}")
+    if "policy" not in doc:
+        raise CheckpointError(f"{d / 'config.json'}: policy: is required")
+    meta = doc.get("meta", {})
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{d / 'config.json'}: meta: must be an object, got {type(meta).__name__}")
     try:
         cfg = InfraVLAConfig.from_dict(doc["policy"])
-    except (KeyError, TypeError, ValueError) as e:
+    except (TypeError, ValueError) as e:
         raise CheckpointError(f"{d / 'config.json'}: bad policy config: {e}") from None
     try:
         state = load_file(str(d / "model.safetensors"))
@@ -87,7 +96,7 @@ def load_policy(name_or_path: str | Path) -> tuple[InfraVLAPolicy, dict]:
         if state[k].shape != v.shape:
             raise CheckpointError(f"{d}: weight {k} has shape {tuple(state[k].shape)}, config.json implies {tuple(v.shape)}")
     model.load_state_dict(state)
-    return model.eval(), doc.get("meta", {})
+    return model.eval(), meta
 
 
 def shipped_policies() -> list[dict]:

@@ -24,6 +24,7 @@ import torch
 
 from infravla import floorplan as fp
 from infravla.data.store import Dataset
+from infravla.errors import UserError
 from infravla.policy.inputs import goal_features, instruction_features
 from infravla.tasks.scenario import Scenario
 
@@ -31,7 +32,7 @@ MIN_LABEL_GAP_M = 0.25  # mean (x, y) distance between the pair's labels below w
 SAME_POSE_M, SAME_YAW_RAD = 0.05, 0.05  # A and B still at the same pose: the views are the only difference
 
 
-class ProbeError(RuntimeError):
+class ProbeError(UserError, RuntimeError):
     """Bad input to a probe (wrong task, no pairs, no snippet, no CCTV): the CLI exits 2."""
 
 

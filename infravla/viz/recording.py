@@ -31,6 +31,7 @@ import numpy as np
 
 from infravla import floorplan as fp
 from infravla import geometry as geo
+from infravla.errors import UserError
 from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
 from infravla.tasks.scenario import Scenario
 
@@ -100,6 +101,16 @@ class Saved:
     latest: Path | None  # the copy at recordings/run.rrd (or wherever asked)
 
 
+LIVE_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
+
+
+def check_live_uri(uri, option: str = "live viewer address") -> None:
+    """Raise RecordingError unless ``uri`` looks like a Rerun gRPC address (rerun+http://HOST:PORT/proxy)."""
+    if not isinstance(uri, str) or not any(uri.startswith(s) and len(uri) > len(s) for s in LIVE_SCHEMES):
+        raise RecordingError(f"{option} {uri!r} is not a Rerun viewer address: expected "
+                             f"rerun+http://HOST:PORT/proxy (schemes: {', '.join(LIVE_SCHEMES)})")
+
+
 class RolloutRecorder:
     """Log one rollout into its own Rerun recording: ``on_step`` plugs into ``eval.rollout.rollout``.
 
@@ -123,15 +134,28 @@ class RolloutRecorder:
         self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
         sinks = []
         self._tmp = None
-        if self.save is not None:
-            self.save.parent.mkdir(parents=True, exist_ok=True)
-            self._tmp = self.save.with_name(f".{self.save.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.tmp")
-            sinks.append(rr.FileSink(str(self._tmp)))
-        if live_uri:
-            sinks.append(rr.GrpcSink(live_uri))
-        if not sinks:
+        if not (self.save is not None or live_uri):
             raise ValueError("a recorder needs a file to save to or a live viewer to stream to")
-        self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.title))
+        # check what the user gave before any file is made: a bad address or a folder as the target
+        # must not leave a temporary file behind
+        if live_uri:
+            check_live_uri(live_uri)
+        for p in (self.save, self.latest):
+            if p is not None and p.is_dir():
+                raise RecordingError(f"{p}: is a folder; give the .rrd file to write")
+        try:
+            if live_uri:
+                sinks.append(rr.GrpcSink(live_uri))
+            if self.save is not None:
+                self.save.parent.mkdir(parents=True, exist_ok=True)
+                self._tmp = self.save.with_name(f".{self.save.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.tmp")
+                sinks.insert(0, rr.FileSink(str(self._tmp)))
+            self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.title))
+        except (RuntimeError, OSError) as e:
+            self.rec = None
+            if self._tmp is not None and self._tmp.exists():
+                self._tmp.unlink()
+            raise RecordingError(f"cannot record to {self.save or live_uri}: {e}") from None
         self._executed: list[tuple[float, float]] = []
         self.first_frame_logged = False
         self._log_static()
@@ -354,8 +378,13 @@ def record_rollout(model, scenario: Scenario, save: str | Path | None = None, li
     own_env = env is None
     if own_env:
         env = WarehouseEnv(scenario.task, SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size))
-    recorder = RolloutRecorder(scenario, save=save, live_uri=live_uri, title=title, model=model,
-                               attribution_every=attribution_every, latest=latest)
+    try:
+        recorder = RolloutRecorder(scenario, save=save, live_uri=live_uri, title=title, model=model,
+                                   attribution_every=attribution_every, latest=latest)
+    except BaseException:
+        if own_env:
+            env.close()
+        raise
     run_env = env
     if swap_with is not None:
         from infravla.probes.counterfactual import SwappedViews
@@ -381,8 +410,8 @@ def record_rollout(model, scenario: Scenario, save: str | Path | None = None, li
     return rec, recorder.close(), recorder
 
 
-class RecordingError(RuntimeError):
-    pass
+class RecordingError(UserError, RuntimeError):
+    """A recording that cannot be written or read back (a UserError; still a RuntimeError for old callers)."""
 
 
 def _rerun(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:

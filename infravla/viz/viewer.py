@@ -20,6 +20,8 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
+from infravla.errors import UserError
+
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_MEMORY_LIMIT = "512MiB"  # the server's buffer for late-joining viewers; older messages are dropped
 
@@ -96,8 +98,8 @@ def _popen(*args, **kwargs) -> subprocess.Popen:
     return box[0]
 
 
-class ViewerError(RuntimeError):
-    pass
+class ViewerError(UserError, RuntimeError):
+    """The live viewer cannot start (a port in use, ...): a UserError, still a RuntimeError for old callers."""
 
 
 class LiveViewer:
