@@ -1,4 +1,9 @@
-"""The ``infravla`` command line. Exit codes: 0 ok, 2 bad input (with a message naming what is wrong)."""
+"""The ``infravla`` command line. Exit codes: 0 ok, 2 bad input (with a message naming what is wrong).
+
+Every mistake a user can make raises an ``infravla.errors.UserError``; ``main`` prints it as one line,
+``infravla: error: <message>``, and exits 2. Commands check their arguments and output paths before any
+work starts. Any other exception is a bug and keeps its traceback.
+"""
 from __future__ import annotations
 
 import argparse
@@ -6,9 +11,22 @@ import json
 import sys
 from pathlib import Path
 
+from infravla.errors import ConfigError, UserError, check_writable_file
 
-class CLIError(Exception):
-    pass
+
+class CLIError(UserError):
+    """A bad command-line argument."""
+
+
+def _at_least(value: int, lo: int, option: str) -> None:
+    if value < lo:
+        raise CLIError(f"{option} {value}: must be at least {lo}")
+
+
+def _option_error(e: ConfigError) -> CLIError:
+    """A config field's error as the command-line option that set it (swap_min -> --swap-min)."""
+    field, sep, rest = str(e).partition(": ")
+    return CLIError(f"--{field.replace('_', '-')}: {rest}" if sep else str(e))
 
 
 def _emit(obj: dict, as_json: bool, width: int = 24) -> None:
@@ -24,8 +42,13 @@ def _load_scenario(path: str):
     from infravla.supervisor.planner import check_reachable
     from infravla.tasks.scenario import Scenario
 
+    from infravla.tasks.scenario import ScenarioError
+
     sc = Scenario.load(path)
-    check_reachable(sc)
+    try:
+        check_reachable(sc)
+    except ScenarioError as e:
+        raise e.in_file(path) from None
     return sc
 
 
@@ -73,6 +96,8 @@ def cmd_render(a) -> int:
 def cmd_demo(a) -> int:
     from infravla.data.demos import run_supervisor
 
+    if a.plot:
+        check_writable_file(a.plot, "--plot")
     sc = _load_scenario(a.file)
     world = None
     if a.plot:
@@ -108,10 +133,16 @@ def cmd_datagen(a) -> int:
             overrides[field] = typ(value)
         except ValueError:
             raise CLIError(f"--set {item!r}: {value!r} is not a {typ.__name__}") from None
-    if a.scenes < 1:
-        raise CLIError("--scenes must be at least 1")
+    _at_least(a.scenes, 1, "--scenes")
+    _at_least(a.workers, 1, "--workers")
     try:
-        cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, SimConfig(**overrides),
+        sim = SimConfig(**overrides)
+    except ConfigError as e:  # "sim.cctv_size: -5 must be ..."
+        raise CLIError(f"--set {e}") from None
+    if Path(a.out).exists() and not Path(a.out).is_dir():
+        raise CLIError(f"--out {a.out}: is a file, not a dataset folder")
+    try:
+        cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, sim,
                             start_jitter_m=a.start_jitter_m, start_jitter_deg=a.start_jitter_deg,
                             disturbance=a.disturbance, spatial_routes=a.spatial_routes, start=a.start)
     except ValueError as e:
@@ -194,23 +225,33 @@ def cmd_train(a) -> int:
         if not shipped.exists():
             raise CLIError(f"--config {a.config!r}: no such file, nor a shipped config name")
         path = shipped
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise CLIError(f"{path}: not valid JSON ({e})") from None
+    from infravla.data.store import read_meta
+    from infravla.errors import config_from_dict, read_json
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+
+    doc = read_json(path)
+    if not isinstance(doc, dict):
+        raise CLIError(f"{path}: must be a JSON object of training config fields, got {type(doc).__name__}")
     for item in a.set or []:  # dotted overrides, e.g. --set steps=200 --set policy.d_model=64
-        key, _, value = item.partition("=")
+        key, eq, value = item.partition("=")
+        if not eq or not key or "" in key.split("."):
+            raise CLIError(f"--set {item!r}: expected KEY=VALUE, e.g. steps=200 or policy.d_model=64")
         target = doc
         *parents, leaf = key.split(".")
-        for k in parents:
+        for i, k in enumerate(parents):
             target = target.setdefault(k, {})
+            if not isinstance(target, dict):
+                raise CLIError(f"--set {item!r}: {'.'.join(parents[:i + 1])} is not an object in {path}")
         target[leaf] = _parse_value(value)
     if a.seed is not None:
         doc["seed"] = a.seed
-    try:
-        cfg = TrainConfig.from_dict(doc)
-    except (TypeError, ValueError) as e:
-        raise CLIError(f"{path}: {e}") from None
+    cfg = config_from_dict(TrainConfig, doc, str(path))
+    if not cfg.init:  # a fresh policy: its config is checked now, not after the data is opened
+        config_from_dict(InfraVLAConfig, {**cfg.policy, "use_cctv": cfg.use_cctv}, f"{path}: policy")
+    for data in [cfg.data] + ([cfg.recovery] if isinstance(cfg.recovery, str) else list(cfg.recovery or [])):
+        read_meta(data)
+    if Path(a.out).exists() and not Path(a.out).is_dir():
+        raise CLIError(f"--out {a.out}: is a file, not a folder")
     r = train(cfg, a.out, progress=not a.quiet)
     _emit(r, a.json)
     return 0
@@ -222,13 +263,14 @@ def cmd_mine_recovery(a) -> int:
     from infravla.policy.checkpoint import load_policy
     from infravla.policy.inputs import PolicyRunner
     from infravla.sim.config import SimConfig
-    from infravla.sim.env import WarehouseEnv
 
     model, meta = load_policy(a.checkpoint)
     task = Dataset(a.data).task
     if meta.get("task") and meta["task"] != task:
         raise CLIError(f"the checkpoint was trained on the {meta['task']} task; {a.data} is a {task} dataset")
     cfg = RecoveryConfig(d_r=a.d_r, eps_on=a.eps_on, k=a.k, seed=a.seed, route_errors_only=a.route_errors_only)
+    from infravla.sim.env import WarehouseEnv
+
     env = WarehouseEnv(task, SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size))
     try:
         r = mine(PolicyRunner(model), a.data, a.out, cfg, env=env, progress=not a.quiet)
@@ -241,14 +283,18 @@ def cmd_mine_recovery(a) -> int:
 
 
 def cmd_probe(a) -> int:
-    from infravla.probes.counterfactual import ProbeError
     from infravla.probes.run import USES_CAMERAS, Thresholds, run_probes
 
-    th = Thresholds(swap_min=a.swap_min, ablation_min_m=a.ablation_min_m, confidence=a.confidence)
     try:
-        r = run_probes(a.checkpoint, a.task, data=a.data, thresholds=th, closed_loop=a.closed_loop, progress=not a.quiet)
-    except ProbeError as e:
-        raise CLIError(str(e)) from None
+        th = Thresholds(swap_min=a.swap_min, ablation_min_m=a.ablation_min_m, confidence=a.confidence)
+    except ConfigError as e:
+        raise _option_error(e) from None
+    _at_least(a.closed_loop, 0, "--closed-loop")
+    if a.json_file:
+        check_writable_file(a.json_file, "--json")
+    if a.attribution_png:
+        check_writable_file(a.attribution_png, "--attribution-png")
+    r = run_probes(a.checkpoint, a.task, data=a.data, thresholds=th, closed_loop=a.closed_loop, progress=not a.quiet)
     first = r["attribution"].pop("_first", None) if r["attribution"] else None
     if a.attribution_png and first is not None:
         import cv2
@@ -261,7 +307,7 @@ def cmd_probe(a) -> int:
     if first is not None and a.json_file:
         r["attribution"]["first_frame"] = first[0].to_dict()
     if a.json_file:
-        Path(a.json_file).write_text(json.dumps(r, indent=2) + "\n")
+        _write_atomic(Path(a.json_file), json.dumps(r, indent=2) + "\n")
     summary = {k: r[k] for k in ("checkpoint", "task", "verdict", "swap_score", "swap_score_lower_bound")}
     summary["ablation_other_scene_m"] = r["ablation"].get("other_scene")
     summary["closed_loop_swap_score"] = r["closed_loop_swap_score"]
@@ -276,17 +322,22 @@ def cmd_eval(a) -> int:
     from infravla.eval.rollout import jittered, repeated_metrics, rollout
     from infravla.policy.checkpoint import load_policy
     from infravla.policy.inputs import PolicyRunner
-    from infravla.sim.env import WarehouseEnv
     from infravla.tasks import generators as gen
     from infravla.tasks.scenario import Scenario
 
-    model, meta = load_policy(a.checkpoint)
+    _at_least(a.max_steps, 1, "--max-steps")
+    _at_least(a.repeats, 1, "--repeats")
+    if a.json_file:
+        check_writable_file(a.json_file, "--json")
     if a.scenarios:
+        if not Path(a.scenarios).is_dir():
+            raise CLIError(f"--scenarios {a.scenarios}: not a folder of scenario JSON files")
         files = sorted(Path(a.scenarios).glob("*.json"))
         if not files:
             raise CLIError(f"--scenarios {a.scenarios}: no scenario JSON files there")
-        scenarios = [Scenario.load(f) for f in files]
-    else:
+        scenarios = [Scenario.load(f) for f in files]  # a ScenarioError names the bad file
+    model, meta = load_policy(a.checkpoint)
+    if not a.scenarios:
         task = a.task or meta.get("task")
         if task is None:
             raise CLIError("--task is needed: the checkpoint does not record its task")
@@ -302,13 +353,12 @@ def cmd_eval(a) -> int:
     task = tasks.pop()
     cfg = model.cfg
     from infravla.sim.config import SimConfig
+    from infravla.sim.env import WarehouseEnv  # (imports pybullet, which prints a line: after the checks)
 
     env = WarehouseEnv(task, SimConfig(cctv_size=cfg.cctv_size, onboard_size=cfg.onboard_size), max_steps=a.max_steps)
     runner = PolicyRunner(model)
     from tqdm import tqdm
 
-    if a.repeats < 1:
-        raise CLIError(f"--repeats {a.repeats}: need at least 1")
     runs = [(r, jittered(sc, r)) for r in range(a.repeats) for sc in scenarios]
     records = []
     for r, sc in tqdm(runs, desc="eval", disable=a.quiet):
@@ -318,11 +368,8 @@ def cmd_eval(a) -> int:
         records.append(rec)
     env.close()
     result = {**repeated_metrics(records, a.repeats), "checkpoint": str(a.checkpoint)}
-    if a.json_file:
-        out = Path(a.json_file)
-        tmp = out.with_name(f".{out.name}.partial")
-        tmp.write_text(json.dumps({**result, "records": [r.to_dict() for r in records]}) + "\n")
-        tmp.replace(out)  # a finished report or none: never half of one
+    if a.json_file:  # a finished report or none: never half of one
+        _write_atomic(Path(a.json_file), json.dumps({**result, "records": [r.to_dict() for r in records]}) + "\n")
     _emit(result, False)
     return 0
 
@@ -330,12 +377,11 @@ def cmd_eval(a) -> int:
 def cmd_failures(a) -> int:
     from infravla.eval.report import failure_report, format_report, load_records, plot_report
 
-    try:
-        rep = failure_report(load_records(a.report))
-        if a.png:
-            plot_report(rep, a.png)
-    except ValueError as e:
-        raise CLIError(str(e)) from None
+    if a.png:
+        check_writable_file(a.png, "--png")
+    rep = failure_report(load_records(a.report))
+    if a.png:
+        plot_report(rep, a.png)
     print(json.dumps(rep, indent=2) if a.json else format_report(rep))
     return 0
 
@@ -344,8 +390,15 @@ def cmd_rollout(a) -> int:
     from tqdm import tqdm
 
     from infravla.policy.checkpoint import load_policy, resolve
-    from infravla.viz.recording import outcome, record_rollout, verify_recording
+    from infravla.viz.recording import check_live_uri, outcome, record_rollout, verify_recording
 
+    _at_least(a.max_steps, 1, "--max-steps")
+    _at_least(a.attribution_every, 0, "--attribution-every")
+    if a.live:
+        check_live_uri(a.live, "--live")
+    check_writable_file(a.save, "--save")
+    if a.latest:
+        check_writable_file(a.latest, "--latest")
     sc = _load_scenario(a.scenario)
     model, meta = load_policy(a.checkpoint)
     if meta.get("task") and meta["task"] != sc.task:
@@ -373,6 +426,18 @@ def cmd_rollout(a) -> int:
         _emit(result, False)
         print(f"open it with: rerun {saved.path}")
     return 0
+
+
+def _write_atomic(out: Path, text: str) -> None:
+    """Write ``text`` to ``out`` under a temporary name and rename it: a finished file or none."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial")
+    try:
+        tmp.write_text(text)
+        tmp.replace(out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def cmd_checkpoints(a) -> int:
@@ -419,7 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_scenario_validate)
     s = sc.add_parser("testset", help="write the fixed test scenarios, one JSON file each")
     s.add_argument("--task", choices=("semantic", "spatial"), required=True)
-    s.add_argument("--split", default="test", help="test | ood (both tasks) | synonyms | phrasing | phrasing-blind (semantic)")
+    s.add_argument("--split", default="test", help="test | ood | anystart (both tasks) | synonyms | synonyms-blind | phrasing | phrasing-blind (semantic)")
     s.add_argument("--out", required=True)
     s.set_defaults(fn=cmd_scenario_testset)
 
@@ -447,8 +512,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--start-jitter-deg", type=float, default=0.0, metavar="DEG", help="and turn it by up to DEG")
     s.add_argument("--disturbance", type=float, default=0.0, metavar="RAD_S",
                    help="disturb the executed turn rate (std, rad/s) and label with the undisturbed supervisor (DART)")
-    s.add_argument("--start", choices=("default", "any"), default="default",
-                   help="default: the paper's starts; any: anywhere on the free floor, any heading")
+    s.add_argument("--start", choices=("default", "any", "mixed"), default="default",
+                   help="default: the paper's starts; any: anywhere on the free floor, any heading; "
+                        "mixed: every other scene anywhere")
     s.add_argument("--spatial-routes", type=int, default=2, metavar="N",
                    help="spatial: up to N trajectories per scene on different A* routes, all pairs counterfactual "
                         "(2, the paper's one pair; up to 4)")
@@ -525,7 +591,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("eval", help="closed-loop evaluation of a checkpoint")
     s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
-    s.add_argument("--split", default="test", help="test | ood | synonyms | phrasing | phrasing-blind")
+    s.add_argument("--split", default="test", help="test | ood | anystart | synonyms | synonyms-blind | phrasing | phrasing-blind")
     s.add_argument("--task", choices=("semantic", "spatial"), help="default: the checkpoint's task")
     s.add_argument("--scenarios", help="evaluate every scenario JSON file in this folder instead")
     s.add_argument("--json", dest="json_file", help="write metrics and one record per rollout to this file")
@@ -567,20 +633,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(e: BaseException) -> str:
+    return " | ".join(line.strip() for line in str(e).splitlines() if line.strip()) or type(e).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
-    from infravla.data.store import DatasetError
-    from infravla.tasks.scenario import ScenarioError
-
     args = build_parser().parse_args(argv)
-    errors = (ScenarioError, DatasetError, CLIError)
-    if args.cmd in ("train", "eval", "mine-recovery", "probe", "rollout"):
-        from infravla.policy.checkpoint import CheckpointError
-
-        errors += (CheckpointError,)
     try:
         return args.fn(args)
-    except errors as e:
-        print(f"error: {e}", file=sys.stderr)
+    except UserError as e:  # a mistake in the input: one line, exit 2; anything else is a bug (traceback)
+        print(f"infravla: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
