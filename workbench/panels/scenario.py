@@ -12,7 +12,7 @@ from infravla.tasks import editing as ed
 from infravla.tasks import generators as gen
 from infravla.tasks.scenario import Scenario, ScenarioError, default_instruction
 
-SPLITS = {"semantic": ("test", "ood", "synonyms", "phrasing", "phrasing-blind"), "spatial": ("test", "ood")}
+SPLITS = {"semantic": ("test", "ood", "anystart", "synonyms", "synonyms-blind", "phrasing", "phrasing-blind"), "spatial": ("test", "ood", "anystart")}
 
 
 def _k(name: str) -> str:
