@@ -136,3 +136,85 @@ def test_a_rollout_runs_streams_and_is_saved(at, tmp_path):
     at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
     assert not at.exception and at.slider(key="along_step").max == 11
     assert any("Mean gap between the two predictions" in m.value for m in at.markdown)
+
+
+# --- outcomes in words (issue 37): one wording, infravla.eval.outcome.describe_outcome ---------------------
+def _record(sc, poses, **kw):
+    import numpy as np
+
+    from infravla.eval.rollout import RolloutRecord
+    from infravla.supervisor.planner import plan, route_aisles
+
+    poses = np.asarray(poses, dtype=float)
+    d = dict(scenario=sc, poses=poses, predictions=np.zeros((len(poses) - 1, 8, 4)), commands=np.zeros((len(poses) - 1, 2)),
+             success=False, collision=False, steps=len(poses) - 1, shelf_clearance_m=0.5,
+             aisles=route_aisles(poses[:, :2]), astar_aisles=route_aisles(plan(sc).path))
+    return RolloutRecord(**{**d, **kw})
+
+
+def _spatial_swap_collision():
+    """A (WS blocked) driven with B's (WN blocked) views: into WS, B's way, and onto A's blocker."""
+    from infravla import floorplan as fp
+    from infravla.tasks import generators as gen
+
+    ts = {s.name: s for s in gen.testset("spatial", "test")}
+    a, b = ts["spatial-test-WS-s0-g0"], ts["spatial-test-WN-s0-g0"]
+    ws = fp.AISLES["WS"]
+    poses = [[a.start.x, a.start.y, 0.0], [ws.x0 + 1.0, ws.center[1], 0.0], [a.blockers[0].x - 3.3, ws.center[1], 0.0]]
+    return a, b, _record(a, poses, collision=True)
+
+
+def _finished_job(record, swap_with=None, checkpoint="spatial-stage2"):
+    from infravla.viz.jobs import RolloutJob, RunSpec
+
+    job = RolloutJob([RunSpec(label=f"{checkpoint} on {record.scenario.name}", model=None, scenario=record.scenario,
+                              swap_with=swap_with, checkpoint=checkpoint)], max_steps=300)
+    job.states[0].record, job.states[0].done = record, True
+    return job
+
+
+def test_describe_outcome_words_a_collision_and_the_aisles():
+    from infravla.eval.outcome import aisles_phrase, describe_outcome
+
+    a, b, rec = _spatial_swap_collision()
+    plain = describe_outcome(rec)
+    assert "collision" in plain and "the blocker in WS" in plain and a.name in plain
+    assert "through WS" in plain and "A*'s route goes through WN then ES" in plain
+    swapped = describe_outcome(rec, swap=(a, b))
+    assert "A's blocker in WS" in swapped and "B's route" in swapped and "B's cameras" in swapped
+    assert "[" not in swapped and "'WS'" not in swapped  # no Python list syntax
+    assert aisles_phrase(["WS", "EN"]) == "through WS then EN" and aisles_phrase([]) == "through no aisle"
+    timeout = describe_outcome(_record(a, rec.poses))
+    assert "timeout" in timeout and "still on its way" in timeout
+
+
+def test_the_rollout_page_words_outcomes_with_the_one_function(at):
+    from infravla.eval.outcome import describe_outcome
+
+    a, b, rec = _spatial_swap_collision()
+    at.session_state["job"] = _finished_job(rec, swap_with=b)
+    at.session_state["job_reported"] = True
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    assert not at.exception, at.exception
+    shown = [w.value for w in at.warning]
+    assert describe_outcome(rec, swap=(a, b)) in shown
+    assert not any("neither route" in m.value or "taken: [" in m.value for m in at.markdown)
+
+
+def test_the_swap_page_says_whose_cameras_the_closed_loop_followed(at):
+    from infravla.eval.outcome import describe_outcome
+    from infravla.probes.counterfactual import counterfactual_of
+
+    a = at.session_state["scenario"]  # semantic-test-000-barrel
+    b = counterfactual_of(a)  # the barrel trades places with an object in another quarter of the hall
+    o = b.target_object()
+    rec = _record(a, [[a.start.x, a.start.y, a.start.yaw], [o.x * 0.5, o.y, 0.0], [o.x - 1.5, o.y, 0.0]])
+    at.session_state["job"] = _finished_job(rec, swap_with=b, checkpoint="semantic-stage1")
+    at.session_state["job_reported"] = True
+    at.session_state["swap_pair"] = (a, b)
+    at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
+    assert not at.exception, at.exception
+    said = describe_outcome(rec, swap=(a, b))
+    assert said in [w.value for w in at.warning]
+    assert "**B's way**" in said and "timeout" in said and "[" not in said
+    assert not any("neither route" in m.value for m in at.markdown)

@@ -3,6 +3,8 @@ current scenario. UI only; every computation is in ``infravla``."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import re
 import sys
 from pathlib import Path
 
@@ -99,6 +101,33 @@ def set_scenario(sc: Scenario, external: bool = True) -> None:
         scene_editor().set_scenario(sc)
     except Exception as e:  # the 3D view is a convenience; the form works without it
         st.session_state["editor_error"] = str(e)
+
+
+EDITED = "edited from "
+
+
+def as_edit(sc: Scenario, original: Scenario) -> Scenario:
+    """``sc`` named as what it is: ``original``'s name when nothing but the name differs, else "edited from
+    <original's name>" (an edit of an edit keeps the first original's name)."""
+    strip = lambda s: {k: v for k, v in s.to_dict().items() if k != "name"}  # noqa: E731
+    if strip(sc) == strip(original):
+        return dataclasses.replace(sc, name=original.name)
+    if original.name and original.name.startswith(EDITED):
+        return dataclasses.replace(sc, name=original.name)
+    return dataclasses.replace(sc, name=f"{EDITED}{original.name}" if original.name else f"edited {original.task} scenario")
+
+
+def display_name(sc: Scenario) -> str:
+    return sc.name or f"unnamed {sc.task} scenario"
+
+
+def file_stem(sc: Scenario) -> str:
+    """A file-name-safe form of the scenario's name: "edited from semantic-test-000-barrel" ->
+    "semantic-test-000-barrel-edited"."""
+    name = sc.name or sc.task
+    if name.startswith(EDITED):
+        name = f"{name[len(EDITED):]}-edited"
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-") or sc.task
 
 
 def rev() -> int:

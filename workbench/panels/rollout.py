@@ -19,8 +19,8 @@ def start_job(names: list[str], sc, max_steps: int, attribution_every: int, swap
         model, _ = common.policy(name)
         tag = "swap-" if swap_with is not None else ""
         runs.append(RunSpec(
-            label=f"{name} on {sc.name or sc.task}" + (f" seeing {swap_with.name or 'B'}'s cameras" if swap_with is not None else ""),
-            model=model, scenario=sc, save=common.recordings() / f"{stamp}-{tag}{name}-{sc.name or sc.task}.rrd",
+            label=f"{name} on {common.display_name(sc)}" + (f" seeing {swap_with.name or 'B'}'s cameras" if swap_with is not None else ""),
+            model=model, scenario=sc, save=common.recordings() / f"{stamp}-{tag}{name}-{common.file_stem(sc)}.rrd",
             latest=common.recordings() / ("run.rrd" if i == 0 else "run-compare.rrd"),
             live_uri=common.viewer(i).uri, swap_with=swap_with, checkpoint=name))
     job = RolloutJob(runs, max_steps=max_steps, attribution_every=attribution_every, pool=common.env_pool()).start()
@@ -29,20 +29,17 @@ def start_job(names: list[str], sc, max_steps: int, attribution_every: int, swap
 
 
 def show_outcome(state, spec) -> None:
+    """The rollout's outcome in words (``infravla.eval.outcome``, the one wording), and its clearance."""
     if state.error:
         st.error(f"the rollout failed: {state.error}")
         return
-    from infravla.viz.recording import outcome
+    from infravla.eval.outcome import describe_outcome
 
-    d = outcome(state.record)
-    verdict = "success" if d["success"] else "stopped" if d["stopped"] else "collision" if d["collision"] else "did not arrive"
-    (st.success if d["success"] else st.warning)(
-        f"**{verdict}** after {d['steps']} steps ({d['steps'] / 3:.1f} s)")
-    c1, c2, c3 = st.columns(3)
-    c1.metric("closest to a shelf", f"{d['shelf_clearance_m']:.2f} m")
-    c2.metric("aisles taken", " → ".join(d["aisles"]) or "none")
-    c3.metric("A* route", " → ".join(d["astar_aisles"]) or "none", "same route" if d["same_route"] else "different route",
-              delta_color="normal" if d["same_route"] else "inverse")
+    rec = state.record
+    swap = (spec.scenario, spec.swap_with) if spec.swap_with is not None else None
+    letters = st.session_state.get("swap_letters", ("A", "B"))
+    (st.success if rec.success else st.warning)(describe_outcome(rec, swap=swap, letters=letters))
+    st.metric("closest to a shelf", f"{rec.shelf_clearance_m:.2f} m")
     if state.saved and state.saved.path:
         st.caption(f"saved: `{state.saved.path}` (replay: `rerun {state.saved.latest or state.saved.path}`)")
 
@@ -73,7 +70,7 @@ def render() -> None:
                "waypoint is executed. The viewer shows the ceiling views, the on-board view, the plan view with the "
                "A* path, the executed path and the predicted waypoints (5th in magenta), and time series. Every "
                f"rollout is also saved to `{common.recordings()}/` (the latest as `run.rrd`).")
-    st.markdown(f"Scenario: {ed.summary(sc)}")
+    st.markdown(f"Scenario `{common.display_name(sc)}`: {ed.summary(sc)}")
     names = common.policies(sc.task)
     if not names:
         st.error(f"no shipped checkpoint for the {sc.task} task")

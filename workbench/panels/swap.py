@@ -59,15 +59,16 @@ def render() -> None:
     if not names:
         st.error(f"no shipped {task} checkpoint with ceiling cameras")
         return
-    c1, c2 = st.columns([1, 2])
-    ckpt = c1.selectbox("Checkpoint", names, common.default_checkpoint(task, names), key=f"swap_ckpt_{task}")
+    ckpt = st.selectbox("Checkpoint", names, common.default_checkpoint(task, names), key=f"swap_ckpt_{task}")
     ds, pairs = probe_data(task)
     labels = [f"pair {i}: A = {_traj(task, a).scenario.name}, B = {_traj(task, b).scenario.name}" for i, (a, b) in enumerate(pairs[:40])]
-    pi = c2.selectbox(f"Counterfactual pair ({task} probe set)", range(len(labels)), format_func=labels.__getitem__, key=f"pair_{task}")
+    # a row of its own: the two scenario names are long and a narrower box cuts them off
+    pi = st.selectbox(f"Counterfactual pair ({task} probe set)", range(len(labels)), format_func=labels.__getitem__, key=f"pair_{task}")
     a, b = pairs[pi]
     direction = st.radio("Which robot, whose cameras", ["A's robot with B's ceiling views", "B's robot with A's ceiling views"],
                          horizontal=True, key="swap_dir")
     own_i, other_i = (a, b) if direction.startswith("A") else (b, a)
+    letters = ("A", "B") if direction.startswith("A") else ("B", "A")
     own, other = _traj(task, own_i), _traj(task, other_i)
     res = swap(ckpt, task, own_i, other_i)
     if not res["steps"]:
@@ -95,13 +96,14 @@ def render() -> None:
     with st.expander("every step"):
         st.dataframe(votes, width="stretch")
     st.subheader("Closed loop")
-    st.caption("Drive A's scenario while the policy sees B's scene (rendered with the robot where it really is), "
-               "streamed to the viewer and saved like any rollout. The outcome says whose way it went.")
-    if st.button("Drive A with B's cameras", key="swap_drive"):
+    st.caption(f"Drive {letters[0]}'s scenario while the policy sees {letters[1]}'s scene (rendered with the robot where "
+               "it really is), streamed to the viewer and saved like any rollout. The outcome says whose way it went.")
+    if st.button(f"Drive {letters[0]} with {letters[1]}'s cameras", key="swap_drive"):
         from panels.rollout import start_job
 
         st.session_state["job_reported"] = False
         st.session_state["swap_pair"] = (own.scenario, other.scenario)
+        st.session_state["swap_letters"] = letters
         start_job([ckpt], own.scenario, 150 if task == "semantic" else 300, 0, swap_with=other.scenario)
     job = st.session_state.get("job")
     st.iframe(common.viewer(0).url, height=640)
@@ -164,12 +166,9 @@ def _closed_loop_progress() -> None:
     state = job.states[0]
     st.progress(min(state.step / job.max_steps, 1.0), text=f"step {state.step} / {job.max_steps}")
     if state.done and state.record is not None:
-        from infravla.probes.counterfactual import swap_follows
+        from infravla.eval.outcome import describe_outcome
 
-        f = swap_follows(pair[0], pair[1], state.record)
-        msg = {"cctv": "followed **the cameras** (B's way)", "onboard": "followed **its own on-board view** (A's way): a copycat",
-               "neither": "took **neither** route"}[f["follows"]]
-        st.markdown(f"The rollout {msg}; taken: `{f['taken']}`, A's: `{f['own']}`, B's: `{f['swapped']}`.")
+        (st.success if state.record.success else st.warning)(describe_outcome(state.record, swap=pair, letters=st.session_state.get("swap_letters", ("A", "B"))))
         if state.saved and state.saved.path:
             st.caption(f"saved: `{state.saved.path}`")
     elif state.error:
