@@ -23,6 +23,15 @@ def _at_least(value: int, lo: int, option: str) -> None:
         raise CLIError(f"{option} {value}: must be at least {lo}")
 
 
+def _check_out_dir(path: str, option: str = "--out") -> None:
+    """An output folder: it, or its nearest existing parent, must be a folder (checked before the work)."""
+    p = Path(path)
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    if p.exists() and not p.is_dir():
+        raise CLIError(f"{option} {path}: {p} is a file, not a folder")
+
+
 def _option_error(e: ConfigError) -> CLIError:
     """A config field's error as the command-line option that set it (swap_min -> --swap-min)."""
     field, sep, rest = str(e).partition(": ")
@@ -76,6 +85,7 @@ def cmd_scenario_testset(a) -> int:
         scs = gen.testset(a.task, a.split)
     except ValueError as e:
         raise CLIError(str(e)) from None
+    _check_out_dir(a.out)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for sc in scs:
@@ -87,6 +97,7 @@ def cmd_scenario_testset(a) -> int:
 def cmd_render(a) -> int:
     from infravla.viz.plan import render_scenario
 
+    _check_out_dir(a.out)
     sc = _load_scenario(a.file)
     for p in render_scenario(sc, a.out):
         print(p)
@@ -139,8 +150,7 @@ def cmd_datagen(a) -> int:
         sim = SimConfig(**overrides)
     except ConfigError as e:  # "sim.cctv_size: -5 must be ..."
         raise CLIError(f"--set {e}") from None
-    if Path(a.out).exists() and not Path(a.out).is_dir():
-        raise CLIError(f"--out {a.out}: is a file, not a dataset folder")
+    _check_out_dir(a.out)
     try:
         cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, sim,
                             start_jitter_m=a.start_jitter_m, start_jitter_deg=a.start_jitter_deg,
@@ -177,6 +187,7 @@ def cmd_pretrain_vision(a) -> int:
 
     if a.steps < 1 or a.scenes < 1 or a.probe_scenes < 1:
         raise CLIError("--steps, --scenes and --probe-scenes must be positive")
+    _check_out_dir(a.out)
     r = run(AlignConfig(scenes=a.scenes, probe_scenes=a.probe_scenes, steps=a.steps, seed=a.seed), a.out,
             progress=not a.quiet)
     p = r["probe"]
@@ -197,6 +208,7 @@ def cmd_binding_probe(a) -> int:
     vision = Path(a.vision) if a.vision else SHIPPED_VISION
     if not vision.exists():
         raise CLIError(f"--vision {vision}: no such file")
+    _check_out_dir(a.out)
     r = run(BindingConfig(train_scenes=a.train_scenes, test_scenes=a.test_scenes, steps=a.steps, seed=a.seed),
             a.out, vision, progress=not a.quiet)
     summary = {"out": a.out, "seconds": r["seconds"]}
@@ -250,8 +262,7 @@ def cmd_train(a) -> int:
         config_from_dict(InfraVLAConfig, {**cfg.policy, "use_cctv": cfg.use_cctv}, f"{path}: policy")
     for data in [cfg.data] + ([cfg.recovery] if isinstance(cfg.recovery, str) else list(cfg.recovery or [])):
         read_meta(data)
-    if Path(a.out).exists() and not Path(a.out).is_dir():
-        raise CLIError(f"--out {a.out}: is a file, not a folder")
+    _check_out_dir(a.out)
     r = train(cfg, a.out, progress=not a.quiet)
     _emit(r, a.json)
     return 0
@@ -264,6 +275,7 @@ def cmd_mine_recovery(a) -> int:
     from infravla.policy.inputs import PolicyRunner
     from infravla.sim.config import SimConfig
 
+    _check_out_dir(a.out)
     model, meta = load_policy(a.checkpoint)
     task = Dataset(a.data).task
     if meta.get("task") and meta["task"] != task:

@@ -158,7 +158,7 @@ def parse_json(data: bytes | str):
             raise UserError(f"is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); "
                             "save it as UTF-8") from None
     try:
-        return json.loads(data, parse_float=_parse_float)
+        return json.loads(data, parse_float=_parse_float, parse_constant=_parse_constant)
     except json.JSONDecodeError as e:
         raise UserError(f"is not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
     except RecursionError:
@@ -180,6 +180,10 @@ class _Literal(float):
 
     def __repr__(self) -> str:
         return self.text
+
+
+def _parse_constant(text: str) -> float:  # NaN, Infinity, -Infinity (Python's JSON extension)
+    return _Literal(float(text.replace("Infinity", "inf")), text)
 
 
 def _parse_float(text: str) -> float:
