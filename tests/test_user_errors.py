@@ -340,3 +340,12 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
     monkeypatch.setattr(cli, "cmd_checkpoints", boom)
     with pytest.raises(KeyError):
         main(["checkpoints"])
+
+
+def test_cli_out_folder_under_a_file(capsys, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert_one_line(*run(capsys, "datagen", "--task", "spatial", "--scenes", "1", "--out", afile / "ds", "--quiet"),
+                    "--out", "is a file, not a folder")
+    assert_one_line(*run(capsys, "scenario", "testset", "--task", "spatial", "--out", afile), "--out", "afile")
+    assert _listing(tmp_path) == ["afile"]
