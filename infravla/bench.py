@@ -343,7 +343,8 @@ def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spat
     from infravla.policy import language
     from infravla.policy.checkpoint import load_policy
     from infravla.tasks import generators as gen
-    from infravla.viz.jobs import EnvPool, RolloutJob, RunSpec, rss_mb
+    from infravla.viz.jobs import EnvPool, RolloutJob, RunSpec
+    from infravla.viz.processes import rss_mb
     from infravla.viz.viewer import DEFAULT_MEMORY_LIMIT, LiveViewer
 
     tmp = Path(tempfile.mkdtemp(prefix="infravla-bench-wb-"))

@@ -62,10 +62,10 @@ def _load_scenario(path: str):
 
 
 def cmd_scenario_sample(a) -> int:
-    from infravla.tasks import generators as gen
+    from infravla.data.datagen import sample_scenario
 
     try:
-        sc = gen.sample_scenario(a.task, a.seed, a.index, a.target)
+        sc = sample_scenario(a.task, a.seed, a.index, a.target)
     except ValueError as e:
         raise CLIError(f"--target: {e}") from None
     print(sc.to_json())

@@ -134,3 +134,11 @@ class Obstacles:
 
     def shelf_distance(self, x, y):
         return self.distance(x, y, labels="shelf:")
+
+
+def to_robot_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World poses (..., 3) expressed in the frame of ``pose`` as (x, y, cos, sin): x forward, y left."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = points[..., 0] - pose[0], points[..., 1] - pose[1]
+    dyaw = points[..., 2] - pose[2]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.cos(dyaw), np.sin(dyaw)], -1)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from infravla import floorplan as fp
-from infravla.data.datagen import DatagenConfig, scene_scenarios, scene_variety
+from infravla.data.datagen import DatagenConfig, sample_scenario, scene_scenarios, scene_variety
 from infravla.data.demos import run_supervisor, waypoint_labels
 from infravla.supervisor.planner import INFLATION, Grid, plan, route_aisles
 from infravla.tasks import generators as gen
@@ -102,7 +102,7 @@ def test_waypoint_labels_in_robot_frame():
 
 def test_undisturbed_supervisor_labels_are_the_recorded_futures():
     # The relabelling that disturbed demonstrations use must reduce to the plain labels without disturbance.
-    for sc in gen.sample_semantic(4, 0)[:2] + [gen.sample_scenario("spatial", 4, 0)]:
+    for sc in gen.sample_semantic(4, 0)[:2] + [sample_scenario("spatial", 4, 0)]:
         plain = run_supervisor(sc)
         zero = run_supervisor(sc, disturbance=np.zeros(2000))
         np.testing.assert_array_equal(zero.poses, plain.poses)

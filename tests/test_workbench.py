@@ -82,9 +82,9 @@ def test_a_valid_edit_becomes_the_scenario(at):
 def test_sampling_and_test_sets(at):
     at.number_input(key="src_seed").set_value(7).run()
     at.button(key="src_sample").click().run()
-    from infravla.tasks import generators as gen
+    from infravla.data.datagen import sample_scenario
 
-    assert at.session_state["scenario"] == gen.sample_scenario("semantic", 7)
+    assert at.session_state["scenario"] == sample_scenario("semantic", 7)
     at.selectbox(key="src_split").set_value("synonyms").run()
     at.button(key="src_use").click().run()
     assert at.session_state["scenario"].instruction == "move toward the lift truck"  # a synonym scenario

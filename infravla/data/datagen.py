@@ -31,7 +31,7 @@ from infravla.data.snippets import SNIPPET_RULES, snippet_masks
 from infravla.sim.config import SimConfig
 from infravla.supervisor.planner import plan, route_aisles
 from infravla.tasks import generators as gen
-from infravla.tasks.scenario import Pose2D
+from infravla.tasks.scenario import Pose2D, Scenario
 
 # Paper Table I sizes: semantic 552 + 48 trajectories = 150 scenes x 4; spatial 481 + 46 ~ 264 pairs.
 PAPER_SCENES = {"semantic": 150, "spatial": 264}
@@ -294,4 +294,22 @@ def generate(cfg: DatagenConfig, root: str | Path, workers: int = 1, progress: b
     return summary
 
 
-__all__ = ["DatagenConfig", "generate", "generate_scene", "scene_scenarios", "PAPER_SCENES"]
+def sample_scenario(task: str, seed: int, index: int = 0, target: str | None = None) -> Scenario:
+    """One scenario drawn like the training data (``infravla scenario sample`` and the workbench's
+    "random scenario"): semantic, the scene's target ``target`` (or one chosen by the seed); spatial, the
+    scene's first blocking pattern of its counterfactual group. Here, not in ``tasks``, because a spatial
+    group is chosen by its A* routes."""
+    if task == "semantic":
+        scs = gen.sample_semantic(seed, index)
+        if target is None:
+            return scs[seed % len(scs)]
+        found = next((s for s in scs if s.target == target), None)
+        if found is None:
+            raise ValueError(f"target {target!r} is not an object kind")
+        return found
+    if task == "spatial":
+        return scene_scenarios(DatagenConfig("spatial", index + 1, seed=seed), index)[0][0]
+    raise ValueError(f"unknown task {task!r}")
+
+
+__all__ = ["DatagenConfig", "generate", "generate_scene", "scene_scenarios", "sample_scenario", "PAPER_SCENES"]

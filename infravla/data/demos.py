@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from infravla import floorplan as fp
+from infravla.geometry import to_robot_frame
 from infravla.sim.robot import clip_command, collides, unicycle_step
 from infravla.supervisor.planner import Plan, plan as make_plan, route_aisles
 from infravla.supervisor.pursuit import PurePursuit
@@ -79,14 +80,6 @@ class Demonstration:
             "aisles": self.aisles,
             "planned_aisles": route_aisles(self.plan.path),
         }
-
-
-def to_robot_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """World poses (..., 3) expressed in the frame of ``pose`` as (x, y, cos, sin): x forward, y left."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    dx, dy = points[..., 0] - pose[0], points[..., 1] - pose[1]
-    dyaw = points[..., 2] - pose[2]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.cos(dyaw), np.sin(dyaw)], -1)
 
 
 def waypoint_labels(poses: np.ndarray, horizon: int = HORIZON) -> np.ndarray:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from infravla import floorplan as fp
-from infravla.data.demos import to_robot_frame
+from infravla.geometry import to_robot_frame
 from infravla.sim.robot import clip_command
 from infravla.supervisor.planner import plan as make_plan, route_aisles
 from infravla.supervisor.pursuit import PurePursuit

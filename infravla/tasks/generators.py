@@ -325,22 +325,3 @@ def testset(task: str, split: str = "test") -> list[Scenario]:
     if task == "spatial":
         return spatial_testset(split)
     raise ValueError(f"unknown task {task!r}")
-
-
-def sample_scenario(task: str, seed: int, index: int = 0, target: str | None = None) -> Scenario:
-    """One scenario drawn like the training data (``infravla scenario sample`` and the workbench's
-    "random scenario"): semantic, the scene's target ``target`` (or one chosen by the seed); spatial, the
-    scene's first blocking pattern of its counterfactual group."""
-    if task == "semantic":
-        scs = sample_semantic(seed, index)
-        if target is None:
-            return scs[seed % len(scs)]
-        found = next((s for s in scs if s.target == target), None)
-        if found is None:
-            raise ValueError(f"target {target!r} is not an object kind")
-        return found
-    if task == "spatial":
-        from infravla.data.datagen import DatagenConfig, scene_scenarios
-
-        return scene_scenarios(DatagenConfig("spatial", index + 1, seed=seed), index)[0][0]
-    raise ValueError(f"unknown task {task!r}")

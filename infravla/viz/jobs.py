@@ -17,17 +17,6 @@ from pathlib import Path
 from infravla.tasks.scenario import Scenario
 
 
-def rss_mb(pid: int | str = "self") -> float:
-    """Resident memory of a process in MiB (Linux /proc)."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
-
-
 _EXECUTOR: concurrent.futures.ThreadPoolExecutor | None = None
 _EXECUTOR_LOCK = threading.Lock()
 MAX_PARALLEL_ROLLOUTS = 2  # two checkpoints side by side

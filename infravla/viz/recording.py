@@ -34,6 +34,7 @@ from infravla import geometry as geo
 from infravla.errors import UserError
 from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
 from infravla.tasks.scenario import Scenario
+from infravla.viz.processes import rerun_cli
 
 APP_ID = "infravla"
 JPEG_QUALITY = 85
@@ -415,9 +416,7 @@ class RecordingError(UserError, RuntimeError):
 
 
 def _rerun(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    from infravla.viz.viewer import _rerun_cli
-
-    return subprocess.run(_rerun_cli() + list(args), capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(rerun_cli() + list(args), capture_output=True, text=True, timeout=timeout)
 
 
 def verify_recording(path: str | Path) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.tasks.scenario import Scenario, ScenarioError, default_instruction
+from infravla.viz.processes import free_port
 
 DEFAULT_HOST = "127.0.0.1"  # exposing the editor is a deliberate choice of the caller
 
@@ -67,9 +68,7 @@ class SceneEditor:
     def __init__(self, scenario: Scenario, host: str = DEFAULT_HOST, port: int = 0):
         import logging
 
-        import viser
-
-        from infravla.viz.viewer import free_port
+        import viser  # lazy: the 3D editor's library is only loaded when the workbench opens one
 
         logging.getLogger("websockets").setLevel(logging.WARNING)  # its per-connection INFO lines are noise here
 

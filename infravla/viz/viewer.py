@@ -10,8 +10,6 @@ from __future__ import annotations
 import atexit
 import os
 import queue
-import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -21,41 +19,13 @@ from pathlib import Path
 from urllib.parse import quote
 
 from infravla.errors import UserError
+from infravla.viz.processes import free_port, port_in_use, rerun_cli as _rerun_cli, rss_mb
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_MEMORY_LIMIT = "512MiB"  # the server's buffer for late-joining viewers; older messages are dropped
 
 
-def free_port(host: str = DEFAULT_HOST) -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
 
-
-def port_in_use(host: str, port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.settimeout(0.2)
-        return s.connect_ex((host if host != "0.0.0.0" else "127.0.0.1", port)) == 0
-
-
-def _rerun_cli() -> list[str]:
-    """The rerun binary itself (the ``rerun`` script is a Python wrapper whose child would outlive a
-    terminate), else whatever ``rerun`` is on the path."""
-    try:
-        import rerun_cli
-
-        exe = Path(rerun_cli.__file__).parent / "rerun"
-        if exe.exists():
-            return [str(exe)]
-    except ImportError:
-        pass
-    exe = Path(sys.executable).parent / "rerun"
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("rerun")
-    if found:
-        return [found]
-    return [sys.executable, "-m", "rerun"]
 
 
 def _die_with_parent() -> None:
@@ -143,8 +113,6 @@ class LiveViewer:
         return self.proc.poll() is None
 
     def rss_mb(self) -> float:
-        from infravla.viz.jobs import rss_mb
-
         return rss_mb(self.proc.pid)
 
     def close(self) -> None:

@@ -8,6 +8,7 @@ import streamlit as st
 import common
 from infravla import floorplan as fp
 from infravla import geometry as geo
+from infravla.data.datagen import sample_scenario
 from infravla.tasks import editing as ed
 from infravla.tasks import generators as gen
 from infravla.tasks.scenario import Scenario, ScenarioError, default_instruction
@@ -49,7 +50,7 @@ def _sources(sc: Scenario) -> None:
         seed = c1.number_input("Seed", min_value=0, max_value=2**31 - 1, value=0, step=1, key="src_seed",
                                help="the same seed always draws the same scenario")
         if c2.button("Sample a random scenario", key="src_sample", help="drawn like the training data"):
-            common.set_scenario(gen.sample_scenario(sc.task, int(seed)))
+            common.set_scenario(sample_scenario(sc.task, int(seed)))
             st.rerun()
         up = st.file_uploader("Load a scenario JSON (docs/scenario.md)", type=["json"], key="src_upload")
         if up is not None and st.session_state.get("src_upload_done") != up.file_id:

@@ -1,0 +1,53 @@
+"""The processes and ports the viewers and background jobs share: free loopback ports, the rerun
+binary, a process's resident memory. The bottom of ``infravla.viz``: it imports nothing of the package."""
+from __future__ import annotations
+
+import shutil
+import socket
+import sys
+from pathlib import Path
+
+LOOPBACK = "127.0.0.1"
+
+
+def free_port(host: str = LOOPBACK) -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def port_in_use(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host if host != "0.0.0.0" else LOOPBACK, port)) == 0
+
+
+def rerun_cli() -> list[str]:
+    """The rerun binary itself (the ``rerun`` script is a Python wrapper whose child would outlive a
+    terminate), else whatever ``rerun`` is on the path."""
+    try:
+        import rerun_cli as _pkg  # lazy: only where a rerun process is started
+
+        exe = Path(_pkg.__file__).parent / "rerun"
+        if exe.exists():
+            return [str(exe)]
+    except ImportError:
+        pass
+    exe = Path(sys.executable).parent / "rerun"
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("rerun")
+    if found:
+        return [found]
+    return [sys.executable, "-m", "rerun"]
+
+
+def rss_mb(pid: int | str = "self") -> float:
+    """Resident memory of a process in MiB (Linux /proc)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
