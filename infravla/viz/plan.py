@@ -17,6 +17,11 @@ from infravla.tasks.scenario import Scenario
 
 PX_PER_M = 24
 MARGIN = 12
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+# label sizes for an image that is shown scaled down to a page column (about a third of its 1243 px):
+# object and aisle names, then the legend lines under the plan
+LABEL_SCALE, AISLE_SCALE, LEGEND_SCALE = 0.8, 1.0, 0.75
+LEGEND_LINE_PX = 30
 
 
 def _bgr(rgba) -> tuple[int, int, int]:
@@ -43,21 +48,24 @@ def plan_view(scenario: Scenario, astar_path: np.ndarray | None = None, executed
               extra_paths: list[tuple[np.ndarray, tuple[int, int, int]]] | None = None) -> np.ndarray:
     """The plan view as an RGB uint8 image."""
     w = int(fp.HALL_LENGTH * PX_PER_M) + 2 * MARGIN
-    h = int(fp.HALL_WIDTH * PX_PER_M) + 2 * MARGIN + 28
+    h = int(fp.HALL_WIDTH * PX_PER_M) + 2 * MARGIN + 2 * LEGEND_LINE_PX + 8
     img = np.full((h, w, 3), 255, np.uint8)
     cv2.rectangle(img, tuple(_to_px([[fp.X_MIN, fp.Y_MAX]])[0]), tuple(_to_px([[fp.X_MAX, fp.Y_MIN]])[0]), (235, 235, 235), -1)
     for name, r in fp.SHELVES.items():
         _shape(img, geo.rect_shape(r, name), (90, 90, 90))
     for name, r in fp.AISLES.items():
         u, v = _to_px([r.center])[0]
-        cv2.putText(img, name, (int(u) - 14, int(v) + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (170, 170, 170), 1, cv2.LINE_AA)
+        (tw, th), _ = cv2.getTextSize(name, FONT, AISLE_SCALE, 2)
+        cv2.putText(img, name, (int(u) - tw // 2, int(v) + th // 2), FONT, AISLE_SCALE, (165, 165, 165), 2, cv2.LINE_AA)
     for cam in fp.ceiling_cameras():
         u, v = _to_px([cam.eye[:2]])[0]
         cv2.drawMarker(img, (int(u), int(v)), (160, 60, 160), cv2.MARKER_TRIANGLE_UP, 14, 2)
     for o in scenario.objects:
         _shape(img, o.shape(), _bgr(geo.OBJECT_SPECS[o.kind].rgba))
         u, v = _to_px([[o.x, o.y]])[0]
-        cv2.putText(img, geo.OBJECT_NAMES[o.kind], (int(u) - 20, int(v) - 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (40, 40, 40), 1, cv2.LINE_AA)
+        label = geo.OBJECT_NAMES[o.kind]
+        (tw, _), _ = cv2.getTextSize(label, FONT, LABEL_SCALE, 2)
+        cv2.putText(img, label, (int(u) - tw // 2, int(v) - 22), FONT, LABEL_SCALE, (30, 30, 30), 2, cv2.LINE_AA)
     for b in scenario.blockers:
         barrier, forklift = b.shapes()
         _shape(img, barrier, _bgr(geo.BLOCKER_BARRIER_RGBA))
@@ -80,11 +88,18 @@ def plan_view(scenario: Scenario, astar_path: np.ndarray | None = None, executed
     cv2.circle(img, (int(u), int(v)), int(fp.ROBOT_RADIUS * PX_PER_M), (0, 0, 0), -1, cv2.LINE_AA)
     tip = _to_px([[s.x + 0.8 * math.cos(s.yaw), s.y + 0.8 * math.sin(s.yaw)]])[0]
     cv2.arrowedLine(img, (int(u), int(v)), (int(tip[0]), int(tip[1])), (0, 0, 0), 2, cv2.LINE_AA, tipLength=0.4)
+    for i, line in enumerate(legend_lines(scenario)):
+        y = h - 12 - (1 - i) * LEGEND_LINE_PX
+        cv2.putText(img, line, (MARGIN, y), FONT, LEGEND_SCALE, (30, 30, 30), 2 if i == 0 else 1, cv2.LINE_AA)
+    return img[..., ::-1].copy()  # BGR drawing -> RGB
+
+
+def legend_lines(scenario: Scenario) -> list[str]:
+    """The two lines under the plan: the scenario and its goal, then the colour key."""
     goal_txt = f"target: {scenario.instruction!r}" if scenario.task == "semantic" else \
         f"goal ({scenario.goal.x:.1f}, {scenario.goal.y:.1f}); blocked: {', '.join(scenario.blocked_aisles) or 'none'}"
-    legend = f"{scenario.name or scenario.task}   {goal_txt}   A* path: orange   executed: red   start: black   cameras: purple"
-    cv2.putText(img, legend, (MARGIN, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (30, 30, 30), 1, cv2.LINE_AA)
-    return img[..., ::-1].copy()  # BGR drawing -> RGB
+    return [f"{scenario.name or scenario.task}   {goal_txt}",
+            "A* path: orange   executed: red   start: black   cameras: purple"]
 
 
 def save_png(path: str | Path, rgb: np.ndarray, scale: int = 1) -> None:

@@ -43,7 +43,7 @@ def render() -> None:
     if not names:
         st.error("no shipped checkpoint for this task")
         return
-    c1, c2, c3 = st.columns([2, 2, 2])
+    c1, c2, c3 = st.columns([1.5, 1.5, 2.5])  # the output's labels are long: a narrower box cuts them off
     if use_rollout:
         ckpt = ckpt if ckpt in names else names[0]
         c1.markdown(f"Checkpoint: **{ckpt}**")
