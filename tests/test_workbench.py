@@ -218,3 +218,86 @@ def test_the_swap_page_says_whose_cameras_the_closed_loop_followed(at):
     assert said in [w.value for w in at.warning]
     assert "**B's way**" in said and "timeout" in said and "[" not in said
     assert not any("neither route" in m.value for m in at.markdown)
+
+
+# --- the Scenario page's messages, the instruction, the edited name, first-run guidance (issue 37) ---------
+def test_an_overlap_is_named_by_kind_and_a_corrected_field_clears_it(at):
+    sc = at.session_state["scenario"]
+    assert [o.kind for o in sc.objects][:1] == ["barrel"]
+    barrel_aisle = at.selectbox(key=_key(at, "obj_barrel_aisle")).value
+    along = at.slider(key=_key(at, f"obj_barrel_along_{barrel_aisle}")).value
+    box_aisle = at.selectbox(key=_key(at, "obj_box_aisle")).value
+    at.selectbox(key=_key(at, "obj_box_aisle")).set_value(barrel_aisle).run()
+    at.slider(key=_key(at, f"obj_box_along_{barrel_aisle}")).set_value(along).run()  # onto the barrel
+    errs = _errors(at)
+    assert errs and errs[0].startswith("The box overlaps the barrel (objects[0])"), errs
+    assert "objects[2]: overlaps" not in errs[0]
+    at.selectbox(key=_key(at, "obj_box_aisle")).set_value(box_aisle).run()  # corrected
+    assert not _errors(at)
+
+
+def test_a_field_corrected_back_to_the_scenario_clears_its_message(at):
+    at.segmented_control(key=_key(at, "task")).set_value("spatial").run()
+    at.number_input(key=_key(at, "start_y")).set_value(0.0).run()
+    x0 = at.session_state["scenario"].start.x
+    at.number_input(key=_key(at, "start_x")).set_value(-17.0).run()  # inside the middle shelf of the west row
+    assert _errors(at)
+    at.number_input(key=_key(at, "start_x")).set_value(x0).run()  # exactly the last valid scenario again
+    assert not _errors(at)
+
+
+def test_a_range_error_is_shown_as_text_next_to_its_field(at):
+    field = at.number_input(key=_key(at, "start_x"))
+    assert field.max is None and field.min is None  # a limited box only turns red, the reason on hover
+    x0 = at.session_state["scenario"].start.x
+    field.set_value(100.0).run()
+    errs = _errors(at)
+    assert errs and errs[0].startswith("start: (100.00,") and "off the floor" in errs[0]
+    assert at.session_state["scenario"].start.x == x0
+    at.number_input(key="src_seed").set_value(-1).run()
+    assert any("seed -1: must lie in [0, " in e for e in _errors(at))
+
+
+def test_choosing_a_target_rewrites_a_default_instruction_only(at):
+    at.selectbox(key=_key(at, "target")).set_value("box").run()
+    assert at.text_input(key=_key(at, "instruction")).value == "move toward the box"  # what the field reads
+    assert at.session_state["scenario"].instruction == "move toward the box"
+    at.text_input(key=_key(at, "instruction")).set_value("go to the carton").run()
+    at.selectbox(key=_key(at, "target")).set_value("forklift").run()
+    assert at.text_input(key=_key(at, "instruction")).value == "go to the carton"  # typed: left alone
+    assert at.session_state["scenario"].instruction == "go to the carton"
+
+
+def test_an_edited_scenario_is_named_as_such(at):
+    name = at.session_state["scenario"].name
+    at.number_input(key=_key(at, "start_y")).set_value(0.5).run()
+    sc = at.session_state["scenario"]
+    assert sc.name == f"edited from {name}" and sc.start.y == 0.5
+    assert any(f"edited from {name}" in m.value for m in at.sidebar.markdown)
+    at.number_input(key=_key(at, "start_y")).set_value(1.0).run()  # an edit of the edit
+    assert at.session_state["scenario"].name == f"edited from {name}"
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    assert any(f"edited from {name}" in m.value for m in at.markdown)
+
+
+def test_first_run_guidance_and_full_width_pickers(at):
+    assert any("then open **Rollout**" in i.value and "press **Run**" in i.value for i in at.info)
+    at.sidebar.radio(key="page").set_value("Attribution").run()
+    narrow = [sb.key for col in at.columns if col.weight < 0.4 for sb in col.selectbox]
+    assert "attr_output" not in narrow  # "lateral offset of the 5th (executed) waypoint" is not cut off
+
+
+def test_plan_view_labels_are_readable_when_the_image_is_shown_in_a_column():
+    import cv2
+
+    from infravla.tasks import generators as gen
+    from infravla.viz import plan
+
+    sc = gen.testset("semantic", "test")[0]
+    img = plan.plan_view(sc)
+    # the page shows the plan about 450 px wide: an object's name must still be 6 px or more tall there
+    (_, h), _ = cv2.getTextSize("barrel", plan.FONT, plan.LABEL_SCALE, 2)
+    assert h * 450 / img.shape[1] >= 6
+    for line in plan.legend_lines(sc):  # and every legend line fits the image's width
+        (w, _), _ = cv2.getTextSize(line, plan.FONT, plan.LEGEND_SCALE, 2)
+        assert w < img.shape[1]

@@ -226,9 +226,19 @@ def _check_robot_pose(p: Pose2D, obstacles: geo.Obstacles, where: str) -> None:
         near = min(obstacles.shapes, key=lambda s: float(s.distance(p.x, p.y)))
         raise ScenarioError(
             where,
-            f"({p.x:.2f}, {p.y:.2f}) is inside an obstacle: {d:.2f} m from {near.label or 'a wall'}, "
+            f"({p.x:.2f}, {p.y:.2f}) is inside an obstacle: {d:.2f} m from {_named(near.label)}, "
             f"less than the robot radius {fp.ROBOT_RADIUS} m",
         )
+
+
+def _named(label: str) -> str:
+    """A shape's label ("shelf:WN", "object:traffic_cone", "blocker:EN") as words for a message."""
+    kind, _, which = label.partition(":")
+    if kind == "object":
+        return f"the {geo.OBJECT_NAMES.get(which, which)}"
+    if kind == "blocker":
+        return f"the blocker in aisle {which}"
+    return label or "a wall"  # shelves keep their label ("shelf:E-north"), as the floor plan names them
 
 
 def _boundary_points(sh: geo.Shape, n: int = 24) -> np.ndarray:
@@ -295,10 +305,10 @@ def _parse(doc) -> Scenario:
         obj = PlacedObject(kind, _number(o, "x", where), _number(o, "y", where), _number(o, "yaw", where, default=0.0))
         sh = obj.shape()
         if not _inside_floor(sh):
-            raise ScenarioError(where, f"{kind} at ({obj.x:.2f}, {obj.y:.2f}) is off the floor")
+            raise ScenarioError(where, f"the {geo.OBJECT_NAMES[kind]} at ({obj.x:.2f}, {obj.y:.2f}) is off the floor")
         for shelf in geo.SHELF_SHAPES:
             if _overlaps(sh, shelf):
-                raise ScenarioError(where, f"{kind} at ({obj.x:.2f}, {obj.y:.2f}) is inside shelf {shelf.label.split(':')[1]}")
+                raise ScenarioError(where, f"the {geo.OBJECT_NAMES[kind]} at ({obj.x:.2f}, {obj.y:.2f}) is inside shelf {shelf.label.split(':')[1]}")
         objects.append(obj)
 
     blockers: list[Blocker] = []
@@ -317,13 +327,14 @@ def _parse(doc) -> Scenario:
             raise ScenarioError(f"{where}.x", f"blocker at x={x:.2f} does not fit in aisle {aisle}: x must lie in [{lo:.2f}, {hi:.2f}]")
         blockers.append(Blocker(aisle, x))
 
-    shapes = [(f"objects[{i}]", o.shape()) for i, o in enumerate(objects)]
-    shapes += [(f"blockers[{i}]", s) for i, b in enumerate(blockers) for s in b.shapes()]
+    # the field path for the CLI, the thing by name for people: "the box overlaps the barrel (objects[0])"
+    shapes = [(f"objects[{i}]", f"the {geo.OBJECT_NAMES[o.kind]}", o.shape()) for i, o in enumerate(objects)]
+    shapes += [(f"blockers[{i}]", f"the blocker in aisle {b.aisle}", s) for i, b in enumerate(blockers) for s in b.shapes()]
     for i in range(len(shapes)):
         for j in range(i + 1, len(shapes)):
-            (wa, a), (wb, b) = shapes[i], shapes[j]
+            (wa, na, a), (wb, nb, b) = shapes[i], shapes[j]
             if wa != wb and _overlaps(a, b):
-                raise ScenarioError(wb, f"overlaps {wa}")
+                raise ScenarioError(wb, f"{nb} overlaps {na} ({wa})")
 
     target = instruction = goal = None
     if task == "semantic":
@@ -334,7 +345,7 @@ def _parse(doc) -> Scenario:
             a = fp.aisle_at(o.x, o.y)
             if a is not None:
                 if a in by_aisle:
-                    raise ScenarioError(f"objects[{i}]", f"{o.kind} and {by_aisle[a]} are both in aisle {a}; the semantic task has one object per aisle")
+                    raise ScenarioError(f"objects[{i}]", f"the {geo.OBJECT_NAMES[o.kind]} and the {geo.OBJECT_NAMES[by_aisle[a]]} are both in aisle {a}; the semantic task has one object per aisle")
                 by_aisle[a] = o.kind
         target = doc.get("target")
         if target is None:

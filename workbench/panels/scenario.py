@@ -8,11 +8,11 @@ import streamlit as st
 import common
 from infravla import floorplan as fp
 from infravla import geometry as geo
-from infravla.data.datagen import sample_scenario
 from infravla.tasks import editing as ed
 from infravla.tasks import generators as gen
 from infravla.tasks.scenario import Scenario, ScenarioError, default_instruction
 
+SEED_MAX = 2**31 - 1
 SPLITS = {"semantic": ("test", "ood", "anystart", "synonyms", "synonyms-blind", "phrasing", "phrasing-blind"), "spatial": ("test", "ood", "anystart")}
 
 
@@ -31,6 +31,15 @@ def _touch(group: str) -> None:
     _touched().add(group)
 
 
+def message(e: ScenarioError) -> str:
+    """A validation error as the form shows it: an object's or blocker's error names it by kind in its reason
+    ("the box overlaps the barrel (objects[0])"), so the index is not repeated in front; other fields keep
+    their name ("start: ... is off the floor")."""
+    if e.field.startswith(("objects[", "blockers[")) and e.field.endswith("]"):
+        return e.reason[:1].upper() + e.reason[1:]
+    return f"{e.field}: {e.reason}"
+
+
 def _errors(owner: str) -> None:
     err = st.session_state.get("form_error")
     if err and err[0] == owner:
@@ -47,10 +56,13 @@ def _sources(sc: Scenario) -> None:
             common.set_scenario(common.testset_scenario(sc.task, split, name))
             st.rerun()
         c1, c2 = st.columns([1, 1])
-        seed = c1.number_input("Seed", min_value=0, max_value=2**31 - 1, value=0, step=1, key="src_seed",
-                               help="the same seed always draws the same scenario")
-        if c2.button("Sample a random scenario", key="src_sample", help="drawn like the training data"):
-            common.set_scenario(sample_scenario(sc.task, int(seed)))
+        seed = c1.number_input("Seed", value=0, step=1, key="src_seed",
+                               help=f"the same seed always draws the same scenario (0 to {SEED_MAX})")
+        bad_seed = not 0 <= seed <= SEED_MAX
+        if bad_seed:
+            c1.error(f"seed {seed}: must lie in [0, {SEED_MAX}]", icon="⚠️")
+        if c2.button("Sample a random scenario", key="src_sample", help="drawn like the training data", disabled=bad_seed):
+            common.set_scenario(gen.sample_scenario(sc.task, int(seed)))
             st.rerun()
         up = st.file_uploader("Load a scenario JSON (docs/scenario.md)", type=["json"], key="src_upload")
         if up is not None and st.session_state.get("src_upload_done") != up.file_id:
@@ -63,14 +75,18 @@ def _sources(sc: Scenario) -> None:
                 st.session_state["load_error"] = f"{up.name}: {e}"
         if st.session_state.get("load_error"):
             st.error(st.session_state["load_error"], icon="⚠️")
-        st.download_button("Save the scenario as JSON", sc.to_json() + "\n", file_name=f"{sc.name or sc.task}.json",
+        st.download_button("Save the scenario as JSON", sc.to_json() + "\n", file_name=f"{common.file_stem(sc)}.json",
                            mime="application/json", key="src_save")
 
 
 def _pose_inputs(label: str, pose, key: str, yaw: bool = True) -> dict:
     c1, c2, c3 = st.columns(3)
-    x = c1.number_input(f"{label} x (m, east)", fp.X_MIN, fp.X_MAX, float(pose.x), 0.5, key=_k(f"{key}_x"), on_change=_touch, args=(key,))
-    y = c2.number_input(f"{label} y (m, north)", fp.Y_MIN, fp.Y_MAX, float(pose.y), 0.5, key=_k(f"{key}_y"), on_change=_touch, args=(key,))
+    # no min / max on the fields: an out-of-range value reaches the scenario check, whose reason is shown as
+    # text next to the field (a limited number box only turns red with the reason on hover)
+    x = c1.number_input(f"{label} x (m, east)", value=float(pose.x), step=0.5, key=_k(f"{key}_x"), on_change=_touch, args=(key,),
+                        help=f"{fp.X_MIN:g} to {fp.X_MAX:g}")
+    y = c2.number_input(f"{label} y (m, north)", value=float(pose.y), step=0.5, key=_k(f"{key}_y"), on_change=_touch, args=(key,),
+                        help=f"{fp.Y_MIN:g} to {fp.Y_MAX:g}")
     out = {"x": round(x, 3), "y": round(y, 3), "yaw": float(pose.yaw)}
     if yaw:
         deg = c3.slider(f"{label} heading (deg, 0 = east)", -180, 180, int(round(math.degrees(pose.yaw))), 5, key=_k(f"{key}_yaw"),
@@ -86,14 +102,16 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
     for kind in geo.OBJECT_KINDS:
         o = next((o for o in b.objects if o.kind == kind), None)
         aisle0, along0, off0 = ed.object_slot(o.x, o.y) if o else (ed.ELSEWHERE, 0.0, 0.0)
-        c1, c2, c3, c4 = st.columns([1.1, 2, 2, 1.5])
+        c1, c2, c3, c4 = st.columns([1.6, 2, 2, 1.3])  # the aisle box wide enough for "elsewhere"
         choices = list(fp.AISLE_NAMES) + [ed.ELSEWHERE]
         aisle = c1.selectbox(geo.OBJECT_NAMES[kind], choices, choices.index(aisle0), key=_k(f"obj_{kind}_aisle"), on_change=_touch, args=(kind,),
                              help="the aisle it stands in (or 'elsewhere' for a free x, y)")
         same = aisle == aisle0
         if aisle == ed.ELSEWHERE:
-            along = c2.number_input("x (m)", fp.X_MIN, fp.X_MAX, float(o.x if o else 0.0), 0.5, key=_k(f"obj_{kind}_x"), on_change=_touch, args=(kind,))
-            off = c3.number_input("y (m)", fp.Y_MIN, fp.Y_MAX, float(o.y if o else 0.0), 0.5, key=_k(f"obj_{kind}_y"), on_change=_touch, args=(kind,))
+            along = c2.number_input("x (m)", value=float(o.x if o else 0.0), step=0.5, key=_k(f"obj_{kind}_x"), on_change=_touch, args=(kind,),
+                                    help=f"{fp.X_MIN:g} to {fp.X_MAX:g}")
+            off = c3.number_input("y (m)", value=float(o.y if o else 0.0), step=0.5, key=_k(f"obj_{kind}_y"), on_change=_touch, args=(kind,),
+                                  help=f"{fp.Y_MIN:g} to {fp.Y_MAX:g}")
         else:
             # a different aisle than the scenario's starts in its outer half (where the task places objects)
             default_along = along0 if same else (0.25 * length if aisle[0] == "W" else 0.75 * length)
@@ -113,16 +131,24 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
     st.markdown("**Goal**: the object to reach and the instruction the robot is given.")
     c1, c2 = st.columns([1, 2])
     target = c1.selectbox("Target object", geo.OBJECT_KINDS, geo.OBJECT_KINDS.index(b.target),
-                          format_func=geo.OBJECT_NAMES.get, key=_k("target"), on_change=_touch, args=("target",))
+                          format_func=geo.OBJECT_NAMES.get, key=_k("target"), on_change=_target_changed)
     text = c2.text_input("Instruction (free text: try a synonym, paper Table III)", b.instruction, key=_k("instruction"), on_change=_touch, args=("instruction",))
-    if target != b.target and text == default_instruction(b.target):
-        text = default_instruction(target)  # an untouched default instruction follows the target
     _errors("target")
     _errors("instruction")
     st.markdown("**Start** (the paper's semantic start is the hall's centre, facing east)")
     start = _pose_inputs("start", b.start, "start")
     _errors("start")
     return {**doc, "target": target, "instruction": text, "start": start}
+
+
+def _target_changed() -> None:
+    """A new target rewrites the instruction field while it still holds a default template ("move toward
+    the barrel"); an instruction the user typed is left alone."""
+    _touch("target")
+    key = _k("instruction")
+    current = st.session_state.get(key, common.base().instruction)
+    if current in {default_instruction(k) for k in geo.OBJECT_KINDS}:
+        st.session_state[key] = default_instruction(st.session_state[_k("target")])
 
 
 def _spatial_form(b: Scenario, doc: dict) -> dict:
@@ -160,7 +186,7 @@ def _sync_from_3d() -> None:
         st.session_state["editor_seen"] = ed3.version
     elif ed3.version != seen:
         st.session_state["editor_seen"] = ed3.version
-        common.set_scenario(ed3.scenario)
+        common.set_scenario(common.as_edit(ed3.scenario, common.scenario()))
         st.rerun()
 
 
@@ -170,6 +196,8 @@ def render() -> None:
     st.caption("What the robot faces: the objects (semantic task) or the blocked aisles (spatial task), the start and "
                "the goal. Every change is checked at once; an invalid one is explained next to its field and the "
                "last valid scenario is kept. Edits here and drags in the 3D scene are the same scenario.")
+    st.info("**Next:** edit the scene below or pick a test scenario (*Load, save, sample or pick a test scenario*), "
+            "then open **Rollout** in the sidebar and press **Run**.", icon="👉")
     task = st.segmented_control("Task", ["semantic", "spatial"], default=sc.task, key=_k("task"),
                                 help="semantic: reach a named object; spatial: reach a goal around blocked aisles")
     if task and task != sc.task:
@@ -184,18 +212,20 @@ def render() -> None:
         doc["blockers"] = [bl.to_dict() for bl in b.blockers]
         cand = _semantic_form(b, doc) if b.task == "semantic" else _spatial_form(b, doc)
         try:
-            new = Scenario.from_dict(cand)
+            new = common.as_edit(Scenario.from_dict(cand), b)  # "edited from <its name>" unless back to b
             from infravla.supervisor.planner import check_reachable
 
             check_reachable(new)
-            st.session_state.pop("form_error", None)
+            cleared = st.session_state.pop("form_error", None) is not None
             if new.to_dict() != sc.to_dict():
                 common.set_scenario(new, external=False)
                 st.rerun()
+            if cleared:
+                st.rerun()  # the field was corrected back to the scenario: its message goes
         except ScenarioError as e:
             owner = ed.field_owner(e.field, cand)
             prev = st.session_state.get("form_error")
-            st.session_state["form_error"] = (owner, f"{e.field}: {e.reason}. The last valid scenario is kept.")
+            st.session_state["form_error"] = (owner, f"{message(e)}. The last valid scenario is kept.")
             if prev != st.session_state["form_error"]:
                 st.rerun()  # draw the message next to its field
             if owner == "document":
