@@ -8,6 +8,7 @@ import streamlit as st
 import common
 from infravla import floorplan as fp
 from infravla import geometry as geo
+from infravla.data.datagen import sample_scenario
 from infravla.tasks import editing as ed
 from infravla.tasks import generators as gen
 from infravla.tasks.scenario import Scenario, ScenarioError, default_instruction
@@ -62,7 +63,7 @@ def _sources(sc: Scenario) -> None:
         if bad_seed:
             c1.error(f"seed {seed}: must lie in [0, {SEED_MAX}]", icon="⚠️")
         if c2.button("Sample a random scenario", key="src_sample", help="drawn like the training data", disabled=bad_seed):
-            common.set_scenario(gen.sample_scenario(sc.task, int(seed)))
+            common.set_scenario(sample_scenario(sc.task, int(seed)))
             st.rerun()
         up = st.file_uploader("Load a scenario JSON (docs/scenario.md)", type=["json"], key="src_upload")
         if up is not None and st.session_state.get("src_upload_done") != up.file_id:
