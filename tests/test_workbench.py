@@ -173,6 +173,13 @@ def _finished_job(record, swap_with=None, checkpoint="spatial-stage2"):
     return job
 
 
+def _swapped(rec, a, b):
+    from infravla.eval.outcome import describe_outcome
+    from infravla.probes.counterfactual import swap_follows
+
+    return describe_outcome(rec, swap=(a, b), follows=swap_follows(a, b, rec))
+
+
 def test_describe_outcome_words_a_collision_and_the_aisles():
     from infravla.eval.outcome import aisles_phrase, describe_outcome
 
@@ -180,7 +187,7 @@ def test_describe_outcome_words_a_collision_and_the_aisles():
     plain = describe_outcome(rec)
     assert "collision" in plain and "the blocker in WS" in plain and a.name in plain
     assert "through WS" in plain and "A*'s route goes through WN then ES" in plain
-    swapped = describe_outcome(rec, swap=(a, b))
+    swapped = _swapped(rec, a, b)
     assert "A's blocker in WS" in swapped and "B's route" in swapped and "B's cameras" in swapped
     assert "[" not in swapped and "'WS'" not in swapped  # no Python list syntax
     assert aisles_phrase(["WS", "EN"]) == "through WS then EN" and aisles_phrase([]) == "through no aisle"
@@ -189,20 +196,17 @@ def test_describe_outcome_words_a_collision_and_the_aisles():
 
 
 def test_the_rollout_page_words_outcomes_with_the_one_function(at):
-    from infravla.eval.outcome import describe_outcome
-
     a, b, rec = _spatial_swap_collision()
     at.session_state["job"] = _finished_job(rec, swap_with=b)
     at.session_state["job_reported"] = True
     at.sidebar.radio(key="page").set_value("Rollout").run()
     assert not at.exception, at.exception
     shown = [w.value for w in at.warning]
-    assert describe_outcome(rec, swap=(a, b)) in shown
+    assert _swapped(rec, a, b) in shown
     assert not any("neither route" in m.value or "taken: [" in m.value for m in at.markdown)
 
 
 def test_the_swap_page_says_whose_cameras_the_closed_loop_followed(at):
-    from infravla.eval.outcome import describe_outcome
     from infravla.probes.counterfactual import counterfactual_of
 
     a = at.session_state["scenario"]  # semantic-test-000-barrel
@@ -214,7 +218,7 @@ def test_the_swap_page_says_whose_cameras_the_closed_loop_followed(at):
     at.session_state["swap_pair"] = (a, b)
     at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
     assert not at.exception, at.exception
-    said = describe_outcome(rec, swap=(a, b))
+    said = _swapped(rec, a, b)
     assert said in [w.value for w in at.warning]
     assert "**B's way**" in said and "timeout" in said and "[" not in said
     assert not any("neither route" in m.value for m in at.markdown)

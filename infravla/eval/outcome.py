@@ -88,7 +88,7 @@ def describe_outcome(record, swap: tuple | None = None, follows: dict | None = N
     Says success or not and why not (collision, with what; timeout; stopped), which aisles it went
     through against A*'s route, and the scenario it ran on. For the closed-loop counterfactual swap pass
     ``swap=(a, b)`` (A driven, B's ceiling views shown) and ``follows``, the result of
-    ``probes.counterfactual.swap_follows`` (computed here when left out): it then also says whose way it
+    ``probes.counterfactual.swap_follows`` (a layer above this one, so the caller computes it): it then also says whose way it
     went, A's (its own on-board view), B's (the ceiling cameras it was shown) or neither. ``letters``
     renames A and B (when B's robot is driven with A's views, say).
     """
@@ -115,9 +115,7 @@ def describe_outcome(record, swap: tuple | None = None, follows: dict | None = N
     if swap is None:
         return f"{head} on `{scenario_label(sc)}`: {route}."
     if follows is None:
-        from infravla.probes.counterfactual import swap_follows
-
-        follows = swap_follows(a, b, record)
+        raise ValueError("a swap's outcome needs `follows`, from infravla.probes.counterfactual.swap_follows(a, b, record)")
     text = (f"{head} on `{scenario_label(a)}` ({letters[0]}), seeing the ceiling views of `{scenario_label(b)}` "
             f"({letters[1]}). {_whose_way(follows, a, record, *letters)}")
     return text

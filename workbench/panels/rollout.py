@@ -34,11 +34,13 @@ def show_outcome(state, spec) -> None:
         st.error(f"the rollout failed: {state.error}")
         return
     from infravla.eval.outcome import describe_outcome
+    from infravla.probes.counterfactual import swap_follows
 
     rec = state.record
     swap = (spec.scenario, spec.swap_with) if spec.swap_with is not None else None
+    follows = swap_follows(*swap, rec) if swap else None
     letters = st.session_state.get("swap_letters", ("A", "B"))
-    (st.success if rec.success else st.warning)(describe_outcome(rec, swap=swap, letters=letters))
+    (st.success if rec.success else st.warning)(describe_outcome(rec, swap=swap, follows=follows, letters=letters))
     st.metric("closest to a shelf", f"{rec.shelf_clearance_m:.2f} m")
     if state.saved and state.saved.path:
         st.caption(f"saved: `{state.saved.path}` (replay: `rerun {state.saved.latest or state.saved.path}`)")

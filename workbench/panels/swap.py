@@ -167,8 +167,11 @@ def _closed_loop_progress() -> None:
     st.progress(min(state.step / job.max_steps, 1.0), text=f"step {state.step} / {job.max_steps}")
     if state.done and state.record is not None:
         from infravla.eval.outcome import describe_outcome
+        from infravla.probes.counterfactual import swap_follows
 
-        (st.success if state.record.success else st.warning)(describe_outcome(state.record, swap=pair, letters=st.session_state.get("swap_letters", ("A", "B"))))
+        follows = swap_follows(pair[0], pair[1], state.record)
+        (st.success if state.record.success else st.warning)(
+            describe_outcome(state.record, swap=pair, follows=follows, letters=st.session_state.get("swap_letters", ("A", "B"))))
         if state.saved and state.saved.path:
             st.caption(f"saved: `{state.saved.path}`")
     elif state.error:
