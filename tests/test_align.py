@@ -34,7 +34,10 @@ def test_cell_and_pooled_labels():
     lab = align._cell_labels(seg, {7: 1, 9: 2}, 8)
     assert lab.tolist() == [[1, -1], [-1, 2]]
     pooled = align._pool_labels(lab[None], 2)
-    assert pooled.tolist() == [[1]] or pooled.tolist() == [[2]]
+    assert pooled.tolist() == [[1]]  # a tie (one cell each) goes to the lower kind index
+    lab[0, 1] = 2  # now two cells of kind 2 against one of kind 1
+    assert align._pool_labels(lab[None], 2).tolist() == [[2]]
+    assert align._pool_labels(np.full((1, 2, 2), -1), 2).tolist() == [[-1]]  # no object: unlabelled
 
 
 def test_alignment_run_end_to_end(tmp_path):
@@ -76,7 +79,12 @@ def test_binding_probe_runs_end_to_end(tmp_path):
                  "aligned_encoder_query_token", "aligned_encoder_instructed_query_token"):
         assert 0.0 <= saved[name]["test_accuracy"] <= 1.0 and saved[name]["curve"]
         assert 0.0 <= saved[name]["similarity_readout_accuracy"] <= 1.0
-    assert r["config"]["steps"] == 3
+    assert r["config"]["steps"] == 3 and len(saved["aligned_encoder"]["curve"]) >= 1
+    # The parameter-free readout (no training involved) finds the named object's view with the aligned
+    # encoder in every test scene, and not with an untrained one: a broken encoder, alignment head or
+    # readout fails here even at this size.
+    assert saved["aligned_encoder"]["similarity_readout_accuracy"] == 1.0
+    assert saved["untrained_encoder"]["similarity_readout_accuracy"] <= 0.5
 
 
 def test_similarity_readout_finds_the_view_holding_the_named_embedding():

@@ -209,8 +209,9 @@ def test_cctv_token_cache_gives_the_full_computation(layout):
             obs["cctv"][step % 4, 30 * step : 30 * step + 6, 20:27] = rng.integers(0, 255, (6, 7, 3))  # a robot moves
         a, b = fast(obs), full(obs)
         assert np.allclose(a, b, atol=1e-5), (step, np.abs(a - b).max())
-        assert fast._tokens.recomputed_share == (1.0 if step == 0 else fast._tokens.recomputed_share)
-    assert 0 < fast._tokens.recomputed_share < 0.1
+        # the first step computes every CCTV token; each later one only the few cells the moved pixels reach
+        share = fast._tokens.recomputed_share
+        assert share == 1.0 if step == 0 else 0 < share < 0.1, (step, share)
     fast(obs)
     assert fast._tokens.recomputed_share == 0.0
     # Without the stem's hint the cache compares every cell itself.

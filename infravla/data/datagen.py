@@ -243,9 +243,9 @@ def prepare(cfg: DatagenConfig, root: Path) -> list[int]:
     meta = cfg.to_meta()
     if meta_path.exists():
         try:
-            old = json.loads(meta_path.read_text())
-        except json.JSONDecodeError:
-            raise store.DatasetError(f"{meta_path} is corrupt; delete the folder and generate again") from None
+            old = store.read_meta(root)
+        except store.DatasetError as e:
+            raise store.DatasetError(f"{e}; delete the folder and generate again") from None
         old, now = {**_META_DEFAULTS, **old}, {**_META_DEFAULTS, **meta}
         diff = sorted(k for k in now if old.get(k) != now[k])
         if diff:

@@ -30,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from infravla.data import store
+from infravla.errors import check_types, require
 from infravla.data.demos import Demonstration, run_supervisor, waypoint_labels
 from infravla.data.store import Dataset
 from infravla.supervisor.planner import route_aisles
@@ -45,6 +46,13 @@ class RecoveryConfig:
     max_extra_steps: int = 45  # decision steps a rollout may run past the snippet's end
     max_return_frames: int = 30  # cap on a return segment that never comes back within eps_on
     route_errors_only: bool = False  # keep only derailments into an aisle the demonstration does not use
+
+    def __post_init__(self):
+        check_types(self)
+        require(self.d_r > 0, "d_r", self.d_r, "must be a distance > 0 m")
+        require(0 < self.eps_on < self.d_r, "eps_on", self.eps_on, f"must lie in (0, d_r = {self.d_r}) m")
+        for name in ("k", "max_extra_steps", "max_return_frames"):
+            require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
 
 
 def path_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:

@@ -208,7 +208,8 @@ def naming_probe(enc: PatchEncoder, head: AlignmentHead, views, pool: int = 2) -
 
 
 def _pool_labels(labels: np.ndarray, pool: int) -> np.ndarray:
-    """Labels of pooled tokens: the object on most of the pool's labelled cells (ties: any), else -1."""
+    """Labels of pooled tokens: the object on most of the pool's labelled cells (ties: the lower kind
+    index), else -1."""
     n, h, w = labels.shape
     b = labels.reshape(n, h // pool, pool, w // pool, pool).transpose(0, 1, 3, 2, 4).reshape(n, h // pool, w // pool, -1)
     counts = np.stack([(b == k).sum(-1) for k in range(len(KINDS))], -1)

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from infravla.data.snippets import UPSAMPLED_SHARE
 from infravla.data.store import ConcatFrames, Dataset
+from infravla.errors import check_types, require
 from infravla.policy.checkpoint import load_policy, save_policy
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.inputs import goal_features, instruction_features, to_tensors
@@ -88,6 +89,15 @@ class TrainConfig:
     instruction_phrasings: float = 0.0
 
     def __post_init__(self):
+        check_types(self)
+        for name in ("steps", "batch", "val_every", "val_frames", "save_every"):
+            require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
+        require(self.lr > 0, "lr", self.lr, "must be a learning rate > 0")
+        require(self.smooth_weight >= 0, "smooth_weight", self.smooth_weight, "must be >= 0")
+        require(self.goals in ("scenario", "base"), "goals", self.goals, "is not one of 'scenario', 'base'")
+        if self.mix is not None:
+            require(len(self.mix) == 3 and all(m >= 0 for m in self.mix) and sum(self.mix) > 0, "mix", self.mix,
+                    "must be three shares >= 0 (snippets, other frames, recovery), not all zero")
         if not (math.isfinite(self.instruction_phrasings) and 0 <= self.instruction_phrasings <= 1):
             raise ValueError(f"instruction_phrasings: {self.instruction_phrasings!r} must be a share in [0, 1]")
         if not (math.isfinite(self.instruction_aliases) and 0 <= self.instruction_aliases <= 1):
