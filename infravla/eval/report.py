@@ -132,36 +132,42 @@ def format_report(rep: dict) -> str:
     return "\n".join([fmt(cols), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows])
 
 
-def plot_report(rep: dict, path: str | Path) -> None:
-    """Spatial: a heat map of the success rate, one row per start and one column per blocking pattern,
-    each cell with its successes of its rollouts."""
-    import cv2
+def report_figure(rep: dict):
+    """Spatial: the success-rate heat map, one row per start (north at the top, as in the plan view) and
+    one column per blocking pattern, each cell annotated with its successes of its rollouts and its most
+    common failure kind, with a colour bar (a matplotlib Figure; :func:`plot_report` saves it)."""
+    from infravla.plotting import heatmap_figure
 
     if rep["task"] != "spatial":
         raise ReportError("the heat map is drawn for spatial reports (start x blocking pattern)")
-    starts = sorted({g["start_y"] for g in rep["groups"]}, reverse=True)  # north at the top, as in the plan view
+    starts = sorted({g["start_y"] for g in rep["groups"]}, reverse=True)
     patterns = sorted({g["blocked"] for g in rep["groups"]}, key=_pattern_order)
-    cell, left, top = 78, 90, 60
-    img = np.full((top + cell * len(starts) + 20, left + cell * len(patterns) + 20, 3), 255, np.uint8)
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    cv2.putText(img, f"success per start and blocking pattern ({rep['success']} of {rep['rollouts']})", (10, 22),
-                font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    for j, p in enumerate(patterns):
-        cv2.putText(img, p, (left + j * cell + 6, top - 10), font, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
     by = {(g["start_y"], g["blocked"]): g for g in rep["groups"]}
+    kinds = list(rep["failures"])
+    values = np.full((len(starts), len(patterns)), np.nan)
+    notes = [[""] * len(patterns) for _ in starts]
     for i, y in enumerate(starts):
-        cv2.putText(img, f"start y {y:+d}", (6, top + i * cell + cell // 2 + 5), font, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
         for j, p in enumerate(patterns):
             g = by.get((y, p))
-            x0, y0 = left + j * cell, top + i * cell
             if g is None:
-                cv2.rectangle(img, (x0, y0), (x0 + cell, y0 + cell), (200, 200, 200), 1)
                 continue
-            sr = g["success"] / g["rollouts"]
-            colour = (int(60 + 120 * sr), int(60 + 170 * sr), int(230 - 170 * sr))  # BGR: red (0) to green (1)
-            cv2.rectangle(img, (x0, y0), (x0 + cell, y0 + cell), colour, -1)
-            cv2.rectangle(img, (x0, y0), (x0 + cell, y0 + cell), (255, 255, 255), 1)
-            cv2.putText(img, f"{g['success']}/{g['rollouts']}", (x0 + 12, y0 + cell // 2 + 5), font, 0.5,
-                        (0, 0, 0), 1, cv2.LINE_AA)
-    if not cv2.imwrite(str(path), img):
-        raise ReportError(f"{path}: could not write the image (a .png path in an existing folder?)")
+            values[i, j] = g["success"] / g["rollouts"]
+            worst = max(kinds, key=lambda k: g.get(k, 0), default=None)
+            notes[i][j] = f"{g['success']}/{g['rollouts']}" + (f"\n{worst}: {g[worst]}" if worst and g.get(worst) else "")
+    sr = rep["success"] / rep["rollouts"] if rep["rollouts"] else 0.0
+    return heatmap_figure(values, [f"{y:+d} m" for y in starts], patterns, annotations=notes,
+                          title=f"success per start and blocking pattern: {rep['success']} of {rep['rollouts']} "
+                                f"({100 * sr:.0f} %)",
+                          xlabel="blocked aisles", ylabel="start y (m, north at the top)",
+                          cbar_label="success rate (successes / rollouts)", percent=True)
+
+
+def plot_report(rep: dict, path: str | Path) -> Path:
+    """Spatial: :func:`report_figure` saved as a PNG at ``path`` (atomically). Returns the path."""
+    from infravla.plotting import save_figure
+
+    fig = report_figure(rep)
+    try:
+        return save_figure(fig, path)
+    except OSError as e:
+        raise ReportError(f"{path}: could not write the image ({e.strerror or e}; a .png path in an existing folder?)") from None
