@@ -248,15 +248,9 @@ def run(cfg: AlignConfig, out_dir: str | Path, progress: bool = True) -> dict:
     return report
 
 
-def _plot_curve(curve: list[float], path: Path) -> None:
-    import cv2
+def _plot_curve(curve: list[float], path: Path) -> Path:
+    """The alignment loss per step (raw and EMA-smoothed, log scale) as a PNG, saved atomically."""
+    from infravla.plotting import plot_loss_curve
 
-    w, h, m = 640, 320, 40
-    img = np.full((h, w, 3), 255, np.uint8)
-    c = np.convolve(curve, np.ones(10) / 10, mode="valid") if len(curve) > 10 else np.array(curve)
-    lo, hi = float(c.min()), float(c.max()) + 1e-9
-    pts = np.stack([m + np.arange(len(c)) * (w - 2 * m) / max(1, len(c) - 1), h - m - (c - lo) / (hi - lo) * (h - 2 * m)], 1)
-    cv2.polylines(img, [pts.astype(np.int32)], False, (200, 80, 0), 2, cv2.LINE_AA)
-    cv2.rectangle(img, (m, m), (w - m, h - m), (0, 0, 0), 1)
-    cv2.putText(img, f"alignment loss {hi:.3f} -> {lo:.3f} over {len(curve)} steps", (m, m - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
-    cv2.imwrite(str(path), img)
+    return plot_loss_curve(curve, path, title="stage 0: vision-language alignment",
+                           ylabel="SigLIP loss (summed over view sets)")
