@@ -134,3 +134,50 @@ def test_plotting_imports_nothing_else_from_infravla():
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
     assert not [m for m in names if m.startswith("infravla")]
+
+
+def _attribution():
+    from infravla.probes.attribution import Attribution
+
+    maps = {f"cctv/{n}": np.zeros((4, 4)) for n in ("NW", "NE", "SW", "SE")}
+    maps["cctv/SW"][1, 2], maps["cctv/SW"][0, 0] = 3.0, 1.0
+    shares = {"onboard": 0.5, "cctv/NW": 0.0, "cctv/NE": 0.0, "cctv/SW": 0.5, "cctv/SE": 0.0}
+    return Attribution(shares, shares, 0.0, 1.0, maps, "lateral5")
+
+
+def test_attribution_figure_of_a_probe(tmp_path):
+    from infravla.probes.attribution import attribution_figure, heatmap_overlay, plot_attribution, token_share_maps
+
+    att = _attribution()
+    shares = token_share_maps(att)
+    assert shares["cctv/SW"][1, 2] == pytest.approx(0.375) and shares["cctv/SW"].sum() == pytest.approx(0.5)
+    cctv = np.full((4, 32, 32, 3), 100, np.uint8)
+    fig = attribution_figure(cctv, att, pose=(0.0, -4.0, 0.0))
+    assert len(fig.axes) == 5 and "share of |attribution|" in fig.axes[-1].get_ylabel()  # 4 views + colour bar
+    assert [ax.get_title() for ax in fig.axes[:4]] == ["NW (0.0 %)", "NE (0.0 %)", "SW (50.0 %)", "SE (0.0 %)"]
+    assert "robot" in fig._suptitle.get_text()
+    path = plot_attribution(cctv, att, tmp_path / "attr.png")
+    assert cv2.imread(str(path)).shape == (round(5.7 * P.DPI), round(6.5 * P.DPI), 3) and _colours(path) > 20
+    # the array overlay: an all-zero map leaves the view as it is, the peak is coloured
+    img = heatmap_overlay(cctv[2], att.token_maps["cctv/SW"])
+    assert (img[:8, 8:16] == 100).all() and not (img[8:16, 16:24] == 100).all()
+    assert (heatmap_overlay(cctv[0], att.token_maps["cctv/NW"]) == 100).all()
+
+
+def test_cctv_pixels_match_the_rendered_robot():
+    """The projection that marks the robot agrees with the simulator's segmentation mask."""
+    from infravla.probes.attribution import cctv_pixels
+    from infravla.sim.world import Warehouse
+    from infravla.tasks import generators as gen
+
+    w = Warehouse()
+    w.load(gen.spatial_testset()[0])
+    w.set_robot_pose(0.0, -4.0, 0.3)
+    _, seg = w.render_cctv(segmentation=True)
+    px = cctv_pixels(0.0, -4.0, sim=w.config)
+    for i in range(4):
+        mask = seg[i] == w.robot
+        assert mask.any() and px[i] is not None
+        v, u = np.argwhere(mask).mean(0)
+        assert abs(u - px[i][0]) < 3 and abs(v - px[i][1]) < 3, (i, (u, v), px[i])
+    assert cctv_pixels(0.0, 0.0, z=20.0) == [None] * 4  # above the cameras: in none of the views

@@ -11,11 +11,13 @@ so they lie in [0, 1] and sum to 1; the signed sums are reported beside them.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from infravla import floorplan as fp
 from infravla.eval.rollout import EXECUTED_WAYPOINT
 
 OUTPUTS = ("lateral5", "waypoints")
@@ -115,20 +117,98 @@ def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n
     return Attribution(shares, signed, float(delta), change, maps, output, steps)
 
 
-def heatmap_overlay(image: np.ndarray, token_map: np.ndarray, vmax: float | None = None, alpha: float = 0.5) -> np.ndarray:
-    """An (H, W, 3) RGB image with the token map up-sampled over it as a colour heat map."""
+def heatmap_overlay(image: np.ndarray, token_map: np.ndarray, vmax: float | None = None, alpha: float = 0.6) -> np.ndarray:
+    """An (H, W, 3) RGB image with the token map up-sampled (nearest) over it as a colour heat map whose
+    opacity rises with the value (:func:`infravla.plotting.overlay_rgba`): where the map is low the
+    view shows through untinted."""
     import cv2
 
+    from infravla.plotting import Normalize, overlay_rgba
+
     h, w = image.shape[:2]
-    m = token_map / (vmax if vmax else max(float(token_map.max()), 1e-12))
-    m = cv2.resize(np.clip(m, 0, 1).astype(np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
-    heat = cv2.applyColorMap((m * 255).astype(np.uint8), cv2.COLORMAP_JET)[..., ::-1]
-    return cv2.addWeighted(image, 1 - alpha, heat, alpha, 0)
+    top = vmax if vmax else max(float(token_map.max()), 1e-12)
+    layer = overlay_rgba(token_map, Normalize(0.0, top), alpha=alpha)
+    layer = cv2.resize(layer.astype(np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
+    a = layer[..., 3:]
+    out = image.astype(np.float32) * (1 - a) + layer[..., :3] * 255.0 * a
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
 
 def overlay_grid(cctv: np.ndarray, att: Attribution, camera_names=("NW", "NE", "SW", "SE")) -> np.ndarray:
-    """The four CCTV views with their heat maps, side by side (one colour scale for all)."""
+    """The four CCTV views with their heat maps, side by side (one colour scale for all), as an array;
+    :func:`plot_attribution` draws the same with a colour bar and titles."""
     vmax = max((float(v.max()) for v in att.token_maps.values()), default=1.0)
     tiles = [heatmap_overlay(cctv[i], att.token_maps[f"cctv/{n}"], vmax) for i, n in enumerate(camera_names)
              if f"cctv/{n}" in att.token_maps]
     return np.concatenate(tiles, 1)
+
+
+def token_share_maps(att: Attribution) -> dict[str, np.ndarray]:
+    """The CCTV token maps in a unit people can read: each token's share of the frame's total
+    |attribution| (all modalities), so a view's map sums to that view's share."""
+    out = {}
+    for k, m in att.token_maps.items():
+        s = float(m.sum())
+        out[k] = m * (att.shares.get(k, 0.0) / s) if s > 0 else np.zeros_like(m, dtype=float)
+    return out
+
+
+def cctv_pixels(x: float, y: float, z: float = fp.ROBOT_HEIGHT, size: int | None = None,
+                sim=None) -> list[tuple[float, float] | None]:
+    """Where the world point (x, y, z) falls in each ceiling view (pixel u, v; None: behind the camera or
+    outside the image), by the pinhole model the simulator renders with (pybullet's look-at view with z
+    up, a square image of the field of view ``sim.cctv_fov_deg``; ``sim`` a
+    :class:`infravla.sim.config.SimConfig`, the default one if None; ``size`` its ``cctv_size`` if None).
+    Occlusion is not checked."""
+    from infravla.sim.config import SimConfig
+
+    sim = sim or SimConfig()
+    size = size or sim.cctv_size
+    t = math.tan(math.radians(sim.cctv_fov_deg) / 2)
+    out = []
+    for cam in fp.ceiling_cameras(sim.cctv_aim_fraction):
+        eye = np.asarray(cam.eye, float)
+        fwd = np.subtract(cam.target, eye)
+        fwd /= np.linalg.norm(fwd)
+        right = np.cross(fwd, (0.0, 0.0, 1.0))
+        right /= np.linalg.norm(right)
+        up = np.cross(right, fwd)
+        d = np.array([x, y, z], float) - eye
+        depth = float(d @ fwd)
+        if depth <= 1e-6:
+            out.append(None)
+            continue
+        u = (float(d @ right) / depth / t + 1) / 2 * size
+        v = (1 - float(d @ up) / depth / t) / 2 * size
+        out.append((u, v) if 0 <= u < size and 0 <= v < size else None)
+    return out
+
+
+def attribution_figure(cctv: np.ndarray, att: Attribution, pose=None, camera_names=("NW", "NE", "SW", "SE"),
+                       ncols: int = 2, sim=None, title: str | None = None):
+    """The ceiling views (NW NE / SW SE, as on the floor plan) with each token's share of |attribution|
+    alpha-blended over them, one colour scale for all and a colour bar; the robot marked where ``pose``
+    ((x, y[, yaw]) in metres, world frame) is given (``sim``: the views' SimConfig, see :func:`cctv_pixels`).
+    A matplotlib Figure."""
+    from infravla.plotting import attribution_figure as figure
+
+    shares = token_share_maps(att)
+    names = [n for n in camera_names if f"cctv/{n}" in shares]
+    idx = [camera_names.index(n) for n in names]
+    robot = None
+    if pose is not None:
+        px = cctv_pixels(float(pose[0]), float(pose[1]), size=int(cctv.shape[1]), sim=sim)
+        robot = [px[i] if i < len(px) else None for i in idx]
+    title = title if title is not None else (
+        f"integrated gradients of {att.output}: CCTV views hold {100 * sum(att.shares.get(f'cctv/{n}', 0) for n in names):.0f} % "
+        f"of |attribution|")
+    return figure([cctv[i] for i in idx], [shares[f"cctv/{n}"] for n in names], names, robot=robot,
+                  ncols=min(ncols, len(names)), title=title, cbar_label="share of |attribution| per CCTV token",
+                  notes=[f"{100 * att.shares.get(f'cctv/{n}', 0):.1f} %" for n in names])
+
+
+def plot_attribution(cctv: np.ndarray, att: Attribution, path, pose=None, **kwargs):
+    """:func:`attribution_figure` saved as a PNG at ``path`` (atomically). Returns the path."""
+    from infravla.plotting import save_figure
+
+    return save_figure(attribution_figure(cctv, att, pose, **kwargs), path)
