@@ -181,3 +181,42 @@ def test_cctv_pixels_match_the_rendered_robot():
         v, u = np.argwhere(mask).mean(0)
         assert abs(u - px[i][0]) < 3 and abs(v - px[i][1]) < 3, (i, (u, v), px[i])
     assert cctv_pixels(0.0, 0.0, z=20.0) == [None] * 4  # above the cameras: in none of the views
+
+
+# --- infravla.train.scalars: the same curves, live, in a Rerun recording -------------------------
+
+def _rerun(*args):
+    import shutil
+    import subprocess
+
+    exe = shutil.which("rerun")
+    if exe is None:
+        pytest.skip("the rerun command is not on the path")
+    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_scalar_log_writes_a_recording_rerun_reads(tmp_path):
+    import re
+
+    from infravla.train.scalars import ScalarLog, entity_path
+
+    assert [entity_path(k) for k in ("loss", "lr", "val_loss", "val_snippet_loss", "x/y")] == \
+        ["train/loss", "train/lr", "val/loss", "val/snippet_loss", "x/y"]
+    path = tmp_path / "runs" / "x" / "train.rrd"
+    log = ScalarLog(path, flush_every=5)
+    for rec in _curve(30, val_every=10):
+        log.log(**rec, lr=1e-3)
+    with pytest.raises(TypeError):
+        log.log(31, loss="high")
+    log.flush()
+    assert path.stat().st_size > 0  # followable while the run goes on
+    log.close()
+    log.close()  # twice is fine
+    with pytest.raises(RuntimeError, match="closed"):
+        log.log(32, loss=0.1)
+    r = _rerun("rrd", "verify", str(path))
+    assert r.returncode == 0, r.stderr + r.stdout
+    r = _rerun("rrd", "print", str(path))
+    assert r.returncode == 0, r.stderr
+    found = set(re.findall(r"/(?:train|val)/[a-z_]+", r.stdout))
+    assert found == {"/train/loss", "/train/lr", "/val/loss", "/val/snippet_loss"}, r.stdout[-2000:]
