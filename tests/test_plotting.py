@@ -220,3 +220,12 @@ def test_scalar_log_writes_a_recording_rerun_reads(tmp_path):
     assert r.returncode == 0, r.stderr
     found = set(re.findall(r"/(?:train|val)/[a-z_]+", r.stdout))
     assert found == {"/train/loss", "/train/lr", "/val/loss", "/val/snippet_loss"}, r.stdout[-2000:]
+
+
+def test_heatmap_grid_for_the_viewer_is_a_figure_with_a_colour_bar():
+    from infravla.viz.recording import heatmap_grid
+
+    cctv = np.full((4, 32, 32, 3), 100, np.uint8)
+    img = heatmap_grid(cctv, _attribution(), pose=(0.0, -4.0, 0.0))
+    assert img.shape == (round(5.7 * P.DPI), round(6.5 * P.DPI), 3) and img.dtype == np.uint8
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20

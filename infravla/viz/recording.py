@@ -242,7 +242,7 @@ class RolloutRecorder:
         for k, v in att.shares.items():
             self.rec.log(f"attribution/shares/{k.replace('/', '_')}", self.rr.Scalars(v))
         if att.token_maps:
-            self.rec.log("attribution/heatmaps", self.rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att)),
+            self.rec.log("attribution/heatmaps", self.rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))),
                                                                       media_type="image/jpeg"))
         return att
 
@@ -309,19 +309,15 @@ class RolloutRecorder:
                 pass
 
 
-def heatmap_grid(cctv: np.ndarray, att) -> np.ndarray:
+def heatmap_grid(cctv: np.ndarray, att, pose=None) -> np.ndarray:
     """The four ceiling views with their attribution heat maps in a 2x2 grid (NW NE / SW SE, as on the
-    floor plan), one colour scale for all."""
-    from infravla.probes.attribution import heatmap_overlay
+    floor plan), one colour scale for all with its colour bar (each token's share of |attribution|), each
+    view's share in its title and the robot marked where ``pose`` is given: an RGB array for the viewer
+    and the workbench (:func:`infravla.probes.attribution.attribution_figure`)."""
+    from infravla.plotting import figure_rgb
+    from infravla.probes.attribution import attribution_figure
 
-    vmax = max((float(v.max()) for v in att.token_maps.values()), default=1.0)
-    tiles = []
-    for i, n in enumerate(CAMERAS):
-        m = att.token_maps.get(f"cctv/{n}")
-        tile = heatmap_overlay(cctv[i], m, vmax) if m is not None else cctv[i].copy()
-        cv2.putText(tile, n, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-        tiles.append(tile)
-    return np.concatenate([np.concatenate(tiles[:2], 1), np.concatenate(tiles[2:], 1)], 0)
+    return figure_rgb(attribution_figure(cctv, att, pose, camera_names=CAMERAS, ncols=2))
 
 
 def append_attribution(recording_id: str, t: int, seen: dict, att, save: str | Path | None = None,
@@ -347,7 +343,7 @@ def append_attribution(recording_id: str, t: int, seen: dict, att, save: str | P
     for k, v in att.shares.items():
         rec.log(f"attribution/shares/{k.replace('/', '_')}", rr.Scalars(v))
     if att.token_maps:
-        rec.log("attribution/heatmaps", rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att)), media_type="image/jpeg"))
+        rec.log("attribution/heatmaps", rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"))
     rec.flush(timeout_sec=30.0)
     rec.disconnect()
     if tmp is not None:
