@@ -35,7 +35,7 @@ LEARNING_SERIES = (
 
 def default_span(n: int) -> int:
     """The EMA span used for a series of ``n`` points: about 2 % of it, at least 5 points."""
-    return max(5, int(round(n / 50)))
+    return max(5, round(n / 50))
 
 
 def ema(values: Sequence[float], span: int) -> np.ndarray:

@@ -47,7 +47,7 @@ def test_learning_curve_png(tmp_path):
     assert ax.get_yscale() == "log" and ax.get_xlabel() == "training step" and "loss" in ax.get_ylabel()
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert len(labels) == 4 and any("EMA" in t for t in labels)
-    smooth = [ln for ln in ax.get_lines() if "EMA" in ln.get_label()][0]
+    smooth = next(ln for ln in ax.get_lines() if "EMA" in ln.get_label())
     loss = [c["loss"] for c in _curve()]
     assert np.allclose(smooth.get_ydata(), P.ema(loss, P.default_span(len(loss))))
 
@@ -130,7 +130,8 @@ def test_an_existing_png_is_replaced_whole(tmp_path):
 def test_plotting_imports_nothing_else_from_infravla():
     import ast
 
-    tree = ast.parse(open(P.__file__).read())
+    with open(P.__file__) as f:
+        tree = ast.parse(f.read())
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
     assert not [m for m in names if m.startswith("infravla")]
@@ -146,7 +147,12 @@ def _attribution():
 
 
 def test_attribution_figure_of_a_probe(tmp_path):
-    from infravla.probes.attribution import attribution_figure, heatmap_overlay, plot_attribution, token_share_maps
+    from infravla.probes.attribution import (
+        attribution_figure,
+        heatmap_overlay,
+        plot_attribution,
+        token_share_maps,
+    )
 
     att = _attribution()
     shares = token_share_maps(att)
@@ -192,7 +198,7 @@ def _rerun(*args):
     exe = shutil.which("rerun")
     if exe is None:
         pytest.skip("the rerun command is not on the path")
-    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=120, check=False)
 
 
 def test_scalar_log_writes_a_recording_rerun_reads(tmp_path):

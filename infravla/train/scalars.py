@@ -13,6 +13,12 @@ from __future__ import annotations
 import math
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import (
+        Self,  # Python 3.11; annotations are not evaluated (3.10 runs this file)
+    )
 
 APP_ID = "infravla-train"
 TIMELINE = "step"
@@ -81,7 +87,7 @@ class ScalarLog:
         finally:
             rec.disconnect()
 
-    def __enter__(self) -> ScalarLog:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:
