@@ -309,13 +309,11 @@ def cmd_probe(a) -> int:
     r = run_probes(a.checkpoint, a.task, data=a.data, thresholds=th, closed_loop=a.closed_loop, progress=not a.quiet)
     first = r["attribution"].pop("_first", None) if r["attribution"] else None
     if a.attribution_png and first is not None:
-        import cv2
-
-        from infravla.probes.attribution import overlay_grid
+        from infravla.probes.attribution import plot_attribution
 
         att, cctv = first
         Path(a.attribution_png).parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(a.attribution_png), overlay_grid(cctv, att)[..., ::-1])
+        plot_attribution(cctv, att, a.attribution_png)  # heat maps with a colour bar, written atomically
     if first is not None and a.json_file:
         r["attribution"]["first_frame"] = first[0].to_dict()
     if a.json_file:

@@ -56,7 +56,8 @@ def test_probe_cli_exit_codes_and_json(policies, tmp_path):
     assert r.returncode == 0, r.stderr + r.stdout
     import cv2
 
-    assert cv2.imread(str(png)).shape == (32, 32, 3)  # one camera in this synthetic scene
+    img = cv2.imread(str(png))  # one camera in this synthetic scene, drawn with its colour bar
+    assert img is not None and img.shape[0] >= 100 and img.shape[1] >= 100 and len(np.unique(img.reshape(-1, 3), axis=0)) > 20
     doc = json.loads(out.read_text())
     assert doc["verdict"] == USES_CAMERAS and {"swap_score", "ablation", "attribution", "thresholds"} <= set(doc)
     shares = doc["attribution"]["shares"]

@@ -25,11 +25,13 @@ from tqdm import tqdm
 from infravla.data.snippets import UPSAMPLED_SHARE
 from infravla.data.store import ConcatFrames, Dataset
 from infravla.errors import check_types, require
+from infravla.plotting import plot_learning_curve
 from infravla.policy.checkpoint import load_policy, save_policy
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.inputs import goal_features, instruction_features, to_tensors
 from infravla.policy.modeling_infravla import InfraVLAPolicy, waypoint_loss, wrap_lora
 from infravla.tasks.scenario import Scenario
+from infravla.train.scalars import ScalarLog
 
 
 @dataclass
@@ -402,6 +404,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
 
         aliases = AliasTable()
     val_idx = rng.choice(len(val), min(cfg.val_frames, len(val)), replace=False) if len(val) else None
+    # Scalars where people watch training: `rerun runs/X/train.rrd` follows a run in progress (a resumed
+    # run rewrites the file from its recorded curve first).
+    scalars = ScalarLog(out / "train.rrd")
+    for rec in curve:
+        scalars.log(**rec)
     t0 = time.perf_counter()
     bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, desc="train", disable=not progress)
     for step in bar:
@@ -430,9 +437,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         if val_batcher is not None and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps):
             rec.update(_validate(model, val_batcher, val_idx, cfg.smooth_weight))
         curve.append(rec)
+        scalars.log(**rec, lr=learning_rate(cfg, step))
         bar.set_postfix(loss=f"{rec['loss']:.4f}")
         if (step + 1) % cfg.save_every == 0 and step + 1 < cfg.steps:
             _save_resume(out, step + 1, model, opt, curve)
+            plot_curve(curve, out / "curve.png")  # the picture so far
+    scalars.close()
     base = model.base_model.model if cfg.lora else model
     if cfg.lora:  # the adapters alone, in peft's own format, before save_policy merges them
         model.save_pretrained(str(out / "adapters"))
@@ -487,27 +497,6 @@ def _validate(model, batcher: FrameBatcher, idx, smooth_weight) -> dict:
     return out
 
 
-def plot_curve(curve: list[dict], path: Path) -> None:
-    import cv2
-
-    w, h, m = 720, 360, 50
-    img = np.full((h, w, 3), 255, np.uint8)
-    steps = np.array([c["step"] for c in curve], float)
-    series = [("loss", (200, 80, 0)), ("val_loss", (0, 0, 200)), ("val_snippet_loss", (0, 150, 0))]
-    vals = [np.log10(max(c[k], 1e-6)) for c in curve for k, _ in series if k in c]
-    if not vals:
-        return
-    lo, hi = min(vals), max(vals) + 1e-9
-    sx = lambda s: m + (s - steps.min()) / max(1.0, steps.max() - steps.min()) * (w - 2 * m)
-    sy = lambda v: h - m - (v - lo) / (hi - lo) * (h - 2 * m)
-    for k, col in series:
-        pts = [(sx(c["step"]), sy(np.log10(max(c[k], 1e-6)))) for c in curve if k in c]
-        if len(pts) > 1:
-            cv2.polylines(img, [np.array(pts, np.int32)], False, col, 2, cv2.LINE_AA)
-        elif pts:
-            cv2.circle(img, tuple(int(v) for v in pts[0]), 3, col, -1)
-    cv2.rectangle(img, (m, m), (w - m, h - m), (0, 0, 0), 1)
-    cv2.putText(img, "log10 loss: train (blue), val (red), val snippets (green)", (m, m - 15),
-                cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, f"steps {int(steps.min())}-{int(steps.max())}", (m, h - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
-    cv2.imwrite(str(path), img)
+def plot_curve(curve: list[dict], path: Path) -> Path:
+    """The learning curve as a picture: raw and smoothed train loss, validation losses, log scale."""
+    return plot_learning_curve(curve, path)

@@ -63,7 +63,7 @@ def render() -> None:
 
     left, right = st.columns([1.6, 1])
     with left:
-        st.image(heatmap_grid(seen["cctv"], att), width="stretch",
+        st.image(heatmap_grid(seen["cctv"], att, pose=tuple(float(v) for v in pose)), width="stretch",
                  caption="ceiling views NW NE / SW SE with |attribution| per CCTV token (one colour scale for all)")
     with right:
         st.image(seen["onboard"], caption="on-board view", width=220)
