@@ -49,9 +49,7 @@ def _emit(obj: dict, as_json: bool, width: int = 24) -> None:
 
 def _load_scenario(path: str):
     from infravla.supervisor.planner import check_reachable
-    from infravla.tasks.scenario import Scenario
-
-    from infravla.tasks.scenario import ScenarioError
+    from infravla.tasks.scenario import Scenario, ScenarioError
 
     sc = Scenario.load(path)
     try:

@@ -11,12 +11,11 @@ import time
 import h5py
 import numpy as np
 import pytest
+from conftest import TINY_SIM
 
 from infravla.data.datagen import DatagenConfig, generate
 from infravla.data.snippets import SNIPPET_RULES, SnippetRule, snippet_masks, split_step
 from infravla.data.store import Dataset, DatasetError
-
-from conftest import TINY_SIM
 
 
 def test_snippet_rules_are_table_one():

@@ -1,13 +1,12 @@
 """The Gymnasium environment."""
 import numpy as np
 import pytest
+from conftest import TINY_SIM
 from gymnasium.utils.env_checker import check_env
 
 from infravla import floorplan as fp
 from infravla.sim.env import WarehouseEnv
 from infravla.tasks import generators as gen
-
-from conftest import TINY_SIM
 
 
 @pytest.fixture(scope="module")

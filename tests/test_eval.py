@@ -3,13 +3,20 @@ import math
 
 import numpy as np
 import pytest
+from conftest import TINY_SIM
 
 from infravla import floorplan as fp
-from infravla.eval.rollout import START_JITTER_M, PlanFollower, jittered, metrics, repeated_metrics, rollout, waypoint_to_command
+from infravla.eval.rollout import (
+    START_JITTER_M,
+    PlanFollower,
+    jittered,
+    metrics,
+    repeated_metrics,
+    rollout,
+    waypoint_to_command,
+)
 from infravla.sim.env import WarehouseEnv
 from infravla.tasks import generators as gen
-
-from conftest import TINY_SIM
 
 
 def test_inverse_unicycle():

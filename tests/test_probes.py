@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 import torch
-
 from factories import TINY_POLICY, write_cue_dataset
+
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.modeling_infravla import InfraVLAPolicy
 from infravla.probes.attribution import attribute, overlay_grid

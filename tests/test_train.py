@@ -12,8 +12,14 @@ from infravla.data.datagen import DatagenConfig, generate
 from infravla.policy.checkpoint import CheckpointError, load_policy
 from infravla.policy.inputs import instruction_features
 from infravla.sim.config import SimConfig
-from infravla.train.finetune import (TrainConfig, learning_rate, noisy_instructions, sampling_weights, train,
-                                     validation_loss)
+from infravla.train.finetune import (
+    TrainConfig,
+    learning_rate,
+    noisy_instructions,
+    sampling_weights,
+    train,
+    validation_loss,
+)
 
 SIM = SimConfig(cctv_size=32, onboard_size=16)  # 4 CCTV tokens per view after 2x2 pooling
 POLICY = {"d_model": 32, "n_layers": 2, "n_heads": 2, "vision": {"width": 16, "text_dim": 384},
@@ -105,8 +111,8 @@ def test_instruction_aliases_replace_only_canonical_instructions_by_their_own_ob
 
 def test_training_phrasings_are_disjoint_from_the_held_out_phrasing_splits():
     from infravla.tasks.phrasings import BLIND_PHRASINGS, TEST_PHRASINGS, normalise
-    from infravla.train.align import TEMPLATES
     from infravla.train.aliases import TRAINING_PHRASINGS
+    from infravla.train.align import TEMPLATES
 
     train_forms = [normalise(t) for t in TRAINING_PHRASINGS]
     train_forms += [normalise(t.replace("{}", "{object}")) for t in TEMPLATES]  # stage 0 trains on these too

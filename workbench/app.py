@@ -15,8 +15,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # `common` and `panels
 st.set_page_config(page_title="InfraVLA Workbench", page_icon="🤖", layout="wide")
 
 import common  # noqa: E402
-from infravla.tasks.editing import summary  # noqa: E402
 from panels import attribution, rollout, scenario, swap  # noqa: E402
+
+from infravla.tasks.editing import summary  # noqa: E402
 
 PAGES = {
     "Scenario": (scenario, "set object placements, blocked aisles, start and goal"),

@@ -13,7 +13,6 @@ pairs still differ only in the instruction (semantic) or the blocking (spatial):
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import multiprocessing as mp
 import shutil

@@ -7,7 +7,6 @@ supervisor would drive from there, so the policy sees how to correct the small e
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,7 +14,8 @@ import numpy as np
 from infravla import floorplan as fp
 from infravla.geometry import to_robot_frame
 from infravla.sim.robot import clip_command, collides, unicycle_step
-from infravla.supervisor.planner import Plan, plan as make_plan, route_aisles
+from infravla.supervisor.planner import Plan, route_aisles
+from infravla.supervisor.planner import plan as make_plan
 from infravla.supervisor.pursuit import PurePursuit
 from infravla.tasks.goals import goal_distance, is_success
 from infravla.tasks.scenario import Scenario

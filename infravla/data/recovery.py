@@ -30,9 +30,9 @@ import numpy as np
 from tqdm import tqdm
 
 from infravla.data import store
-from infravla.errors import check_types, require
 from infravla.data.demos import Demonstration, run_supervisor, waypoint_labels
 from infravla.data.store import Dataset
+from infravla.errors import check_types, require
 from infravla.supervisor.planner import route_aisles
 from infravla.tasks.scenario import Pose2D, Scenario, ScenarioError
 

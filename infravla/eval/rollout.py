@@ -16,7 +16,8 @@ import numpy as np
 from infravla import floorplan as fp
 from infravla.geometry import to_robot_frame
 from infravla.sim.robot import clip_command
-from infravla.supervisor.planner import plan as make_plan, route_aisles
+from infravla.supervisor.planner import plan as make_plan
+from infravla.supervisor.planner import route_aisles
 from infravla.supervisor.pursuit import PurePursuit
 from infravla.tasks.scenario import Pose2D, Scenario, default_instruction
 

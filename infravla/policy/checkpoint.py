@@ -9,7 +9,6 @@ import json
 import os
 from pathlib import Path
 
-
 from infravla.errors import UserError, read_json, show
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.modeling_infravla import InfraVLAPolicy

@@ -118,7 +118,7 @@ class InfraVLAConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "InfraVLAConfig":
+    def from_dict(cls, d: dict) -> InfraVLAConfig:
         """Build from a JSON object; a ConfigError names the first bad field."""
         if not isinstance(d, dict):
             raise ConfigError(f"must be an object of InfraVLAConfig fields, got {type(d).__name__}")

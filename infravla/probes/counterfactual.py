@@ -48,7 +48,7 @@ class Traj:
     cctv: np.ndarray
 
     @classmethod
-    def load(cls, ds: Dataset, index: int) -> "Traj":
+    def load(cls, ds: Dataset, index: int) -> Traj:
         tr = ds.trajectories[index]
         g = ds._file(tr["scene"])[f"traj_{tr['traj']}"]
         return cls(Scenario.from_json(g.attrs["scenario"]), g["pose"][()].astype(np.float64), g["waypoints"][()],
@@ -264,7 +264,8 @@ def swap_follows(a: Scenario, b: Scenario, rec) -> dict:
     """Whose way a rollout of A driven with B's views went: ``follows`` is "cctv" (B's A* route; semantic:
     the side of the hall where B's object stands), "onboard" (A's) or "neither"."""
     from infravla.eval.rollout import DECISION_MARGIN_M
-    from infravla.supervisor.planner import plan as make_plan, route_aisles
+    from infravla.supervisor.planner import plan as make_plan
+    from infravla.supervisor.planner import route_aisles
 
     if a.task == "semantic":
         own, theirs = (fp.hall_quarter(s.target_object().x, s.target_object().y) for s in (a, b))
@@ -321,7 +322,8 @@ def counterfactual_of(scenario: Scenario) -> Scenario:
     evidence, so the right route differs. Semantic: the named object trades places with an object in
     another quarter of the hall; spatial: each blocker moves to the other aisle of its row (an open
     scenario gets its first route's aisle blocked). Raises ProbeError when no valid partner exists."""
-    from infravla.supervisor.planner import check_reachable, plan as make_plan, route_aisles
+    from infravla.supervisor.planner import check_reachable, route_aisles
+    from infravla.supervisor.planner import plan as make_plan
     from infravla.tasks.generators import blocker_x_range
     from infravla.tasks.scenario import ScenarioError
 

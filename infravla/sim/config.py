@@ -42,7 +42,7 @@ class SimConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SimConfig":
+    def from_dict(cls, d: dict) -> SimConfig:
         if not isinstance(d, dict):
             raise ConfigError(f"sim: must be an object of SimConfig fields, got {type(d).__name__}")
         unknown = set(d) - set(cls.__dataclass_fields__)

@@ -28,7 +28,6 @@ from infravla.tasks import generators as gen
 from infravla.tasks.goals import goal_distance, is_success
 from infravla.tasks.scenario import Scenario
 
-
 # Instructions are free text (synonyms, typos); the space admits printable ASCII.
 _CHARSET = "".join(chr(c) for c in range(32, 127))
 

@@ -43,7 +43,7 @@ class Grid:
     cost: np.ndarray  # (ny, nx) >= 1
 
     @classmethod
-    def build(cls, obstacles: geo.Obstacles) -> "Grid":
+    def build(cls, obstacles: geo.Obstacles) -> Grid:
         nx = int(round(fp.HALL_LENGTH / RESOLUTION))
         ny = int(round(fp.HALL_WIDTH / RESOLUTION))
         xs = fp.X_MIN + (np.arange(nx) + 0.5) * RESOLUTION

@@ -53,7 +53,7 @@ class ScenarioError(UserError):
         else:
             super().__init__(f"invalid scenario: {field}: {reason}")
 
-    def in_file(self, source) -> "ScenarioError":
+    def in_file(self, source) -> ScenarioError:
         """The same error, naming the file it came from."""
         return ScenarioError(self.field, self.reason, str(source))
 
@@ -152,16 +152,16 @@ class Scenario:
         return json.dumps(self.to_dict(), indent=indent)
 
     @classmethod
-    def from_dict(cls, doc) -> "Scenario":
+    def from_dict(cls, doc) -> Scenario:
         return _parse(doc)
 
-    def with_start(self, start: Pose2D) -> "Scenario":
+    def with_start(self, start: Pose2D) -> Scenario:
         """The same scenario from another start, validated as a new document (ScenarioError if that
         start is not free space)."""
         return self if start == self.start else _parse({**self.to_dict(), "start": start.to_dict()})
 
     @classmethod
-    def from_json(cls, text: str | bytes) -> "Scenario":
+    def from_json(cls, text: str | bytes) -> Scenario:
         try:
             doc = parse_json(text)
         except UserError as e:
@@ -169,7 +169,7 @@ class Scenario:
         return _parse(doc)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Scenario":
+    def load(cls, path: str | Path) -> Scenario:
         """Read a scenario file; a ScenarioError names the file, the field and the reason."""
         p = Path(path)
         try:

@@ -27,9 +27,15 @@ from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.policy import language
 from infravla.policy.modeling_infravla import Block, similarity_init
-from infravla.policy.vision import SHIPPED_VISION, AlignmentHead, PatchEncoder, VisionConfig, images_to_tensor, load_vision_state
+from infravla.policy.vision import (
+    SHIPPED_VISION,
+    AlignmentHead,
+    PatchEncoder,
+    VisionConfig,
+    images_to_tensor,
+    load_vision_state,
+)
 from infravla.tasks import generators as gen
-
 
 
 @dataclass

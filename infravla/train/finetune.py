@@ -119,7 +119,7 @@ class TrainConfig:
             raise ValueError(f"warmup: {self.warmup} must lie in [0, steps = {self.steps})")
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TrainConfig":
+    def from_dict(cls, d: dict) -> TrainConfig:
         unknown = sorted(set(d) - set(cls.__dataclass_fields__))
         if unknown:
             raise ValueError(f"unknown training config fields: {unknown}")

@@ -16,7 +16,6 @@ from pathlib import Path
 
 from infravla.tasks.scenario import Scenario
 
-
 _EXECUTOR: concurrent.futures.ThreadPoolExecutor | None = None
 _EXECUTOR_LOCK = threading.Lock()
 MAX_PARALLEL_ROLLOUTS = 2  # two checkpoints side by side
@@ -95,7 +94,7 @@ class RolloutJob:
         self._futures: list = []
         self.started: float | None = None
 
-    def start(self) -> "RolloutJob":
+    def start(self) -> RolloutJob:
         self.started = time.perf_counter()
         self._futures = [_executor().submit(self._run, i) for i in range(len(self.runs))]
         return self

@@ -19,7 +19,8 @@ from pathlib import Path
 from urllib.parse import quote
 
 from infravla.errors import UserError
-from infravla.viz.processes import free_port, port_in_use, rerun_cli as _rerun_cli, rss_mb
+from infravla.viz.processes import free_port, port_in_use, rss_mb
+from infravla.viz.processes import rerun_cli as _rerun_cli
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_MEMORY_LIMIT = "512MiB"  # the server's buffer for late-joining viewers; older messages are dropped

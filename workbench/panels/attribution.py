@@ -2,9 +2,9 @@
 modality shares (integrated gradients, captum)."""
 from __future__ import annotations
 
+import common
 import streamlit as st
 
-import common
 from infravla.probes.attribution import OUTPUTS
 
 OUTPUT_LABELS = {"lateral5": "lateral offset of the 5th (executed) waypoint",

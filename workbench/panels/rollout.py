@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import time
 
+import common
 import streamlit as st
 
-import common
 from infravla.tasks import editing as ed
 from infravla.viz.jobs import RolloutJob, RunSpec
 

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import math
 
+import common
 import streamlit as st
 
-import common
 from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.data.datagen import sample_scenario

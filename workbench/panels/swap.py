@@ -1,10 +1,10 @@
 """Counterfactual swap: give the policy one rollout's robot and the other rollout's ceiling views."""
 from __future__ import annotations
 
+import common
 import numpy as np
 import streamlit as st
 
-import common
 from infravla.viz.recording import waypoints_world
 
 
