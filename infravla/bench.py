@@ -2,6 +2,7 @@
 
 Ratios and rates are measured within one run (the machines are shared and noisy).
 """
+
 from __future__ import annotations
 
 import shutil
@@ -205,9 +206,14 @@ def bench_policy(repeats: int = 30) -> dict:
             if i >= 3:
                 lat_cl[k].append(time.perf_counter() - t)
     no_cl, yes_cl, t16_cl, ro_cl = (statistics.median(lat_cl[k]) for k in (False, True, "t16", "ro"))
-    levers = {name: statistics.median(lat_cl[k]) for k, name in (
-        ("ro16", "read_only_16_tokens_per_view"), ("ro_batched", "read_only_batched_stem"),
-        ("ro16_batched", "read_only_16_tokens_per_view_batched_stem"))}
+    levers = {
+        name: statistics.median(lat_cl[k])
+        for k, name in (
+            ("ro16", "read_only_16_tokens_per_view"),
+            ("ro_batched", "read_only_batched_stem"),
+            ("ro16_batched", "read_only_16_tokens_per_view_batched_stem"),
+        )
+    }
     runner = PolicyRunner(models[True])
     obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
     runner(obs)
@@ -258,8 +264,11 @@ def bench_policy(repeats: int = 30) -> dict:
         "latency_ratio_cctv_16_tokens_per_view": round(t16_cl / no_cl, 2),
         "latency_ms_cctv_read_only": round(1000 * ro_cl, 2),
         "latency_ratio_cctv_read_only": round(ro_cl / no_cl, 2),
-        **{f"latency_{unit}_cctv_{k}": round(1000 * v, 2) if unit == "ms" else round(v / no_cl, 2)
-           for k, v in levers.items() for unit in ("ms", "ratio")},
+        **{
+            f"latency_{unit}_cctv_{k}": round(1000 * v, 2) if unit == "ms" else round(v / no_cl, 2)
+            for k, v in levers.items()
+            for unit in ("ms", "ratio")
+        },
         "latency_ms_cctv_all_views_reencoded": round(1000 * yes, 2),
         "latency_ratio_cctv_all_views_reencoded": round(yes / no, 2),
         "decision_step_ms": round(step_ms, 2),
@@ -290,7 +299,9 @@ def bench_probes(task: str = "semantic", checkpoint: str | None = None) -> dict:
     from infravla.probes.run import probe_set, run_probes
     from infravla.tasks.scenario import Scenario
 
-    ckpt = checkpoint or next((n for n in (f"{task}-stage1", f"{task}-stage2") if (SHIPPED / n / "config.json").exists()), None)
+    ckpt = checkpoint or next(
+        (n for n in (f"{task}-stage1", f"{task}-stage2") if (SHIPPED / n / "config.json").exists()), None
+    )
     tmp = None
     if ckpt is None:
         tmp = tempfile.mkdtemp()
@@ -305,8 +316,12 @@ def bench_probes(task: str = "semantic", checkpoint: str | None = None) -> dict:
     for k in snip:
         f = ds[int(k)]
         sc = Scenario.from_json(f["scenario"])
-        args = (f["onboard"][None], goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
-                instruction_features(sc.instruction)[None], f["cctv"][None])
+        args = (
+            f["onboard"][None],
+            goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
+            instruction_features(sc.instruction)[None],
+            f["cctv"][None],
+        )
         t = time.perf_counter()
         attribute(model, *args)
         times.append(time.perf_counter() - t)
@@ -316,11 +331,17 @@ def bench_probes(task: str = "semantic", checkpoint: str | None = None) -> dict:
     t = time.perf_counter()
     run_probes(ckpt, task, progress=False)
     probe_s = time.perf_counter() - t
-    return {"task": task, "checkpoint": str(ckpt) if tmp is None else "fresh default-size policy",
-            "attribution_s_per_frame": round(float(np.median(times[1:] or times)), 3),
-            "swap_probe_s": round(swap_s, 2), "swap_probe_pairs": swap["n_pairs"], "swap_probe_steps": swap["steps"],
-            "probe_end_to_end_s": round(probe_s, 2), "probe_set_first_use_s": round(t_set, 2),
-            "targets": "attribution <= 1 s/frame, swap probe <= 60 s, infravla probe <= 120 s"}
+    return {
+        "task": task,
+        "checkpoint": str(ckpt) if tmp is None else "fresh default-size policy",
+        "attribution_s_per_frame": round(float(np.median(times[1:] or times)), 3),
+        "swap_probe_s": round(swap_s, 2),
+        "swap_probe_pairs": swap["n_pairs"],
+        "swap_probe_steps": swap["steps"],
+        "probe_end_to_end_s": round(probe_s, 2),
+        "probe_set_first_use_s": round(t_set, 2),
+        "targets": "attribution <= 1 s/frame, swap probe <= 60 s, infravla probe <= 120 s",
+    }
 
 
 BENCHES["probes"] = bench_probes
@@ -354,11 +375,14 @@ def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spat
         scenarios = gen.testset(meta["task"], "test")
         language.embed([s.instruction for s in scenarios if s.instruction])  # the app loads these with the checkpoint
         pool = EnvPool()
-        pool.warm(meta["task"], model.cfg.cctv_size, model.cfg.onboard_size)  # the app's pool is warm after its first rollout
+        pool.warm(
+            meta["task"], model.cfg.cctv_size, model.cfg.onboard_size
+        )  # the app's pool is warm after its first rollout
 
         def run(sc, n):
-            job = RolloutJob([RunSpec("bench", model, sc, save=tmp / "run.rrd", live_uri=viewer.uri)],
-                             max_steps=n, pool=pool).start()
+            job = RolloutJob(
+                [RunSpec("bench", model, sc, save=tmp / "run.rrd", live_uri=viewer.uri)], max_steps=n, pool=pool
+            ).start()
             job.wait()
             st = job.states[0]
             if st.error:
@@ -382,9 +406,12 @@ def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spat
             "rollout_steps_s": round(float(np.median([s / n for n, s in long_runs])), 4),
             "rollouts_of_full_length": len(full),
             "rollouts": rollouts,
-            "rss_mb_after_first": round(rss[1], 1), "rss_mb_after_last": round(rss[-1], 1),
-            "rss_growth_mb_after_first": round(rss[-1] - rss[1], 1), "rss_mb_max": round(max(rss), 1),
-            "viewer_rss_mb_max": round(max(viewer_rss), 1), "viewer_memory_limit": DEFAULT_MEMORY_LIMIT,
+            "rss_mb_after_first": round(rss[1], 1),
+            "rss_mb_after_last": round(rss[-1], 1),
+            "rss_growth_mb_after_first": round(rss[-1] - rss[1], 1),
+            "rss_mb_max": round(max(rss), 1),
+            "viewer_rss_mb_max": round(max(viewer_rss), 1),
+            "viewer_memory_limit": DEFAULT_MEMORY_LIMIT,
             "rss_growth_bound_mb": RSS_GROWTH_BOUND_MB,
             "memory_within_bound": bool(rss[-1] - rss[1] <= RSS_GROWTH_BOUND_MB),
             "targets": f"first frame <= 2 s, 60-step rollout <= 10 s, app growth over {rollouts} rollouts <= {RSS_GROWTH_BOUND_MB} MB",

@@ -4,6 +4,7 @@ Every mistake a user can make raises an ``infravla.errors.UserError``; ``main`` 
 ``infravla: error: <message>``, and exits 2. Commands check their arguments and output paths before any
 work starts. Any other exception is a bug and keeps its traceback.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -135,8 +136,10 @@ def cmd_datagen(a) -> int:
             raise CLIError(f"--set {item!r}: expected sim.FIELD=VALUE, e.g. sim.cctv_size=96")
         field = key[4:]
         if field not in SimConfig.__dataclass_fields__:
-            raise CLIError(f"--set {item!r}: SimConfig has no field {field!r} "
-                           f"(fields: {', '.join(SimConfig.__dataclass_fields__)})")
+            raise CLIError(
+                f"--set {item!r}: SimConfig has no field {field!r} "
+                f"(fields: {', '.join(SimConfig.__dataclass_fields__)})"
+            )
         typ = type(getattr(SimConfig(), field))
         try:
             overrides[field] = typ(value)
@@ -150,14 +153,27 @@ def cmd_datagen(a) -> int:
         raise CLIError(f"--set {e}") from None
     _check_out_dir(a.out)
     try:
-        cfg = DatagenConfig(a.task, a.scenes, a.seed, a.holdout_ood, sim,
-                            start_jitter_m=a.start_jitter_m, start_jitter_deg=a.start_jitter_deg,
-                            disturbance=a.disturbance, spatial_routes=a.spatial_routes, start=a.start)
+        cfg = DatagenConfig(
+            a.task,
+            a.scenes,
+            a.seed,
+            a.holdout_ood,
+            sim,
+            start_jitter_m=a.start_jitter_m,
+            start_jitter_deg=a.start_jitter_deg,
+            disturbance=a.disturbance,
+            spatial_routes=a.spatial_routes,
+            start=a.start,
+        )
     except ValueError as e:
         raise CLIError(f"datagen: {e}") from None
     s = generate(cfg, a.out, workers=a.workers, progress=not a.quiet)
-    print(json.dumps(s) if a.json else f"generated {s['generated_scenes']} scenes ({s['trajectories']} trajectories, "
-          f"{s['frames']} frames); {s['skipped_scenes']} were already there")
+    print(
+        json.dumps(s)
+        if a.json
+        else f"generated {s['generated_scenes']} scenes ({s['trajectories']} trajectories, "
+        f"{s['frames']} frames); {s['skipped_scenes']} were already there"
+    )
     if s["failures"]:
         print(f"warning: {len(s['failures'])} demonstrations failed: {s['failures'][:5]}", file=sys.stderr)
     return 0
@@ -186,8 +202,11 @@ def cmd_pretrain_vision(a) -> int:
     if a.steps < 1 or a.scenes < 1 or a.probe_scenes < 1:
         raise CLIError("--steps, --scenes and --probe-scenes must be positive")
     _check_out_dir(a.out)
-    r = run(AlignConfig(scenes=a.scenes, probe_scenes=a.probe_scenes, steps=a.steps, seed=a.seed), a.out,
-            progress=not a.quiet)
+    r = run(
+        AlignConfig(scenes=a.scenes, probe_scenes=a.probe_scenes, steps=a.steps, seed=a.seed),
+        a.out,
+        progress=not a.quiet,
+    )
     p = r["probe"]
     summary = {
         "out": a.out,
@@ -207,13 +226,27 @@ def cmd_binding_probe(a) -> int:
     if not vision.exists():
         raise CLIError(f"--vision {vision}: no such file")
     _check_out_dir(a.out)
-    r = run(BindingConfig(train_scenes=a.train_scenes, test_scenes=a.test_scenes, steps=a.steps, seed=a.seed),
-            a.out, vision, progress=not a.quiet)
+    r = run(
+        BindingConfig(train_scenes=a.train_scenes, test_scenes=a.test_scenes, steps=a.steps, seed=a.seed),
+        a.out,
+        vision,
+        progress=not a.quiet,
+    )
     summary = {"out": a.out, "seconds": r["seconds"]}
-    for name in ("aligned_encoder", "untrained_encoder", "aligned_encoder_no_similarity_init",
-                 "aligned_encoder_query_token", "aligned_encoder_instructed_query_token"):
-        for key in ("test_accuracy", "synonym1_accuracy", "synonym2_accuracy", "first_step_above_90pct",
-                    "similarity_readout_accuracy"):
+    for name in (
+        "aligned_encoder",
+        "untrained_encoder",
+        "aligned_encoder_no_similarity_init",
+        "aligned_encoder_query_token",
+        "aligned_encoder_instructed_query_token",
+    ):
+        for key in (
+            "test_accuracy",
+            "synonym1_accuracy",
+            "synonym2_accuracy",
+            "first_step_above_90pct",
+            "similarity_readout_accuracy",
+        ):
             summary[f"{name}.{key}"] = r[name][key]
     _emit(summary, a.json, width=56)
     return 0
@@ -251,7 +284,7 @@ def cmd_train(a) -> int:
         for i, k in enumerate(parents):
             target = target.setdefault(k, {})
             if not isinstance(target, dict):
-                raise CLIError(f"--set {item!r}: {'.'.join(parents[:i + 1])} is not an object in {path}")
+                raise CLIError(f"--set {item!r}: {'.'.join(parents[: i + 1])} is not an object in {path}")
         target[leaf] = _parse_value(value)
     if a.seed is not None:
         doc["seed"] = a.seed
@@ -355,7 +388,9 @@ def cmd_eval(a) -> int:
             raise CLIError(str(e)) from None
     tasks = {s.task for s in scenarios}
     if meta.get("task") and tasks != {meta["task"]}:
-        raise CLIError(f"the checkpoint was trained on the {meta['task']} task; these scenarios are {', '.join(sorted(tasks))}")
+        raise CLIError(
+            f"the checkpoint was trained on the {meta['task']} task; these scenarios are {', '.join(sorted(tasks))}"
+        )
     if len(tasks) != 1:
         raise CLIError(f"the scenarios mix tasks: {sorted(tasks)}")
     task = tasks.pop()
@@ -421,13 +456,25 @@ def cmd_rollout(a) -> int:
         bar.refresh()
 
     try:
-        rec, saved, _ = record_rollout(model, sc, save=save, live_uri=a.live, latest=latest, max_steps=a.max_steps,
-                                       attribution_every=a.attribution_every, on_step=step,
-                                       title=f"{name} on {sc.name or sc.task}")
+        rec, saved, _ = record_rollout(
+            model,
+            sc,
+            save=save,
+            live_uri=a.live,
+            latest=latest,
+            max_steps=a.max_steps,
+            attribution_every=a.attribution_every,
+            on_step=step,
+            title=f"{name} on {sc.name or sc.task}",
+        )
     finally:
         bar.close()
     verify_recording(saved.path)
-    result = {**outcome(rec), "recording": str(saved.path), **({"latest": str(saved.latest)} if saved.latest and saved.latest != saved.path else {})}
+    result = {
+        **outcome(rec),
+        "recording": str(saved.path),
+        **({"latest": str(saved.latest)} if saved.latest and saved.latest != saved.path else {}),
+    }
     if a.json:
         print(json.dumps(result))
     else:
@@ -456,8 +503,14 @@ def cmd_checkpoints(a) -> int:
         if not (d / "config.json").exists() and (d / "vision.json").exists():
             rep = json.loads((d / "vision.json").read_text())
             acc = rep["probe"]["canonical"]["pooled_cctv_tokens"]["accuracy"]
-            rows.append({"name": d.name, "kind": "vision encoder", "task": None,
-                         "about": f"miniature SigLIP (infravla pretrain vision); names held-out pooled CCTV tokens {100 * acc:.1f} %"})
+            rows.append(
+                {
+                    "name": d.name,
+                    "kind": "vision encoder",
+                    "task": None,
+                    "about": f"miniature SigLIP (infravla pretrain vision); names held-out pooled CCTV tokens {100 * acc:.1f} %",
+                }
+            )
     rows.sort(key=lambda r: r["name"])
     if a.json:
         print(json.dumps(rows, indent=2))
@@ -480,7 +533,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="infravla", description="InfraVLA Workbench command line")
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    sc = sub.add_parser("scenario", help="sample, validate and list scenarios").add_subparsers(dest="sub", required=True)
+    sc = sub.add_parser("scenario", help="sample, validate and list scenarios").add_subparsers(
+        dest="sub", required=True
+    )
     s = sc.add_parser("sample", help="print a sampled scenario as JSON")
     s.add_argument("--task", choices=("semantic", "spatial"), required=True)
     s.add_argument("--seed", type=int, default=0)
@@ -492,7 +547,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_scenario_validate)
     s = sc.add_parser("testset", help="write the fixed test scenarios, one JSON file each")
     s.add_argument("--task", choices=("semantic", "spatial"), required=True)
-    s.add_argument("--split", default="test", help="test | ood | anystart (both tasks) | synonyms | synonyms-blind | phrasing | phrasing-blind (semantic)")
+    s.add_argument(
+        "--split",
+        default="test",
+        help="test | ood | anystart (both tasks) | synonyms | synonyms-blind | phrasing | phrasing-blind (semantic)",
+    )
     s.add_argument("--out", required=True)
     s.set_defaults(fn=cmd_scenario_testset)
 
@@ -509,23 +568,47 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("datagen", help="generate (or resume) a counterfactual demonstration dataset")
     s.add_argument("--task", choices=("semantic", "spatial"), required=True)
-    s.add_argument("--scenes", type=int, required=True, help="semantic: 4 trajectories each; spatial: 2 (a pair; see --spatial-routes)")
+    s.add_argument(
+        "--scenes",
+        type=int,
+        required=True,
+        help="semantic: 4 trajectories each; spatial: 2 (a pair; see --spatial-routes)",
+    )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=2)
     s.add_argument("--out", required=True)
     s.add_argument("--holdout-ood", action="store_true", help="leave out the OOD split's configurations")
     s.add_argument("--set", action="append", metavar="sim.FIELD=VALUE", help="override a camera setting")
-    s.add_argument("--start-jitter-m", type=float, default=0.0, metavar="M",
-                   help="move each scene's start by up to M metres (shared by its trajectories)")
+    s.add_argument(
+        "--start-jitter-m",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="move each scene's start by up to M metres (shared by its trajectories)",
+    )
     s.add_argument("--start-jitter-deg", type=float, default=0.0, metavar="DEG", help="and turn it by up to DEG")
-    s.add_argument("--disturbance", type=float, default=0.0, metavar="RAD_S",
-                   help="disturb the executed turn rate (std, rad/s) and label with the undisturbed supervisor (DART)")
-    s.add_argument("--start", choices=("default", "any", "mixed"), default="default",
-                   help="default: the paper's starts; any: anywhere on the free floor, any heading; "
-                        "mixed: every other scene anywhere")
-    s.add_argument("--spatial-routes", type=int, default=2, metavar="N",
-                   help="spatial: up to N trajectories per scene on different A* routes, all pairs counterfactual "
-                        "(2, the paper's one pair; up to 4)")
+    s.add_argument(
+        "--disturbance",
+        type=float,
+        default=0.0,
+        metavar="RAD_S",
+        help="disturb the executed turn rate (std, rad/s) and label with the undisturbed supervisor (DART)",
+    )
+    s.add_argument(
+        "--start",
+        choices=("default", "any", "mixed"),
+        default="default",
+        help="default: the paper's starts; any: anywhere on the free floor, any heading; "
+        "mixed: every other scene anywhere",
+    )
+    s.add_argument(
+        "--spatial-routes",
+        type=int,
+        default=2,
+        metavar="N",
+        help="spatial: up to N trajectories per scene on different A* routes, all pairs counterfactual "
+        "(2, the paper's one pair; up to 4)",
+    )
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(fn=cmd_datagen)
@@ -536,8 +619,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.set_defaults(fn=cmd_dataset_stats)
 
-    pt = sub.add_parser("pretrain", help="pretraining stages of the base model").add_subparsers(dest="sub", required=True)
-    s = pt.add_parser("vision", help="align the vision encoder with the language encoder (a miniature SigLIP) and probe it")
+    pt = sub.add_parser("pretrain", help="pretraining stages of the base model").add_subparsers(
+        dest="sub", required=True
+    )
+    s = pt.add_parser(
+        "vision", help="align the vision encoder with the language encoder (a miniature SigLIP) and probe it"
+    )
     s.add_argument("--out", required=True)
     s.add_argument("--scenes", type=int, default=400, help="scenes rendered for training")
     s.add_argument("--probe-scenes", type=int, default=60, help="held-out scenes rendered for the probe")
@@ -562,20 +649,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", required=True, help="a training config JSON file or a shipped config name")
     s.add_argument("--out", required=True)
     s.add_argument("--seed", type=int)
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (dotted: policy.d_model=64)")
+    s.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a config field (dotted: policy.d_model=64)"
+    )
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_train)
 
-    s = sub.add_parser("mine-recovery", help="stage 2: mine recovery data from a stage-1 policy's rollouts (paper §III-D)")
+    s = sub.add_parser(
+        "mine-recovery", help="stage 2: mine recovery data from a stage-1 policy's rollouts (paper §III-D)"
+    )
     s.add_argument("--checkpoint", required=True, help="the stage-1 policy (shipped name or folder)")
     s.add_argument("--data", required=True, help="the demonstration dataset whose snippets are mined")
     s.add_argument("--out", required=True, help="the recovery dataset folder to write (replaced whole)")
     s.add_argument("--k", type=int, default=48, help="recovery trajectories (Table I: semantic 48, spatial 6-48)")
     s.add_argument("--d-r", type=float, default=0.5, help="derailment distance, m")
     s.add_argument("--eps-on", type=float, default=0.05, help="back-on-path distance, m")
-    s.add_argument("--route-errors-only", action="store_true",
-                   help="keep only derailments into an aisle the demonstration does not use (not the paper's rule)")
+    s.add_argument(
+        "--route-errors-only",
+        action="store_true",
+        help="keep only derailments into an aisle the demonstration does not use (not the paper's rule)",
+    )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")
@@ -586,32 +680,55 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", required=True, choices=("semantic", "spatial"))
     s.add_argument("--data", help="probe on this dataset instead of the task's probe set")
     s.add_argument("--json", dest="json_file", help="write every score and the verdict to this file")
-    s.add_argument("--swap-min", type=float, default=_threshold_default("swap_min"),
-                   help="least share of swap votes that must follow the swapped CCTV views")
-    s.add_argument("--ablation-min-m", type=float, default=_threshold_default("ablation_min_m"),
-                   help="least mean waypoint change (m) when another scene's views replace the own")
-    s.add_argument("--confidence", type=float, default=_threshold_default("confidence"),
-                   help="confidence with which the swap score must exceed chance (one-sided Wilson bound)")
-    s.add_argument("--attribution-png", help="write the first probed frame's CCTV views with their attribution heat maps")
+    s.add_argument(
+        "--swap-min",
+        type=float,
+        default=_threshold_default("swap_min"),
+        help="least share of swap votes that must follow the swapped CCTV views",
+    )
+    s.add_argument(
+        "--ablation-min-m",
+        type=float,
+        default=_threshold_default("ablation_min_m"),
+        help="least mean waypoint change (m) when another scene's views replace the own",
+    )
+    s.add_argument(
+        "--confidence",
+        type=float,
+        default=_threshold_default("confidence"),
+        help="confidence with which the swap score must exceed chance (one-sided Wilson bound)",
+    )
+    s.add_argument(
+        "--attribution-png", help="write the first probed frame's CCTV views with their attribution heat maps"
+    )
     s.add_argument("--closed-loop", type=int, default=4, help="pairs also probed along closed-loop rollouts (0: none)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_probe)
 
     s = sub.add_parser("eval", help="closed-loop evaluation of a checkpoint")
     s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
-    s.add_argument("--split", default="test", help="test | ood | anystart | synonyms | synonyms-blind | phrasing | phrasing-blind")
+    s.add_argument(
+        "--split", default="test", help="test | ood | anystart | synonyms | synonyms-blind | phrasing | phrasing-blind"
+    )
     s.add_argument("--task", choices=("semantic", "spatial"), help="default: the checkpoint's task")
     s.add_argument("--scenarios", help="evaluate every scenario JSON file in this folder instead")
     s.add_argument("--json", dest="json_file", help="write metrics and one record per rollout to this file")
     s.add_argument("--max-steps", type=int, default=300)
-    s.add_argument("--repeats", type=int, default=1,
-                   help="passes over the scenarios; after the first, each start moves by a seeded <= 1 mm / 0.1 deg "
-                        "(closed loop is chaotic: the spread of SR over passes is the evaluation's noise)")
+    s.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="passes over the scenarios; after the first, each start moves by a seeded <= 1 mm / 0.1 deg "
+        "(closed loop is chaotic: the spread of SR over passes is the evaluation's noise)",
+    )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_eval)
 
-    s = sub.add_parser("failures", help="where an evaluation fails: its rollouts by start and blocking pattern "
-                                        "(spatial) or instruction (semantic), each failure given a kind")
+    s = sub.add_parser(
+        "failures",
+        help="where an evaluation fails: its rollouts by start and blocking pattern "
+        "(spatial) or instruction (semantic), each failure given a kind",
+    )
     s.add_argument("report", help="a JSON file written by infravla eval --json")
     s.add_argument("--png", help="spatial: also draw the success per start and pattern as a heat map here")
     s.add_argument("--json", action="store_true")
@@ -621,11 +738,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--checkpoint", required=True, help="a shipped name (infravla checkpoints) or a folder")
     s.add_argument("--scenario", required=True, help="a scenario JSON file (docs/scenario.md)")
     s.add_argument("--save", default="recordings/run.rrd", help="the .rrd to write (open it with: rerun FILE)")
-    s.add_argument("--latest", default=None, help="also copy the recording here (the workbench uses recordings/run.rrd)")
+    s.add_argument(
+        "--latest", default=None, help="also copy the recording here (the workbench uses recordings/run.rrd)"
+    )
     s.add_argument("--max-steps", type=int, default=150, help="decision steps (3 Hz) before the rollout is cut off")
-    s.add_argument("--attribution-every", type=int, default=0,
-                   help="log integrated-gradients attribution over the tokens every N steps (0: never; about 1 s each)")
-    s.add_argument("--live", default=None, help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    s.add_argument(
+        "--attribution-every",
+        type=int,
+        default=0,
+        help="log integrated-gradients attribution over the tokens every N steps (0: never; about 1 s each)",
+    )
+    s.add_argument(
+        "--live", default=None, help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy"
+    )
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_rollout)

@@ -10,6 +10,7 @@ The helpers below are shared by the configuration dataclasses (their ``__post_in
 readers: a type check of a dataclass's fields against its annotations, range checks, and a JSON reader
 that turns every way a file can be unreadable into one sentence.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -58,8 +59,16 @@ def is_finite(v) -> bool:
 
 
 # --- checking dataclass fields ------------------------------------------------------------------
-_NAMES = {bool: "true or false", int: "an integer", float: "a finite number", str: "a string",
-          type(None): "null", list: "a list", dict: "an object", tuple: "a list"}
+_NAMES = {
+    bool: "true or false",
+    int: "an integer",
+    float: "a finite number",
+    str: "a string",
+    type(None): "null",
+    list: "a list",
+    dict: "an object",
+    tuple: "a list",
+}
 
 
 def _expected(tp) -> str:
@@ -155,8 +164,9 @@ def parse_json(data: bytes | str):
         try:
             data = bytes(data).decode("utf-8-sig")
         except UnicodeDecodeError as e:
-            raise UserError(f"is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); "
-                            "save it as UTF-8") from None
+            raise UserError(
+                f"is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); save it as UTF-8"
+            ) from None
     try:
         return json.loads(data, parse_float=_parse_float, parse_constant=_parse_constant)
     except json.JSONDecodeError as e:
@@ -165,8 +175,9 @@ def parse_json(data: bytes | str):
         raise UserError("cannot be read: its brackets are nested too deeply") from None
     except ValueError as e:  # an integer beyond Python's digit limit
         if "digits" in str(e):
-            raise UserError(f"cannot be read: it holds an integer of more than "
-                            f"{sys.get_int_max_str_digits()} digits") from None
+            raise UserError(
+                f"cannot be read: it holds an integer of more than {sys.get_int_max_str_digits()} digits"
+            ) from None
         raise UserError(f"is not valid JSON ({e})") from None
 
 

@@ -9,6 +9,7 @@ Everything above this module (the pybullet world, the planner's grid, the scenar
 plan-view renderer) draws its geometry from here, so the scene a camera renders, the obstacles the
 planner avoids and the checks a scenario must pass can never disagree.
 """
+
 from __future__ import annotations
 
 import math

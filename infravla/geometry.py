@@ -4,6 +4,7 @@ The pybullet bodies are built inside these footprints, the planner's distance fi
 collision checks are computed from them analytically, so "what the camera shows", "what the
 planner avoids" and "what counts as a collision" are one geometry.
 """
+
 from __future__ import annotations
 
 import math

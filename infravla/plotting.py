@@ -9,6 +9,7 @@ every ``plot_*`` function draws it and saves it as a PNG with :func:`save_figure
 file in the same folder, then ``os.replace``), and returns the path. A figure is ``width x height``
 inches at ``DPI`` dots per inch, so its PNG is exactly ``(width * DPI) x (height * DPI)`` pixels.
 """
+
 from __future__ import annotations
 
 import math
@@ -33,6 +34,7 @@ LEARNING_SERIES = (
 
 # --- smoothing -----------------------------------------------------------------------------------
 
+
 def default_span(n: int) -> int:
     """The EMA span used for a series of ``n`` points: about 2 % of it, at least 5 points."""
     return max(5, round(n / 50))
@@ -54,6 +56,7 @@ def ema(values: Sequence[float], span: int) -> np.ndarray:
 
 
 # --- saving --------------------------------------------------------------------------------------
+
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = DPI) -> Path:
     """Save ``fig`` as a PNG at ``path`` atomically: a reader sees the old file or the new one, never
@@ -88,12 +91,14 @@ def _figure(size: tuple[float, float]) -> Figure:
 
 # --- learning curves -----------------------------------------------------------------------------
 
+
 def _positive(v) -> float:
     return max(float(v), LOSS_FLOOR)
 
 
-def learning_curve_figure(curve: Sequence[Mapping], title: str = "fine-tuning learning curve",
-                          span: int | None = None) -> Figure:
+def learning_curve_figure(
+    curve: Sequence[Mapping], title: str = "fine-tuning learning curve", span: int | None = None
+) -> Figure:
     """Fine-tuning's curve (``infravla.train.finetune``: one record per step with ``step`` and ``loss``,
     the validation records adding ``val_loss`` and ``val_snippet_loss``): the raw train loss faint, its
     EMA over it, the validation losses with markers, on a log scale."""
@@ -115,8 +120,11 @@ def learning_curve_figure(curve: Sequence[Mapping], title: str = "fine-tuning le
             drawn = True
     _finish_curve(ax, drawn, title, "training step", "waypoint loss (squared error, m²)")
     if train:
-        ax.set_title(f"{title}: train loss {train[0][1]:.4g} → {ema(loss, span)[-1]:.4g} (EMA) "
-                     f"over steps {int(train[0][0])}–{int(train[-1][0])}", fontsize=11)
+        ax.set_title(
+            f"{title}: train loss {train[0][1]:.4g} → {ema(loss, span)[-1]:.4g} (EMA) "
+            f"over steps {int(train[0][0])}–{int(train[-1][0])}",
+            fontsize=11,
+        )
     return fig
 
 
@@ -126,8 +134,12 @@ def plot_learning_curve(curve: Sequence[Mapping], path: str | Path, title: str =
     return save_figure(learning_curve_figure(curve, title), path)
 
 
-def loss_curve_figure(losses: Sequence[float], title: str = "stage 0: vision-language alignment",
-                      ylabel: str = "alignment loss (SigLIP, summed over view sets)", span: int | None = None) -> Figure:
+def loss_curve_figure(
+    losses: Sequence[float],
+    title: str = "stage 0: vision-language alignment",
+    ylabel: str = "alignment loss (SigLIP, summed over view sets)",
+    span: int | None = None,
+) -> Figure:
     """A loss per step (step 1, 2, ...): raw faint, its EMA over it, on a log scale."""
     fig = _figure(CURVE_SIZE)
     ax = fig.add_subplot()
@@ -143,8 +155,12 @@ def loss_curve_figure(losses: Sequence[float], title: str = "stage 0: vision-lan
     return fig
 
 
-def plot_loss_curve(losses: Sequence[float], path: str | Path, title: str = "stage 0: vision-language alignment",
-                    ylabel: str = "alignment loss (SigLIP, summed over view sets)") -> Path:
+def plot_loss_curve(
+    losses: Sequence[float],
+    path: str | Path,
+    title: str = "stage 0: vision-language alignment",
+    ylabel: str = "alignment loss (SigLIP, summed over view sets)",
+) -> Path:
     """:func:`loss_curve_figure` saved as a PNG (800 x 450 px) at ``path``. Returns the path."""
     return save_figure(loss_curve_figure(losses, title, ylabel), path)
 
@@ -164,10 +180,21 @@ def _finish_curve(ax, drawn: bool, title: str, xlabel: str, ylabel: str) -> None
 
 # --- heat maps -----------------------------------------------------------------------------------
 
-def heatmap_figure(values, row_labels: Sequence[str], col_labels: Sequence[str],
-                   annotations: Sequence[Sequence[str]] | None = None, title: str = "",
-                   xlabel: str = "", ylabel: str = "", cbar_label: str = "", vmin: float = 0.0,
-                   vmax: float = 1.0, cmap: str = "RdYlGn", percent: bool = False) -> Figure:
+
+def heatmap_figure(
+    values,
+    row_labels: Sequence[str],
+    col_labels: Sequence[str],
+    annotations: Sequence[Sequence[str]] | None = None,
+    title: str = "",
+    xlabel: str = "",
+    ylabel: str = "",
+    cbar_label: str = "",
+    vmin: float = 0.0,
+    vmax: float = 1.0,
+    cmap: str = "RdYlGn",
+    percent: bool = False,
+) -> Figure:
     """A grid of values (rows x columns; NaN: an empty cell, drawn grey) with a colour bar and each cell
     annotated (``annotations[i][j]``, under the value). ``percent`` shows the values and the colour bar
     as percentages (the values stay fractions)."""
@@ -229,11 +256,20 @@ def overlay_rgba(token_map: np.ndarray, norm: Normalize, cmap: str = "inferno", 
     return rgba
 
 
-def attribution_figure(images: Sequence[np.ndarray], maps: Sequence[np.ndarray | None], names: Sequence[str],
-                       robot: Sequence[tuple[float, float] | None] | None = None, vmax: float | None = None,
-                       ncols: int | None = None, title: str = "", cbar_label: str = "attribution",
-                       notes: Sequence[str] | None = None, cmap: str = "inferno", alpha: float = 0.6,
-                       tile_inches: float = 2.6) -> Figure:
+def attribution_figure(
+    images: Sequence[np.ndarray],
+    maps: Sequence[np.ndarray | None],
+    names: Sequence[str],
+    robot: Sequence[tuple[float, float] | None] | None = None,
+    vmax: float | None = None,
+    ncols: int | None = None,
+    title: str = "",
+    cbar_label: str = "attribution",
+    notes: Sequence[str] | None = None,
+    cmap: str = "inferno",
+    alpha: float = 0.6,
+    tile_inches: float = 2.6,
+) -> Figure:
     """Camera images (H, W, 3 uint8 RGB) with their token maps (up-sampled nearest, one colour scale for
     all, alpha-blended over the image), one tile per camera, and one colour bar. ``robot[i]`` marks the
     robot's pixel (u, v) in image i where it is known (None: not known or not in view); ``notes[i]`` is
@@ -278,7 +314,8 @@ def attribution_figure(images: Sequence[np.ndarray], maps: Sequence[np.ndarray |
     return fig
 
 
-def plot_attribution(images: Sequence[np.ndarray], maps: Sequence[np.ndarray | None], names: Sequence[str],
-                     path: str | Path, **kwargs) -> Path:
+def plot_attribution(
+    images: Sequence[np.ndarray], maps: Sequence[np.ndarray | None], names: Sequence[str], path: str | Path, **kwargs
+) -> Path:
     """:func:`attribution_figure` (same keyword arguments) saved as a PNG at ``path``. Returns the path."""
     return save_figure(attribution_figure(images, maps, names, **kwargs), path)

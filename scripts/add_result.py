@@ -9,6 +9,7 @@ The summary is every metric of the eval file except its per-rollout records; for
 ``phrasing-blind`` evaluation also the SR per phrasing (``per_phrasing``), and for a word split the SR per
 word (``per_word``). An existing key is replaced; the file is rewritten atomically.
 """
+
 import argparse
 import json
 import os

@@ -4,6 +4,7 @@ Synonyms): does a policy follow the words it was trained on, beyond the four nam
 
     python scripts/alias_scenarios.py --out data/alias-scenarios
 """
+
 import argparse
 import collections
 import dataclasses

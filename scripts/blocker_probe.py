@@ -13,6 +13,7 @@ uses it.
 
     python scripts/blocker_probe.py --data data/spatial-dart CKPT [CKPT ...] [--json FILE]
 """
+
 import argparse
 import json
 
@@ -54,8 +55,13 @@ def decision_frames(ds: Dataset) -> dict:
             start_y.append(float(poses[0][1]))
             scene.append(si)
     waypoints = np.stack([ds.frame(int(k), images=False)["waypoints"] for k in idx]).reshape(len(idx), -1)
-    return {"idx": np.array(idx), "labels": np.array(labels, bool), "start_y": np.array(start_y),
-            "scene": np.array(scene), "supervisor_waypoints": waypoints.astype(np.float64)}
+    return {
+        "idx": np.array(idx),
+        "labels": np.array(labels, bool),
+        "start_y": np.array(start_y),
+        "scene": np.array(scene),
+        "supervisor_waypoints": waypoints.astype(np.float64),
+    }
 
 
 def _pool(x: torch.Tensor, n: int) -> torch.Tensor:
@@ -78,7 +84,7 @@ def policy_features(ckpt: str, ds: Dataset, idx: np.ndarray, batch: int = 32) ->
     hook = policy.blocks[-1].register_forward_pre_hook(lambda _m, args: last_in.append(args[0]))
     batcher = FrameBatcher(ConcatFrames([ds]), use_cctv=True)  # the policy inputs training builds
     for i in tqdm(range(0, len(idx), batch), desc=f"probe features {ckpt}"):
-        (ob, g, lt, cc), _, _ = batcher(idx[i:i + batch])
+        (ob, g, lt, cc), _, _ = batcher(idx[i : i + batch])
         n = cc.shape[1]
         stem = tok.stem(cc.flatten(0, 1), cfg.cctv_pool)
         stem = stem.view(len(ob), n, *stem.shape[1:])  # embed_tokens takes stem features for images
@@ -133,9 +139,11 @@ def probe(feats: dict[str, np.ndarray], frames: dict) -> dict:
             for f in range(FOLDS):
                 te = fold == f
                 pred[te] = _fit_predict(x[~te], y[~te], x[te])
-            res[f"{stage}/{target}"] = {"all": balanced_accuracy(y, pred),
-                                        "south_start": balanced_accuracy(y[south], pred[south]),
-                                        "north_start": balanced_accuracy(y[north], pred[north])}
+            res[f"{stage}/{target}"] = {
+                "all": balanced_accuracy(y, pred),
+                "south_start": balanced_accuracy(y[south], pred[south]),
+                "north_start": balanced_accuracy(y[north], pred[north]),
+            }
     return res
 
 
@@ -156,8 +164,11 @@ def main() -> None:
     if ds.task != "spatial":
         raise SystemExit(f"{a.data} is a {ds.task} dataset; the blocker probe needs a spatial one")
     frames = decision_frames(ds)
-    print(f"{len(frames['idx'])} frames in the west end area from {len(np.unique(frames['scene']))} scenes "
-          f"({int((frames['start_y'] < -2).sum())} from southern starts)", flush=True)
+    print(
+        f"{len(frames['idx'])} frames in the west end area from {len(np.unique(frames['scene']))} scenes "
+        f"({int((frames['start_y'] < -2).sum())} from southern starts)",
+        flush=True,
+    )
     rows = {"supervisor": probe({"waypoints": frames["supervisor_waypoints"]}, frames)}
     _show("supervisor (its waypoints, the labels)", rows["supervisor"])
     for ckpt in a.checkpoints:

@@ -12,6 +12,7 @@ figure as the paper prints it, the command that reproduces it and the notebook e
 story. README_ROWS picks the rows of the README's one table. To show a new results file, add Rows
 (or a Table) naming it; a results file that no row names is simply not shown.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -63,8 +64,12 @@ class Table:
     rows: tuple[Row, ...]
 
 
-SR, DEC, CLR, ROUTE = Col("SR", ("sr",)), Col("decision", ("decision_share",)), Col("clearance", ("clearance_m",), "m"), \
-    Col("route share", ("route_share",))
+SR, DEC, CLR, ROUTE = (
+    Col("SR", ("sr",)),
+    Col("decision", ("decision_share",)),
+    Col("clearance", ("clearance_m",), "m"),
+    Col("route share", ("route_share",)),
+)
 PASSES = Col("passes", ("repeats",), "int")
 SEM, SPA = "semantic_dart.json", "spatial_dart.json"
 S3 = ("", "_seed1", "_seed2")  # the semantic/spatial files' key suffixes for training seeds 0, 1, 2
@@ -80,202 +85,433 @@ def seeds(prefix: str) -> tuple[str, ...]:
 
 TABLES: tuple[Table, ...] = (
     Table(
-        "table-ii", "Table II: semantic task, closed loop",
+        "table-ii",
+        "Table II: semantic task, closed loop",
         "Disturbed demonstrations with a moved start (`infravla datagen --task semantic --scenes 150 --seed 0 "
         "--workers 2 --out data/semantic-dart --start-jitter-m 0.3 --start-jitter-deg 20 --disturbance 0.5`), "
         "four evaluation passes of the 52 test scenarios per run; the last two rows are the paper's kind of data "
         "(no disturbance, fixed start, 1500 steps).",
         "infravla eval --checkpoint CKPT --split test --max-steps 150 --repeats 4 --json FILE",
-        "paper SR / clearance", (SR, DEC, CLR),
+        "paper SR / clearance",
+        (SR, DEC, CLR),
         (
-            Row("baseline", "baseline, no CCTV (`semantic-baseline`)", SEM, seeds("baseline"), "34.0 % / 0.67 m",
-                "infravla train --config semantic-baseline --out runs/semantic-baseline-seedS --seed S", NB_SEM_SEEDS),
-            Row("noup", "InfraVLA, no upsampling (`semantic-noup`)", SEM, ("noup",), "36.0 % / 0.62 m",
-                "infravla train --config semantic-noup --out runs/semantic-noup", NB_SEM_DART),
-            Row("stage1", "InfraVLA stage 1, upsampling (`semantic-stage1`)", SEM, seeds("stage1"), "100.0 % / 0.71 m",
-                "infravla train --config semantic-stage1 --out runs/semantic-stage1-seedS --seed S", NB_SEM_SEEDS),
-            Row("stage2", "+ recovery, stage 2 (`semantic-stage2`)", SEM, seeds("stage2"), "100.0 % / 1.27 m",
-                ("infravla mine-recovery --checkpoint runs/semantic-stage1-seedS/policy --data data/semantic-dart "
-                "--out data/semantic-dart-recovery-seedS --k 48 --seed S",
-                 "infravla train --config semantic-stage2 --out runs/semantic-stage2-seedS --seed S "
-                 "--set init=runs/semantic-stage1-seedS/policy --set recovery=data/semantic-dart-recovery-seedS"), NB_SEM_SEEDS),
-            Row("stage1-paperdata", "stage 1, paper's kind of data", "semantic_eval_passes.json",
-                ("s1-s0", "s1-s1", "s1-s2"), "100.0 % / 0.71 m",
+            Row(
+                "baseline",
+                "baseline, no CCTV (`semantic-baseline`)",
+                SEM,
+                seeds("baseline"),
+                "34.0 % / 0.67 m",
+                "infravla train --config semantic-baseline --out runs/semantic-baseline-seedS --seed S",
+                NB_SEM_SEEDS,
+            ),
+            Row(
+                "noup",
+                "InfraVLA, no upsampling (`semantic-noup`)",
+                SEM,
+                ("noup",),
+                "36.0 % / 0.62 m",
+                "infravla train --config semantic-noup --out runs/semantic-noup",
+                NB_SEM_DART,
+            ),
+            Row(
+                "stage1",
+                "InfraVLA stage 1, upsampling (`semantic-stage1`)",
+                SEM,
+                seeds("stage1"),
+                "100.0 % / 0.71 m",
+                "infravla train --config semantic-stage1 --out runs/semantic-stage1-seedS --seed S",
+                NB_SEM_SEEDS,
+            ),
+            Row(
+                "stage2",
+                "+ recovery, stage 2 (`semantic-stage2`)",
+                SEM,
+                seeds("stage2"),
+                "100.0 % / 1.27 m",
+                (
+                    "infravla mine-recovery --checkpoint runs/semantic-stage1-seedS/policy --data data/semantic-dart "
+                    "--out data/semantic-dart-recovery-seedS --k 48 --seed S",
+                    "infravla train --config semantic-stage2 --out runs/semantic-stage2-seedS --seed S "
+                    "--set init=runs/semantic-stage1-seedS/policy --set recovery=data/semantic-dart-recovery-seedS",
+                ),
+                NB_SEM_SEEDS,
+            ),
+            Row(
+                "stage1-paperdata",
+                "stage 1, paper's kind of data",
+                "semantic_eval_passes.json",
+                ("s1-s0", "s1-s1", "s1-s2"),
+                "100.0 % / 0.71 m",
                 "infravla train --config semantic-stage1 --out runs/semantic-stage1-paperdata-seedS "
-                "--set data=data/semantic --set steps=1500 --seed S", "2026-12-13-evaluation-noise.md"),
-            Row("stage2-paperdata", "stage 2, paper's kind of data", "semantic_eval_passes.json",
-                ("s2-s0", "s2-s1", "s2-s2"), "100.0 % / 1.27 m",
-                ("infravla mine-recovery --checkpoint runs/semantic-stage1-paperdata-seedS/policy --data data/semantic "
-                 "--out data/semantic-recovery-seedS --k 48 --seed S",
-                 "infravla train --config semantic-stage2 --out runs/semantic-stage2-paperdata-seedS --seed S "
-                 "--set data=data/semantic --set init=runs/semantic-stage1-paperdata-seedS/policy "
-                 "--set recovery=data/semantic-recovery-seedS"), "2026-12-13-evaluation-noise.md"),
+                "--set data=data/semantic --set steps=1500 --seed S",
+                "2026-12-13-evaluation-noise.md",
+            ),
+            Row(
+                "stage2-paperdata",
+                "stage 2, paper's kind of data",
+                "semantic_eval_passes.json",
+                ("s2-s0", "s2-s1", "s2-s2"),
+                "100.0 % / 1.27 m",
+                (
+                    "infravla mine-recovery --checkpoint runs/semantic-stage1-paperdata-seedS/policy --data data/semantic "
+                    "--out data/semantic-recovery-seedS --k 48 --seed S",
+                    "infravla train --config semantic-stage2 --out runs/semantic-stage2-paperdata-seedS --seed S "
+                    "--set data=data/semantic --set init=runs/semantic-stage1-paperdata-seedS/policy "
+                    "--set recovery=data/semantic-recovery-seedS",
+                ),
+                "2026-12-13-evaluation-noise.md",
+            ),
         ),
     ),
     Table(
-        "table-iii", "Table III: unseen instruction words (synonyms)",
+        "table-iii",
+        "Table III: unseen instruction words (synonyms)",
         "The 96 rollouts of the synonym split (two unseen words per object, 12 rollouts each), one pass; "
         "the paper gives SR per word (seven of its eight synonyms at 66.7 % or more).",
         "infravla eval --checkpoint CKPT --split synonyms --max-steps 150 --json FILE",
-        "paper SR", (SR, DEC),
+        "paper SR",
+        (SR, DEC),
         (
-            Row("stage1", "InfraVLA stage 1 (`semantic-stage1`)", SEM, ("stage1_synonyms",),
-                "25.0-100.0 % per word", "infravla train --config semantic-stage1 --out runs/semantic-stage1",
-                "2026-12-13-synonyms.md"),
-            Row("aliases", "stage 1 with training aliases (not the paper's recipe)", SEM,
-                ("stage1_aliases05_synonyms",), "-",
+            Row(
+                "stage1",
+                "InfraVLA stage 1 (`semantic-stage1`)",
+                SEM,
+                ("stage1_synonyms",),
+                "25.0-100.0 % per word",
+                "infravla train --config semantic-stage1 --out runs/semantic-stage1",
+                "2026-12-13-synonyms.md",
+            ),
+            Row(
+                "aliases",
+                "stage 1 with training aliases (not the paper's recipe)",
+                SEM,
+                ("stage1_aliases05_synonyms",),
+                "-",
                 "infravla train --config semantic-stage1 --out runs/semantic-stage1-aliases "
-                "--set instruction_aliases=0.5", "2026-12-13-synonyms.md"),
-            Row("relevance1", "relevance channel, stage 1 (`semantic-stage1-relevance`, not the paper's recipe)", SEM,
-                tuple(f"stage1_relevance_noinstr_aliases05_7500{s}_synonyms" for s in S3), "-",
+                "--set instruction_aliases=0.5",
+                "2026-12-13-synonyms.md",
+            ),
+            Row(
+                "relevance1",
+                "relevance channel, stage 1 (`semantic-stage1-relevance`, not the paper's recipe)",
+                SEM,
+                tuple(f"stage1_relevance_noinstr_aliases05_7500{s}_synonyms" for s in S3),
+                "-",
                 "infravla train --config semantic-stage1-relevance --out runs/semantic-stage1-relevance-seedS --seed S",
-                "2026-12-13-synonyms.md"),
-            Row("relevance2", "relevance channel, stage 2 (`semantic-stage2-relevance`)", SEM,
-                ("stage2_relevance_noinstr_aliases05_synonyms",), "25.0-100.0 % per word",
+                "2026-12-13-synonyms.md",
+            ),
+            Row(
+                "relevance2",
+                "relevance channel, stage 2 (`semantic-stage2-relevance`)",
+                SEM,
+                ("stage2_relevance_noinstr_aliases05_synonyms",),
+                "25.0-100.0 % per word",
                 "infravla train --config semantic-stage2-relevance --out runs/semantic-stage2-relevance "
-                "--set init=semantic-stage1-relevance", "2026-12-13-synonyms.md"),
+                "--set init=semantic-stage1-relevance",
+                "2026-12-13-synonyms.md",
+            ),
         ),
     ),
     Table(
-        "table-iv", "Table IV: semantic task, out of distribution",
+        "table-iv",
+        "Table IV: semantic task, out of distribution",
         "Disturbed data with every scene that puts the forklift in the north-west aisle held out "
         "(`infravla datagen ... --holdout-ood --out data/semantic-dart-holdout`), one training seed, one pass.",
         "infravla eval --checkpoint CKPT --split ood --max-steps 150 --json FILE (and --split test)",
-        "paper SR (stage 2)", (Col("rollouts", ("rollouts",), "int"), SR, DEC),
+        "paper SR (stage 2)",
+        (Col("rollouts", ("rollouts",), "int"), SR, DEC),
         (
-            Row("s1-test", "stage 1, in distribution (test split)", "semantic_ood.json", ("dart_stage1_test",), "-",
+            Row(
+                "s1-test",
+                "stage 1, in distribution (test split)",
+                "semantic_ood.json",
+                ("dart_stage1_test",),
+                "-",
                 "infravla train --config semantic-ood-stage1 --out runs/semantic-ood-stage1",
-                "2026-12-13-semantic-ood.md"),
-            Row("s1-other", "stage 1, held-out scene, other target", "semantic_ood.json",
-                (("dart_stage1_ood", "other_targets"),), "-",
+                "2026-12-13-semantic-ood.md",
+            ),
+            Row(
+                "s1-other",
+                "stage 1, held-out scene, other target",
+                "semantic_ood.json",
+                (("dart_stage1_ood", "other_targets"),),
+                "-",
                 "infravla train --config semantic-ood-stage1 --out runs/semantic-ood-stage1",
-                "2026-12-13-semantic-ood.md"),
-            Row("s1-forklift", "stage 1, held-out scene, forklift", "semantic_ood.json",
-                (("dart_stage1_ood", "forklift"),), "-",
+                "2026-12-13-semantic-ood.md",
+            ),
+            Row(
+                "s1-forklift",
+                "stage 1, held-out scene, forklift",
+                "semantic_ood.json",
+                (("dart_stage1_ood", "forklift"),),
+                "-",
                 "infravla train --config semantic-ood-stage1 --out runs/semantic-ood-stage1",
-                "2026-12-13-semantic-ood.md"),
-            Row("s2-test", "stage 2, in distribution (test split)", "semantic_ood.json", ("dart_stage2_test",),
-                "100.0 %", "infravla train --config semantic-ood-stage2 --out runs/semantic-ood-stage2",
-                "2026-12-13-semantic-ood.md"),
-            Row("s2-other", "stage 2, held-out scene, other target", "semantic_ood.json",
-                (("dart_stage2_ood", "other_targets"),), "99.0 %",
+                "2026-12-13-semantic-ood.md",
+            ),
+            Row(
+                "s2-test",
+                "stage 2, in distribution (test split)",
+                "semantic_ood.json",
+                ("dart_stage2_test",),
+                "100.0 %",
                 "infravla train --config semantic-ood-stage2 --out runs/semantic-ood-stage2",
-                "2026-12-13-semantic-ood.md"),
-            Row("s2-forklift", "stage 2, held-out scene, forklift", "semantic_ood.json",
-                (("dart_stage2_ood", "forklift"),), "88.2 %",
+                "2026-12-13-semantic-ood.md",
+            ),
+            Row(
+                "s2-other",
+                "stage 2, held-out scene, other target",
+                "semantic_ood.json",
+                (("dart_stage2_ood", "other_targets"),),
+                "99.0 %",
                 "infravla train --config semantic-ood-stage2 --out runs/semantic-ood-stage2",
-                "2026-12-13-semantic-ood.md"),
+                "2026-12-13-semantic-ood.md",
+            ),
+            Row(
+                "s2-forklift",
+                "stage 2, held-out scene, forklift",
+                "semantic_ood.json",
+                (("dart_stage2_ood", "forklift"),),
+                "88.2 %",
+                "infravla train --config semantic-ood-stage2 --out runs/semantic-ood-stage2",
+                "2026-12-13-semantic-ood.md",
+            ),
         ),
     ),
     Table(
-        "table-v", "Table V: spatial task, closed loop",
+        "table-v",
+        "Table V: spatial task, closed loop",
         "The 72 systematic test scenarios. The shipped recipe: disturbed data of 528 scenes (`infravla datagen "
         "--task spatial --scenes 528 --seed 0 --workers 2 --out data/spatial-dart-528 --start-jitter-m 0.3 "
         "--start-jitter-deg 20 --disturbance 0.5`), stage 1 and the baseline trained 10000 steps (the configs' "
         "defaults); the last three rows are the paper-size set (264 scenes, 5000 steps), shipped until 2026-12-18.",
         "infravla eval --checkpoint CKPT --split test --max-steps 300 --repeats 4 --json FILE",
-        "paper SR / route share", (SR, ROUTE, CLR, PASSES),
+        "paper SR / route share",
+        (SR, ROUTE, CLR, PASSES),
         (
-            Row("baseline", "baseline, no CCTV (`spatial-baseline`)", SPA,
-                tuple(f"scenes528_10k_baseline_seed{s}" for s in range(3)), "73.6 % / 55.6 %",
-                "infravla train --config spatial-baseline --out runs/spatial-baseline-seedS --seed S", NB_SPA_528),
-            Row("stage1", "InfraVLA stage 1 (`spatial-stage1`)", SPA,
-                tuple(f"scenes528_10k_stage1_seed{s}" for s in range(3)), "77.8 % / 44.4 %",
-                "infravla train --config spatial-stage1 --out runs/spatial-stage1-seedS --seed S", NB_SPA_528),
-            Row("stage2", "+ recovery, stage 2, K = 24 (`spatial-stage2`)", SPA,
-                tuple(f"scenes528_10k_stage2_seed{s}" for s in range(3)), "100.0 % / 95.8 %",
-                ("infravla mine-recovery --checkpoint runs/spatial-stage1-seedS/policy --data data/spatial-dart-528 "
-                 "--out data/spatial-dart-528-recovery-seedS --k 24 --seed S",
-                 "infravla train --config spatial-stage2 --out runs/spatial-stage2-seedS --seed S "
-                 "--set init=runs/spatial-stage1-seedS/policy --set recovery=data/spatial-dart-528-recovery-seedS"), NB_SPA_528),
-            Row("baseline-264", "baseline, 264 scenes, 5000 steps", SPA, seeds("baseline"), "73.6 % / 55.6 %",
+            Row(
+                "baseline",
+                "baseline, no CCTV (`spatial-baseline`)",
+                SPA,
+                tuple(f"scenes528_10k_baseline_seed{s}" for s in range(3)),
+                "73.6 % / 55.6 %",
+                "infravla train --config spatial-baseline --out runs/spatial-baseline-seedS --seed S",
+                NB_SPA_528,
+            ),
+            Row(
+                "stage1",
+                "InfraVLA stage 1 (`spatial-stage1`)",
+                SPA,
+                tuple(f"scenes528_10k_stage1_seed{s}" for s in range(3)),
+                "77.8 % / 44.4 %",
+                "infravla train --config spatial-stage1 --out runs/spatial-stage1-seedS --seed S",
+                NB_SPA_528,
+            ),
+            Row(
+                "stage2",
+                "+ recovery, stage 2, K = 24 (`spatial-stage2`)",
+                SPA,
+                tuple(f"scenes528_10k_stage2_seed{s}" for s in range(3)),
+                "100.0 % / 95.8 %",
+                (
+                    "infravla mine-recovery --checkpoint runs/spatial-stage1-seedS/policy --data data/spatial-dart-528 "
+                    "--out data/spatial-dart-528-recovery-seedS --k 24 --seed S",
+                    "infravla train --config spatial-stage2 --out runs/spatial-stage2-seedS --seed S "
+                    "--set init=runs/spatial-stage1-seedS/policy --set recovery=data/spatial-dart-528-recovery-seedS",
+                ),
+                NB_SPA_528,
+            ),
+            Row(
+                "baseline-264",
+                "baseline, 264 scenes, 5000 steps",
+                SPA,
+                seeds("baseline"),
+                "73.6 % / 55.6 %",
                 "infravla train --config spatial-baseline --out runs/spatial-baseline-264-seedS "
-                "--set data=data/spatial-dart --set steps=5000 --seed S", NB_SPA_264),
-            Row("stage1-264", "stage 1, 264 scenes, 5000 steps", SPA, seeds("stage1"), "77.8 % / 44.4 %",
+                "--set data=data/spatial-dart --set steps=5000 --seed S",
+                NB_SPA_264,
+            ),
+            Row(
+                "stage1-264",
+                "stage 1, 264 scenes, 5000 steps",
+                SPA,
+                seeds("stage1"),
+                "77.8 % / 44.4 %",
                 "infravla train --config spatial-stage1 --out runs/spatial-stage1-264-seedS "
-                "--set data=data/spatial-dart --set steps=5000 --seed S", NB_SPA_264),
-            Row("stage2-264", "stage 2, 264 scenes", SPA, seeds("stage2"), "100.0 % / 95.8 %",
-                ("infravla mine-recovery --checkpoint runs/spatial-stage1-264-seedS/policy --data data/spatial-dart "
-                 "--out data/spatial-dart-recovery-seedS --k 24 --seed S",
-                 "infravla train --config spatial-stage2 --out runs/spatial-stage2-264-seedS --seed S "
-                 "--set data=data/spatial-dart --set init=runs/spatial-stage1-264-seedS/policy "
-                 "--set recovery=data/spatial-dart-recovery-seedS"), NB_SPA_264),
+                "--set data=data/spatial-dart --set steps=5000 --seed S",
+                NB_SPA_264,
+            ),
+            Row(
+                "stage2-264",
+                "stage 2, 264 scenes",
+                SPA,
+                seeds("stage2"),
+                "100.0 % / 95.8 %",
+                (
+                    "infravla mine-recovery --checkpoint runs/spatial-stage1-264-seedS/policy --data data/spatial-dart "
+                    "--out data/spatial-dart-recovery-seedS --k 24 --seed S",
+                    "infravla train --config spatial-stage2 --out runs/spatial-stage2-264-seedS --seed S "
+                    "--set data=data/spatial-dart --set init=runs/spatial-stage1-264-seedS/policy "
+                    "--set recovery=data/spatial-dart-recovery-seedS",
+                ),
+                NB_SPA_264,
+            ),
         ),
     ),
     Table(
-        "table-vi", "Table VI: architecture ablations",
+        "table-vi",
+        "Table VI: architecture ablations",
         "Semantic stage 1 on the disturbed data with one switch flipped, training seed 0, four passes of the 52 "
         "test scenarios. The causal rows use the paper's causal mask (`policy.causal`); the read-only rows are "
         "ours (`policy.cctv_read_only`, the latency target), not in the paper.",
         "infravla eval --checkpoint CKPT --split test --max-steps 150 --repeats 4 --json FILE",
-        "paper SR / clearance", (SR, DEC, CLR),
+        "paper SR / clearance",
+        (SR, DEC, CLR),
         (
-            Row("stage1", "InfraVLA stage 1 (`semantic-stage1`)", SEM, ("stage1",), "100.0 % / 0.71 m",
-                "infravla train --config semantic-stage1 --out runs/semantic-stage1", "2026-12-14-table-vi-ablations.md"),
-            *(Row(name, label, SEM, (f"ablation_{key}",), paper,
-                  f"infravla train --config semantic-ablation-{name} --out runs/semantic-ablation-{name}",
-                  "2026-12-14-table-vi-ablations.md")
-              for name, key, label, paper in (
-                  ("16tokens", "16tokens", "16 CCTV tokens per view", "28.0 % / 0.77 m"),
-                  ("shared-encoder", "shared_encoder", "shared CCTV encoder", "96.0 % / 0.61 m"),
-                  ("cctv-first", "cctv_first", "CCTV tokens first", "94.0 % / 0.65 m"),
-                  ("frozen-onboard", "frozen_onboard", "frozen on-board encoder", "90.0 % / 0.59 m"),
-                  ("frozen-backbone", "frozen_backbone", "frozen on-board encoder and backbone", "26.0 % / 0.61 m"),
-                  ("causal", "causal", "causal mask, CCTV tokens after the instruction", "100.0 % / 0.71 m"),
-                  ("causal-cctv-first", "causal_cctv_first", "causal mask, CCTV tokens first", "94.0 % / 0.65 m"))),
-            Row("readonly1", "read-only CCTV tokens, stage 1 (`semantic-stage1-readonly`)", SEM, ("stage1_readonly",),
-                "-", "infravla train --config semantic-stage1-readonly --out runs/semantic-stage1-readonly",
-                "2026-12-15-read-only-cctv-latency.md"),
-            Row("readonly2", "read-only CCTV tokens, stage 2 (`semantic-stage2-readonly`)", SEM, ("stage2_readonly",),
-                "-", "infravla train --config semantic-stage2-readonly --out runs/semantic-stage2-readonly "
-                "--set init=semantic-stage1-readonly", "2026-12-15-read-only-cctv-latency.md"),
+            Row(
+                "stage1",
+                "InfraVLA stage 1 (`semantic-stage1`)",
+                SEM,
+                ("stage1",),
+                "100.0 % / 0.71 m",
+                "infravla train --config semantic-stage1 --out runs/semantic-stage1",
+                "2026-12-14-table-vi-ablations.md",
+            ),
+            *(
+                Row(
+                    name,
+                    label,
+                    SEM,
+                    (f"ablation_{key}",),
+                    paper,
+                    f"infravla train --config semantic-ablation-{name} --out runs/semantic-ablation-{name}",
+                    "2026-12-14-table-vi-ablations.md",
+                )
+                for name, key, label, paper in (
+                    ("16tokens", "16tokens", "16 CCTV tokens per view", "28.0 % / 0.77 m"),
+                    ("shared-encoder", "shared_encoder", "shared CCTV encoder", "96.0 % / 0.61 m"),
+                    ("cctv-first", "cctv_first", "CCTV tokens first", "94.0 % / 0.65 m"),
+                    ("frozen-onboard", "frozen_onboard", "frozen on-board encoder", "90.0 % / 0.59 m"),
+                    ("frozen-backbone", "frozen_backbone", "frozen on-board encoder and backbone", "26.0 % / 0.61 m"),
+                    ("causal", "causal", "causal mask, CCTV tokens after the instruction", "100.0 % / 0.71 m"),
+                    ("causal-cctv-first", "causal_cctv_first", "causal mask, CCTV tokens first", "94.0 % / 0.65 m"),
+                )
+            ),
+            Row(
+                "readonly1",
+                "read-only CCTV tokens, stage 1 (`semantic-stage1-readonly`)",
+                SEM,
+                ("stage1_readonly",),
+                "-",
+                "infravla train --config semantic-stage1-readonly --out runs/semantic-stage1-readonly",
+                "2026-12-15-read-only-cctv-latency.md",
+            ),
+            Row(
+                "readonly2",
+                "read-only CCTV tokens, stage 2 (`semantic-stage2-readonly`)",
+                SEM,
+                ("stage2_readonly",),
+                "-",
+                "infravla train --config semantic-stage2-readonly --out runs/semantic-stage2-readonly "
+                "--set init=semantic-stage1-readonly",
+                "2026-12-15-read-only-cctv-latency.md",
+            ),
         ),
     ),
     Table(
-        "table-vii", "Table VII: spatial task, out of distribution",
+        "table-vii",
+        "Table VII: spatial task, out of distribution",
         "Disturbed data with the patterns EN and WS+ES held out (`infravla datagen ... --holdout-ood --out "
         "data/spatial-dart-holdout`), recovery data (K = 30) mined from the seen patterns only; training seed 0, "
         "two passes of the 54 seen and 18 held-out scenarios.",
         "infravla eval --checkpoint CKPT --split test --max-steps 300 --repeats 2 --json FILE",
-        "paper seen / held-out", (Col("seen SR", ("seen", "sr")), Col("held-out SR", ("held_out", "sr")),
-                                  Col("held-out route share", ("held_out", "route_share"))),
+        "paper seen / held-out",
         (
-            Row("stage1", "stage 1", "spatial_ood.json", ("stage1",), "75.9 % / 33.3 %",
-                "infravla train --config spatial-ood-stage1 --out runs/spatial-ood-stage1", "2026-12-14-spatial-ood.md"),
-            Row("stage2", "+ recovery, stage 2, K = 30", "spatial_ood.json", ("stage2_k30",), "100.0 % / 88.9 %",
-                "infravla train --config spatial-ood-stage2 --out runs/spatial-ood-stage2", "2026-12-14-spatial-ood.md"),
+            Col("seen SR", ("seen", "sr")),
+            Col("held-out SR", ("held_out", "sr")),
+            Col("held-out route share", ("held_out", "route_share")),
+        ),
+        (
+            Row(
+                "stage1",
+                "stage 1",
+                "spatial_ood.json",
+                ("stage1",),
+                "75.9 % / 33.3 %",
+                "infravla train --config spatial-ood-stage1 --out runs/spatial-ood-stage1",
+                "2026-12-14-spatial-ood.md",
+            ),
+            Row(
+                "stage2",
+                "+ recovery, stage 2, K = 30",
+                "spatial_ood.json",
+                ("stage2_k30",),
+                "100.0 % / 88.9 %",
+                "infravla train --config spatial-ood-stage2 --out runs/spatial-ood-stage2",
+                "2026-12-14-spatial-ood.md",
+            ),
         ),
     ),
     Table(
-        "stage-0", "Stage 0: the language-aligned vision encoder (miniature SigLIP)",
-        "Naming accuracy on 60 held-out scenes by cosine to the MiniLM embedding of \"a {name}\" among the four "
+        "stage-0",
+        "Stage 0: the language-aligned vision encoder (miniature SigLIP)",
+        'Naming accuracy on 60 held-out scenes by cosine to the MiniLM embedding of "a {name}" among the four '
         "objects (chance 25 %); the paper uses a pretrained SigLIP and reports no such figure.",
         "infravla pretrain vision --out infravla/checkpoints/vision",
-        "paper", (Col("per cell", ("cells", "accuracy")), Col("per object", ("objects", "accuracy")),
-                  Col("per pooled CCTV token", ("pooled_cctv_tokens", "accuracy"))),
-        tuple(Row(key, label, "vision_probe.json", ((probe, key),), "-",
-                  "infravla pretrain vision --out DIR", "2026-12-13-stage0-vision-encoder.md")
-              for probe, key, label in (
-                  ("probe", "canonical", "training names"),
-                  ("probe", "synonym1", "unseen: lift truck, canister, package, safety cone"),
-                  ("probe", "synonym2", "unseen: vehicle, oil drum, crate, witch's hat"),
-                  ("probe_untrained", "canonical", "training names, untrained encoder"))),
+        "paper",
+        (
+            Col("per cell", ("cells", "accuracy")),
+            Col("per object", ("objects", "accuracy")),
+            Col("per pooled CCTV token", ("pooled_cctv_tokens", "accuracy")),
+        ),
+        tuple(
+            Row(
+                key,
+                label,
+                "vision_probe.json",
+                ((probe, key),),
+                "-",
+                "infravla pretrain vision --out DIR",
+                "2026-12-13-stage0-vision-encoder.md",
+            )
+            for probe, key, label in (
+                ("probe", "canonical", "training names"),
+                ("probe", "synonym1", "unseen: lift truck, canister, package, safety cone"),
+                ("probe", "synonym2", "unseen: vehicle, oil drum, crate, witch's hat"),
+                ("probe_untrained", "canonical", "training names, untrained encoder"),
+            )
+        ),
     ),
     Table(
-        "binding-probe", "The binding probe: which ceiling view shows the named object?",
+        "binding-probe",
+        "The binding probe: which ceiling view shows the named object?",
         "The policy's token machinery reads the four ceiling views at the start pose and names the target's "
         "aisle; 100 held-out scenes x 4 instructions (chance 25 %). Not in the paper.",
         "infravla pretrain binding-probe --out DIR",
-        "paper", (Col("held-out accuracy", ("test_accuracy",)), Col("first step >= 90 %", ("first_step_above_90pct",), "int"),
-                  Col("synonyms 1", ("synonym1_accuracy",)), Col("synonyms 2", ("synonym2_accuracy",))),
-        tuple(Row(key, label, "binding_probe.json", (key,), "-", "infravla pretrain binding-probe --out DIR",
-                  "2026-12-13-binding-probe.md")
-              for key, label in (
-                  ("aligned_encoder", "aligned encoder, similarity init, read at the instruction token"),
-                  ("aligned_encoder_instructed_query_token", "the same, read at a query token carrying the instruction"),
-                  ("aligned_encoder_query_token", "the same, read at a query token of learned content"),
-                  ("aligned_encoder_no_similarity_init", "aligned encoder, default attention init"),
-                  ("untrained_encoder", "untrained encoder, similarity init"))),
+        "paper",
+        (
+            Col("held-out accuracy", ("test_accuracy",)),
+            Col("first step >= 90 %", ("first_step_above_90pct",), "int"),
+            Col("synonyms 1", ("synonym1_accuracy",)),
+            Col("synonyms 2", ("synonym2_accuracy",)),
+        ),
+        tuple(
+            Row(
+                key,
+                label,
+                "binding_probe.json",
+                (key,),
+                "-",
+                "infravla pretrain binding-probe --out DIR",
+                "2026-12-13-binding-probe.md",
+            )
+            for key, label in (
+                ("aligned_encoder", "aligned encoder, similarity init, read at the instruction token"),
+                ("aligned_encoder_instructed_query_token", "the same, read at a query token carrying the instruction"),
+                ("aligned_encoder_query_token", "the same, read at a query token of learned content"),
+                ("aligned_encoder_no_similarity_init", "aligned encoder, default attention init"),
+                ("untrained_encoder", "untrained encoder, similarity init"),
+            )
+        ),
     ),
 )
 
@@ -341,29 +577,48 @@ def seeds_cell(row: Row) -> str:
 
 def table_md(t: Table, cache: dict) -> list[str]:
     head = ["row", *(c.header for c in t.cols), t.paper_header, "seeds", "reproduce", "story"]
-    out = [f"## {t.title}", "", t.about, f"Evaluation: `{t.evaluate}`.", "",
-           "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out = [
+        f"## {t.title}",
+        "",
+        t.about,
+        f"Evaluation: `{t.evaluate}`.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
     for r in t.rows:
-        cells = [r.label, *(cell(r, c, cache) for c in t.cols), r.paper, seeds_cell(r), command_md(r.command),
-                 f"[entry](notebook/{r.notebook})"]
+        cells = [
+            r.label,
+            *(cell(r, c, cache) for c in t.cols),
+            r.paper,
+            seeds_cell(r),
+            command_md(r.command),
+            f"[entry](notebook/{r.notebook})",
+        ]
         out.append("| " + " | ".join(cells) + " |")
     return out + [""]
 
 
 def build_page(cache: dict) -> str:
-    out = ["# Results", "",
-           "<!-- Generated by `python scripts/build_results.py --write` from docs/results/*.json: edit the rows there,"
-           " not this page (tests/test_docs.py fails when it is stale). -->", "",
-           "Our figures beside the paper's, one table per paper table, every figure read from the JSON files in",
-           "[results/](results/) (one key per run, the full per-pass reports). Rows with three training seeds show",
-           "the mean ± sample standard deviation over the seeds of each seed's figure (`python scripts/seed_summary.py",
-           "FILE KEY_SEED0 KEY_SEED1 KEY_SEED2`, rounded half up). SR: success rate; decision (semantic): share of",
-           "rollouts that end on the named object's side of the hall (chance 25 %); route share (spatial): share",
-           "through the same aisles as A*; clearance: mean closest distance to a shelf. Each table names its",
-           "evaluation command, each row its training command (`--seed S` for the other seeds; stage 2 after",
-           "`infravla mine-recovery` on that seed's stage 1) and the [notebook](notebook/README.md) entry with the",
-           "full story: data generation, wall times, failures, and what was tried and did not work.", "",
-           "Tables: " + ", ".join(f"[{t.title.split(':')[0]}](#{slug(t.title)})" for t in TABLES) + ".", ""]
+    out = [
+        "# Results",
+        "",
+        "<!-- Generated by `python scripts/build_results.py --write` from docs/results/*.json: edit the rows there,"
+        " not this page (tests/test_docs.py fails when it is stale). -->",
+        "",
+        "Our figures beside the paper's, one table per paper table, every figure read from the JSON files in",
+        "[results/](results/) (one key per run, the full per-pass reports). Rows with three training seeds show",
+        "the mean ± sample standard deviation over the seeds of each seed's figure (`python scripts/seed_summary.py",
+        "FILE KEY_SEED0 KEY_SEED1 KEY_SEED2`, rounded half up). SR: success rate; decision (semantic): share of",
+        "rollouts that end on the named object's side of the hall (chance 25 %); route share (spatial): share",
+        "through the same aisles as A*; clearance: mean closest distance to a shelf. Each table names its",
+        "evaluation command, each row its training command (`--seed S` for the other seeds; stage 2 after",
+        "`infravla mine-recovery` on that seed's stage 1) and the [notebook](notebook/README.md) entry with the",
+        "full story: data generation, wall times, failures, and what was tried and did not work.",
+        "",
+        "Tables: " + ", ".join(f"[{t.title.split(':')[0]}](#{slug(t.title)})" for t in TABLES) + ".",
+        "",
+    ]
     for t in TABLES:
         out += table_md(t, cache)
     return "\n".join(out).rstrip("\n") + "\n"
@@ -371,16 +626,21 @@ def build_page(cache: dict) -> str:
 
 def build_readme_block(cache: dict) -> str:
     by_id = {(t.id, r.id): (t, r) for t in TABLES for r in t.rows}
-    out = [BEGIN,
-           "<!-- generated by `python scripts/build_results.py --write` from docs/results/*.json -->", "",
-           "| paper table | policy | ours | paper |", "|---|---|---|---|"]
+    out = [
+        BEGIN,
+        "<!-- generated by `python scripts/build_results.py --write` from docs/results/*.json -->",
+        "",
+        "| paper table | policy | ours | paper |",
+        "|---|---|---|---|",
+    ]
     for tid, rid, headers in README_ROWS:
         t, r = by_id[(tid, rid)]
         cols = {c.header: c for c in t.cols}
         ours = " / ".join(cell(r, cols[h], cache) for h in headers)
         n = "" if len(r.keys) == 1 else f" ({len(r.keys)} seeds)"
-        out.append(f"| [{t.title.split(':')[0]}](docs/results.md#{slug(t.title)}) | {r.label} | {ours}{n} | "
-                   f"{r.paper} |")
+        out.append(
+            f"| [{t.title.split(':')[0]}](docs/results.md#{slug(t.title)}) | {r.label} | {ours}{n} | {r.paper} |"
+        )
     return "\n".join(out + ["", END])
 
 
@@ -394,7 +654,7 @@ def readme_with_block(text: str, block: str) -> str:
     i, j = text.find(BEGIN), text.find(END)
     if i < 0 or j < i:
         raise SystemExit(f"build_results: README.md lacks the {BEGIN} ... {END} markers")
-    return text[:i] + block + text[j + len(END):]
+    return text[:i] + block + text[j + len(END) :]
 
 
 def main(argv=None) -> int:
@@ -414,11 +674,14 @@ def main(argv=None) -> int:
         if readme != readme_old:
             README.write_text(readme)
         return 0
-    stale = [str(p.relative_to(ROOT)) for p, new, old in ((PAGE, page, page_old), (README, readme, readme_old))
-             if new != old]
+    stale = [
+        str(p.relative_to(ROOT)) for p, new, old in ((PAGE, page, page_old), (README, readme, readme_old)) if new != old
+    ]
     if stale:
-        print(f"build_results: {', '.join(stale)} out of date; run python scripts/build_results.py --write",
-              file=sys.stderr)
+        print(
+            f"build_results: {', '.join(stale)} out of date; run python scripts/build_results.py --write",
+            file=sys.stderr,
+        )
         return 1
     return 0
 

@@ -4,6 +4,7 @@ default-size policies along a real rollout, the two interleaved step by step so 
 
     python scripts/latency_breakdown.py [--steps 60] [--passes 3]
 """
+
 import argparse
 import statistics
 import time
@@ -54,16 +55,24 @@ def main() -> None:
                 ro._blocks(*_assemble(parts), context)
                 t8 = time.perf_counter()
                 if keep:
-                    for key, dt in (("no CCTV: inputs", t1 - t0), ("no CCTV: tokens (on-board encoder)", t2 - t1),
-                                    ("no CCTV: backbone (98 tokens)", t3 - t2), ("no CCTV: step", t3 - t0),
-                                    ("read-only: inputs", t4 - t3), ("read-only: CCTV stem + pooling", t5 - t4),
-                                    ("read-only: tokens (on-board + changed CCTV cells)", t6 - t5),
-                                    ("read-only: CCTV keys/values (changed cells)", t7 - t6),
-                                    ("read-only: backbone (98 tokens + 256 keys)", t8 - t7), ("read-only: step", t8 - t3)):
+                    for key, dt in (
+                        ("no CCTV: inputs", t1 - t0),
+                        ("no CCTV: tokens (on-board encoder)", t2 - t1),
+                        ("no CCTV: backbone (98 tokens)", t3 - t2),
+                        ("no CCTV: step", t3 - t0),
+                        ("read-only: inputs", t4 - t3),
+                        ("read-only: CCTV stem + pooling", t5 - t4),
+                        ("read-only: tokens (on-board + changed CCTV cells)", t6 - t5),
+                        ("read-only: CCTV keys/values (changed cells)", t7 - t6),
+                        ("read-only: backbone (98 tokens + 256 keys)", t8 - t7),
+                        ("read-only: step", t8 - t3),
+                    ):
                         t.setdefault(key, []).append(dt)
     for key, v in t.items():
         print(f"{key:52s} {1000 * statistics.median(v):7.3f} ms")
-    print(f"ratio (medians of the steps): {statistics.median(t['read-only: step']) / statistics.median(t['no CCTV: step']):.2f}")
+    print(
+        f"ratio (medians of the steps): {statistics.median(t['read-only: step']) / statistics.median(t['no CCTV: step']):.2f}"
+    )
 
 
 if __name__ == "__main__":

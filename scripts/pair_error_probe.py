@@ -16,6 +16,7 @@ to unseen scenes. docs/results.md (spatial, the pair-loss seeds) uses it.
 
     python scripts/pair_error_probe.py --data data/spatial-dart CKPT [CKPT ...] [--json FILE]
 """
+
 import argparse
 import json
 
@@ -57,7 +58,7 @@ def errors(ckpt: str, ds: Dataset, frames: dict, batch: int = 32) -> tuple[np.nd
     n = len(frames["a"])
     for i in tqdm(range(0, n, batch), desc=f"pair errors {ckpt}"):
         for side in ("a", "b"):
-            x, target, _ = batcher(frames[side][i:i + batch])
+            x, target, _ = batcher(frames[side][i : i + batch])
             out[side].append((policy(*x) - target).flatten(1).double())
     return torch.cat(out["a"]).numpy(), torch.cat(out["b"]).numpy()
 
@@ -68,10 +69,13 @@ def split(ea: np.ndarray, eb: np.ndarray) -> dict:
     diff = ((ea - eb) ** 2).sum(1) / 2
     m = 2 * ea.shape[1]  # elements per pair
     total = float((common + diff).sum())
-    return {"pairs": int(len(ea)), "mse": round(total / (m * len(ea)), 5),
-            "common_mse": round(float(common.sum()) / (m * len(ea)), 5),
-            "differential_mse": round(float(diff.sum()) / (m * len(ea)), 5),
-            "common_share": round(float(common.sum()) / total, 3) if total else None}
+    return {
+        "pairs": int(len(ea)),
+        "mse": round(total / (m * len(ea)), 5),
+        "common_mse": round(float(common.sum()) / (m * len(ea)), 5),
+        "differential_mse": round(float(diff.sum()) / (m * len(ea)), 5),
+        "common_share": round(float(common.sum()) / total, 3) if total else None,
+    }
 
 
 def main():
@@ -86,8 +90,12 @@ def main():
     frames = pair_frames(ds, args.stride)
     if not len(frames["a"]):
         raise SystemExit(f"{args.data} ({args.split}) has no decision frames with a partner")
-    parts = {"all": np.ones(len(frames["a"]), bool), "south_start": frames["start_y"] < -END_START_Y,
-             "middle_start": np.abs(frames["start_y"]) <= END_START_Y, "north_start": frames["start_y"] > END_START_Y}
+    parts = {
+        "all": np.ones(len(frames["a"]), bool),
+        "south_start": frames["start_y"] < -END_START_Y,
+        "middle_start": np.abs(frames["start_y"]) <= END_START_Y,
+        "north_start": frames["start_y"] > END_START_Y,
+    }
     res = {}
     for ckpt in args.checkpoints:
         ea, eb = errors(ckpt, ds, frames)

@@ -4,6 +4,7 @@
     python scripts/phrasing_table.py --split phrasing stage1=evals/s1.json stage2=evals/s2.json
     python scripts/phrasing_table.py --split phrasing-blind --json stage2=evals/s2-blind.json
 """
+
 import argparse
 import json
 import re

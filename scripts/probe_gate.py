@@ -8,6 +8,7 @@ The file: {"checkpoints": {NAME_OR_DIR: {"task": "semantic|spatial", "exit": 0|1
 policy uses its cameras, 1 a shortcut (or no CCTV input). Exit 0 when every verdict matches, 1 if one
 does not, 2 if a probe could not run (bad input).
 """
+
 import argparse
 import json
 import subprocess
@@ -33,12 +34,18 @@ def main(argv=None) -> int:
     for name in names:
         want = expected[name]
         t0 = time.perf_counter()
-        r = subprocess.run([sys.executable, "-m", "infravla.cli", "probe", "--checkpoint", name, "--task", want["task"]],
-                           capture_output=True, text=True)
+        r = subprocess.run(
+            [sys.executable, "-m", "infravla.cli", "probe", "--checkpoint", name, "--task", want["task"]],
+            capture_output=True,
+            text=True,
+        )
         took = time.perf_counter() - t0
         got = VERDICT.get(r.returncode, f"error (exit {r.returncode})")
         ok = r.returncode == want["exit"]
-        print(f"{'ok  ' if ok else 'FAIL'} {name:28s} {got:20s} expected {VERDICT[want['exit']]:20s} {took:5.0f} s", flush=True)
+        print(
+            f"{'ok  ' if ok else 'FAIL'} {name:28s} {got:20s} expected {VERDICT[want['exit']]:20s} {took:5.0f} s",
+            flush=True,
+        )
         if r.returncode not in VERDICT:
             broken.append(name)
             print(r.stderr.strip().splitlines()[-1] if r.stderr.strip() else "(no message)", file=sys.stderr)

@@ -4,6 +4,7 @@ any word-specific training (docs/results.md, Synonyms). No training; 100 held-ou
 
     python scripts/relevance_readout.py [--scenes 100] [--top 1 4]
 """
+
 import argparse
 
 from infravla import geometry as geo

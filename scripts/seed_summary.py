@@ -5,6 +5,7 @@ docs/results.md come from one command rather than hand arithmetic.
     python scripts/seed_summary.py docs/results/spatial_dart.json scenes528_10k_stage2_seed0 \
         scenes528_10k_stage2_seed1 scenes528_10k_stage2_seed2
 """
+
 import argparse
 import json
 import statistics
@@ -33,8 +34,11 @@ def summarize(results: dict, keys: list[str]) -> dict:
             continue
         if len(values) != len(keys):
             raise ValueError(f"{m} is in only {len(values)} of the {len(keys)} runs")
-        out[m] = {"values": values, "mean": statistics.mean(values),
-                  "std": statistics.stdev(values) if len(values) > 1 else 0.0}
+        out[m] = {
+            "values": values,
+            "mean": statistics.mean(values),
+            "std": statistics.stdev(values) if len(values) > 1 else 0.0,
+        }
     return out
 
 

@@ -5,6 +5,7 @@ fix a test failure.
 
     python scripts/val_loss.py --data data/spatial-dart CKPT [CKPT ...] [--json FILE]
 """
+
 import argparse
 import json
 
@@ -21,8 +22,11 @@ def main() -> None:
     for ckpt in a.checkpoints:
         r = validation_loss(ckpt, a.data)
         rows.append(r)
-        print(f"{ckpt}: val_loss {r['val_loss']:.5f}, snippets {r.get('val_snippet_loss', float('nan')):.5f}"
-              f" ({r['val_frames']} frames)", flush=True)
+        print(
+            f"{ckpt}: val_loss {r['val_loss']:.5f}, snippets {r.get('val_snippet_loss', float('nan')):.5f}"
+            f" ({r['val_frames']} frames)",
+            flush=True,
+        )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)

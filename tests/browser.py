@@ -2,6 +2,7 @@
 
 Flags from ../shared/notes/viewing.md: WebGPU crashes the Rerun viewer headless, WebGL on SwiftShader works.
 """
+
 from __future__ import annotations
 
 import base64
@@ -13,9 +14,19 @@ import tempfile
 import time
 import urllib.request
 
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--window-size=1600,1300"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--window-size=1600,1300",
+]
 
 
 def chromium() -> str | None:
@@ -40,9 +51,11 @@ class Browser:
         from websockets.sync.client import connect
 
         self.profile = tempfile.mkdtemp(prefix="infravla-chromium-")
-        self.proc = subprocess.Popen([chromium(), *FLAGS, f"--user-data-dir={self.profile}",
-                                      f"--remote-debugging-port={port}", "about:blank"],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(
+            [chromium(), *FLAGS, f"--user-data-dir={self.profile}", f"--remote-debugging-port={port}", "about:blank"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         wait_http(f"http://127.0.0.1:{port}/json/version", 30, "chromium")
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/json") as r:
             page = next(t for t in json.load(r) if t["type"] == "page")

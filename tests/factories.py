@@ -7,6 +7,7 @@ half) and the on-board image is the same noise for both, so the only route to a 
 CCTV view. With ``cue="onboard"`` the on-board image shows the side and the ceiling view is noise
 that says nothing about the action: a policy trained on it has every reason to ignore its camera.
 """
+
 import json
 from dataclasses import dataclass
 
@@ -39,8 +40,14 @@ class SyntheticDemo:
         return self.labels
 
     def summary(self) -> dict:
-        return {"success": True, "collision": False, "min_clearance_m": 1.0, "shelf_clearance_m": 1.0,
-                "path_length_m": 1.0, "aisles": []}
+        return {
+            "success": True,
+            "collision": False,
+            "min_clearance_m": 1.0,
+            "shelf_clearance_m": 1.0,
+            "path_length_m": 1.0,
+            "aisles": [],
+        }
 
 
 def _cue_image(size: int, side: int, rng) -> np.ndarray:
@@ -50,8 +57,9 @@ def _cue_image(size: int, side: int, rng) -> np.ndarray:
     return img
 
 
-def write_cue_dataset(root, cue: str, scenes: int = 16, val_scenes: int = 2, seed: int = 0, pairs: bool = True,
-                      snippets: bool = True):
+def write_cue_dataset(
+    root, cue: str, scenes: int = 16, val_scenes: int = 2, seed: int = 0, pairs: bool = True, snippets: bool = True
+):
     rng = np.random.default_rng(seed)
     sc = gen.testset("spatial", "test")[0]
     k = np.arange(1, 9)[:, None]
@@ -70,12 +78,28 @@ def write_cue_dataset(root, cue: str, scenes: int = 16, val_scenes: int = 2, see
             poses = np.zeros((T, 3))
             demos.append(SyntheticDemo(sc, poses, labels, ob, cc))
         split = "val" if index >= scenes - val_scenes else "train"
-        store.write_scene(root, index, split, "spatial", demos, [(0, 1)] if pairs else [], [0] if pairs else [],
-                          [np.full(T, snippets)] * 2)
+        store.write_scene(
+            root,
+            index,
+            split,
+            "spatial",
+            demos,
+            [(0, 1)] if pairs else [],
+            [0] if pairs else [],
+            [np.full(T, snippets)] * 2,
+        )
     (root / store.META).write_text(json.dumps({"format": store.FORMAT, "task": "spatial", "synthetic": cue}))
     return root
 
 
-TINY_POLICY = {"d_model": 32, "n_layers": 2, "n_heads": 2, "vision": {"width": 16, "text_dim": 384},
-               "onboard_size": ONBOARD, "cctv_size": CCTV, "cctv_tokens_per_view": 4, "n_cctv": 1,
-               "similarity_init": False}
+TINY_POLICY = {
+    "d_model": 32,
+    "n_layers": 2,
+    "n_heads": 2,
+    "vision": {"width": 16, "text_dim": 384},
+    "onboard_size": ONBOARD,
+    "cctv_size": CCTV,
+    "cctv_tokens_per_view": 4,
+    "n_cctv": 1,
+    "similarity_init": False,
+}

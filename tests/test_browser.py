@@ -4,6 +4,7 @@ InfraVLA checkpoint, wait until the embedded Rerun viewer shows its camera frame
 Skipped when no chromium is installed (``apt-get install -y chromium``), unless
 INFRAVLA_REQUIRE_BROWSER=1 (CI sets it), where a missing browser is a failure.
 """
+
 import os
 import subprocess
 import sys
@@ -38,20 +39,48 @@ def test_workbench_in_a_real_browser(tmp_path):
     port, cdp = free_port(), free_port()
     rec_dir = tmp_path / "recordings"
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")}
-    app = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "workbench/app.py", "--server.headless", "true",
-                            "--server.port", str(port), "--", "--recordings", str(rec_dir)],
-                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    app = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "streamlit",
+            "run",
+            "workbench/app.py",
+            "--server.headless",
+            "true",
+            "--server.port",
+            str(port),
+            "--",
+            "--recordings",
+            str(rec_dir),
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     browser = None
     try:
         wait_http(f"http://127.0.0.1:{port}/_stcore/health", 60, "the workbench")
         browser = Browser(cdp)
         browser.send("Page.enable")
         browser.send("Page.navigate", url=f"http://127.0.0.1:{port}/")
-        browser.wait_js("document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app to load")
-        browser.wait_js("""(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
-                           if (l) { l.click(); return true; } return false; })()""", 60, "the Rollout page entry")
-        browser.wait_js("""(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Run' && !e.disabled);
-                           if (b) { b.click(); return true; } return false; })()""", 90, "the Run button")
+        browser.wait_js(
+            "document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app to load"
+        )
+        browser.wait_js(
+            """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
+                           if (l) { l.click(); return true; } return false; })()""",
+            60,
+            "the Rollout page entry",
+        )
+        browser.wait_js(
+            """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Run' && !e.disabled);
+                           if (b) { b.click(); return true; } return false; })()""",
+            90,
+            "the Run button",
+        )
         rect_js = """(() => { const f = [...document.querySelectorAll('iframe')].find(e => e.src.includes('url=rerun'));
                      if (!f) return null; f.scrollIntoView(); const r = f.getBoundingClientRect();
                      return {x: r.x, y: r.y, width: r.width, height: r.height}; })()"""
@@ -73,7 +102,9 @@ def test_workbench_in_a_real_browser(tmp_path):
         if out:
             Path(out).mkdir(parents=True, exist_ok=True)
             (Path(out) / "workbench.png").write_bytes(shot)
-        assert bright > 0.01, f"the viewer never showed the rollout's frames (colour share {bright:.4f}); see {tmp_path}"
+        assert bright > 0.01, (
+            f"the viewer never showed the rollout's frames (colour share {bright:.4f}); see {tmp_path}"
+        )
         # A hang guard, not a speed check: beside a training run the rollout took over 240 s here.
         browser.wait_js("document.body.innerText.includes('saved:')", 480, "the rollout to finish and be saved")
         latest = rec_dir / "run.rrd"

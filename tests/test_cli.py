@@ -1,4 +1,5 @@
 """The command line, end to end through the real entry point."""
+
 import json
 import subprocess
 import sys
@@ -36,13 +37,29 @@ def test_testset_and_render(tmp_path):
     assert r.returncode == 0, r.stderr
     names = sorted(p.name for p in (tmp_path / "png").glob("*.png"))
     assert names == ["cctv_NE.png", "cctv_NW.png", "cctv_SE.png", "cctv_SW.png", "onboard.png", "plan.png"]
-    assert cli("scenario", "testset", "--task", "spatial", "--split", "synonyms", "--out", str(tmp_path)).returncode == 2
+    assert (
+        cli("scenario", "testset", "--task", "spatial", "--split", "synonyms", "--out", str(tmp_path)).returncode == 2
+    )
 
 
 def test_datagen_and_stats(tmp_path):
     out = tmp_path / "ds"
-    r = cli("datagen", "--task", "spatial", "--scenes", "1", "--workers", "1", "--quiet", "--out", str(out),
-            "--set", "sim.cctv_size=24", "--set", "sim.onboard_size=16")
+    r = cli(
+        "datagen",
+        "--task",
+        "spatial",
+        "--scenes",
+        "1",
+        "--workers",
+        "1",
+        "--quiet",
+        "--out",
+        str(out),
+        "--set",
+        "sim.cctv_size=24",
+        "--set",
+        "sim.onboard_size=16",
+    )
     assert r.returncode == 0, r.stderr
     r = cli("dataset", "stats", str(out), "--json")
     st = json.loads(r.stdout)
@@ -65,7 +82,9 @@ def test_every_shipped_policy_loads_by_name_says_what_it_is_and_fits_the_size_bo
     from infravla.policy.checkpoint import SHIPPED, load_policy, shipped_policies
 
     rows = shipped_policies()
-    assert {"base", "semantic-stage1", "semantic-stage2", "spatial-stage1", "spatial-stage2"} <= {r["name"] for r in rows}
+    assert {"base", "semantic-stage1", "semantic-stage2", "spatial-stage1", "spatial-stage2"} <= {
+        r["name"] for r in rows
+    }
     for r in rows:
         model, meta = load_policy(r["name"])
         assert r["about"] and meta["task"] in (None, "semantic", "spatial") and model.cfg.use_cctv == r["use_cctv"]
@@ -77,4 +96,6 @@ def test_checkpoints_lists_the_shipped_vision_encoder():
     r = cli("checkpoints", "--json")
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)
-    assert {"name": "vision", "kind": "vision encoder"}.items() <= next(x for x in rows if x["name"] == "vision").items()
+    assert {"name": "vision", "kind": "vision encoder"}.items() <= next(
+        x for x in rows if x["name"] == "vision"
+    ).items()

@@ -1,4 +1,5 @@
 """Datasets: snippet mining, the on-disk format, determinism, atomic writes and resume after a kill."""
+
 import json
 import math
 import os
@@ -60,7 +61,9 @@ def test_dataset_layout_and_frames(semantic_ds):
     st = ds.stats()
     assert st["trajectories"] == 16 and st["pairs"] == 24 and st["supervisor_success"] == 1.0
     assert st["frames"] == len(ds) and st["hours"] == pytest.approx(st["frames"] / 3 / 3600, abs=1e-3)
-    assert 0 < st["snippet_frames"] < st["frames"] and st["cf_snippet_share"] == pytest.approx(st["snippet_frames"] / st["frames"], abs=1e-4)
+    assert 0 < st["snippet_frames"] < st["frames"] and st["cf_snippet_share"] == pytest.approx(
+        st["snippet_frames"] / st["frames"], abs=1e-4
+    )
     f = ds[7]
     assert f["cctv"].shape == (4, TINY_SIM.cctv_size, TINY_SIM.cctv_size, 3) and f["cctv"].dtype == np.uint8
     assert f["onboard"].shape == (TINY_SIM.onboard_size, TINY_SIM.onboard_size, 3)
@@ -101,8 +104,22 @@ def _cli(*args, **kw):
     return subprocess.run([sys.executable, "-m", "infravla.cli", *args], capture_output=True, text=True, **kw)
 
 
-DATAGEN_ARGS = ["datagen", "--task", "semantic", "--scenes", "6", "--seed", "9", "--workers", "2", "--quiet",
-                "--set", f"sim.cctv_size={TINY_SIM.cctv_size}", "--set", f"sim.onboard_size={TINY_SIM.onboard_size}"]
+DATAGEN_ARGS = [
+    "datagen",
+    "--task",
+    "semantic",
+    "--scenes",
+    "6",
+    "--seed",
+    "9",
+    "--workers",
+    "2",
+    "--quiet",
+    "--set",
+    f"sim.cctv_size={TINY_SIM.cctv_size}",
+    "--set",
+    f"sim.onboard_size={TINY_SIM.onboard_size}",
+]
 
 
 def test_killed_run_resumes_to_the_identical_dataset(tmp_path):
@@ -110,8 +127,12 @@ def test_killed_run_resumes_to_the_identical_dataset(tmp_path):
     r = _cli(*DATAGEN_ARGS, "--out", str(full))
     assert r.returncode == 0, r.stderr
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "infravla.cli", *DATAGEN_ARGS, "--out", str(killed)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "infravla.cli", *DATAGEN_ARGS, "--out", str(killed)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     # Kill the whole process group (parent and workers) at a random moment once the first scene is written.
     deadline = time.time() + 60
     while time.time() < deadline and not list((killed / "scenes").glob("*.h5")):
@@ -218,7 +239,12 @@ def test_any_start_scenes_start_anywhere_clear_and_keep_their_pairs(tmp_path):
     jittered = DatagenConfig("semantic", 8, seed=3, start_jitter_m=0.3, start_jitter_deg=20)
     assert scene_scenarios(mixed, 2)[0] == scene_scenarios(jittered, 2)[0]
     odd = scene_scenarios(mixed, 3)[0][0].start
-    assert math.hypot(odd.x, odd.y) > 0.3 + 1e-3 and [mixed.any_start(i) for i in range(4)] == [False, True, False, True]
+    assert math.hypot(odd.x, odd.y) > 0.3 + 1e-3 and [mixed.any_start(i) for i in range(4)] == [
+        False,
+        True,
+        False,
+        True,
+    ]
     with pytest.raises(ValueError, match="start must be"):
         DatagenConfig("semantic", 8, start="anywhere")
     with pytest.raises(ValueError, match="start 'any' draws the whole start pose"):

@@ -1,6 +1,7 @@
 """The documentation stays true to the repository: docs/results.md and the README's results block are what
 scripts/build_results.py builds from docs/results/*.json, the README stays short and keeps the quick-start
 commands CI runs, and the links of the pages built here resolve."""
+
 import importlib.util
 import json
 import re
@@ -72,8 +73,13 @@ def _anchors(path: Path) -> set[str]:
 
 
 def test_links_of_the_built_pages_resolve():
-    pages = [README, ROOT / "recordings" / "README.md", ROOT / "docs" / "results.md", ROOT / "docs" / "guide.md",
-             *sorted((ROOT / "docs" / "notebook").glob("*.md"))]
+    pages = [
+        README,
+        ROOT / "recordings" / "README.md",
+        ROOT / "docs" / "results.md",
+        ROOT / "docs" / "guide.md",
+        *sorted((ROOT / "docs" / "notebook").glob("*.md")),
+    ]
     bad = []
     for page in pages:
         for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):

@@ -1,4 +1,5 @@
 """The Gymnasium environment."""
+
 import numpy as np
 import pytest
 from conftest import TINY_SIM

@@ -1,4 +1,5 @@
 """Closed-loop execution: 5th waypoint -> inverse unicycle -> clipped (v, w); metrics."""
+
 import math
 
 import numpy as np
@@ -31,10 +32,13 @@ def test_inverse_unicycle():
     assert v == fp.ROBOT_MAX_SPEED  # clipped
 
 
-@pytest.mark.parametrize("task,scenarios", [
-    ("semantic", lambda: [s for s in gen.testset("semantic", "test")[:8]]),
-    ("spatial", lambda: gen.testset("spatial", "test")[::24]),
-])
+@pytest.mark.parametrize(
+    "task,scenarios",
+    [
+        ("semantic", lambda: [s for s in gen.testset("semantic", "test")[:8]]),
+        ("spatial", lambda: gen.testset("spatial", "test")[::24]),
+    ],
+)
 def test_a_perfect_waypoint_policy_succeeds_closed_loop(task, scenarios):
     env = WarehouseEnv(task, TINY_SIM, max_steps=250)
     recs = [rollout(env, sc, PlanFollower(sc)) for sc in scenarios()]

@@ -1,4 +1,5 @@
 """The floor plan, cameras and robot limits against the paper's numbers (§IV-A)."""
+
 import math
 
 import pytest
@@ -23,7 +24,9 @@ def test_four_aisles_of_paper_size_between_two_rows_of_three_shelves():
         assert r.size == pytest.approx((16.2, 2.1))
     # Shelves and aisles tile each row's width exactly.
     for row in ("W", "E"):
-        widths = [r.size[1] for n, r in fp.SHELVES.items() if n.startswith(row)] + [fp.AISLES[a].size[1] for a in fp.ROWS[row]]
+        widths = [r.size[1] for n, r in fp.SHELVES.items() if n.startswith(row)] + [
+            fp.AISLES[a].size[1] for a in fp.ROWS[row]
+        ]
         assert sum(widths) == pytest.approx(14.1)
 
 

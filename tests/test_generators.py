@@ -1,4 +1,5 @@
 """Scenario generators, test sets and OOD splits (paper §IV-B/C)."""
+
 import pytest
 
 from infravla import floorplan as fp
@@ -61,7 +62,9 @@ def test_fixed_test_sets_and_ood_splits():
     spa = gen.testset("spatial", "test")
     assert len(spa) == 72 and len({s.blocked_aisles for s in spa}) == 8
     spa_ood = gen.testset("spatial", "ood")
-    assert len(spa_ood) == 18 and {s.blocked_aisles for s in spa_ood} == {tuple(sorted(p)) for p in gen.OOD_SPATIAL_PATTERNS}
+    assert len(spa_ood) == 18 and {s.blocked_aisles for s in spa_ood} == {
+        tuple(sorted(p)) for p in gen.OOD_SPATIAL_PATTERNS
+    }
     with pytest.raises(ValueError):
         gen.testset("spatial", "synonyms")
 
@@ -103,8 +106,14 @@ def test_anystart_split_has_starts_beside_shelf_ends_and_walls_and_facing_away(t
         if kind == "wall":
             assert float(geo.wall_distance(s.x, s.y)) <= near
         if kind == "shelf_end":  # beside a shelf's short end, within its y span
-            assert any(r.y0 <= s.y <= r.y1 and min(abs(s.x - r.x0), abs(s.x - r.x1)) <= near for r in fp.SHELVES.values())
-        goal = next((o.x, o.y) for o in sc.objects if o.kind == sc.target) if task == "semantic" else (sc.goal.x, sc.goal.y)
+            assert any(
+                r.y0 <= s.y <= r.y1 and min(abs(s.x - r.x0), abs(s.x - r.x1)) <= near for r in fp.SHELVES.values()
+            )
+        goal = (
+            next((o.x, o.y) for o in sc.objects if o.kind == sc.target)
+            if task == "semantic"
+            else (sc.goal.x, sc.goal.y)
+        )
         away += gen.facing_away(s, goal)
         assert plan(sc).path is not None
     kinds = [k for _, k in pairs]

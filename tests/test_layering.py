@@ -1,4 +1,5 @@
 """The package's layering, as pyproject.toml's import-linter contracts state it."""
+
 import shutil
 import subprocess
 import sys

@@ -1,4 +1,5 @@
 """infravla.plotting: the matplotlib figures (learning curves, the failures grid, attribution heat maps)."""
+
 import os
 
 import cv2
@@ -53,7 +54,9 @@ def test_learning_curve_png(tmp_path):
 
 
 def test_learning_curve_without_validation_or_records(tmp_path):
-    P.plot_learning_curve([{"step": 1, "loss": 0.0}, {"step": 2, "loss": 0.5}], tmp_path / "a.png")  # a zero loss on a log axis
+    P.plot_learning_curve(
+        [{"step": 1, "loss": 0.0}, {"step": 2, "loss": 0.5}], tmp_path / "a.png"
+    )  # a zero loss on a log axis
     assert cv2.imread(str(tmp_path / "a.png")).shape == (450, 800, 3)
     P.plot_learning_curve([], tmp_path / "empty.png")
     assert cv2.imread(str(tmp_path / "empty.png")).shape == (450, 800, 3)
@@ -70,8 +73,9 @@ def test_loss_curve_png(tmp_path):
 def test_heatmap_has_a_colour_bar_and_annotations(tmp_path):
     values = [[1.0, 0.5, np.nan], [0.0, 0.25, 0.75]]
     notes = [["2/2", "1/2", ""], ["0/4", "1/4", "3/4"]]
-    fig = P.heatmap_figure(values, ["+3 m", "-3 m"], ["none", "WN", "WN+ES"], annotations=notes, percent=True,
-                           cbar_label="success rate")
+    fig = P.heatmap_figure(
+        values, ["+3 m", "-3 m"], ["none", "WN", "WN+ES"], annotations=notes, percent=True, cbar_label="success rate"
+    )
     assert len(fig.axes) == 2 and fig.axes[1].get_ylabel() == "success rate"  # the grid and its colour bar
     texts = [t.get_text() for t in fig.axes[0].texts]
     assert "50 %\n1/2" in texts and "no rollouts" in texts
@@ -87,16 +91,23 @@ def test_attribution_png_blends_over_the_image(tmp_path):
     images = [np.full((64, 64, 3), 128, np.uint8) for _ in range(4)]
     maps = [np.zeros((4, 4)) for _ in range(4)]
     maps[2][1, 1] = 1.0
-    fig = P.attribution_figure(images, maps, ["NW", "NE", "SW", "SE"], robot=[(10, 20), None, None, None], ncols=2,
-                               cbar_label="share of |attribution| per token")
+    fig = P.attribution_figure(
+        images,
+        maps,
+        ["NW", "NE", "SW", "SE"],
+        robot=[(10, 20), None, None, None],
+        ncols=2,
+        cbar_label="share of |attribution| per token",
+    )
     assert len(fig.axes) == 5 and fig.axes[-1].get_ylabel() == "share of |attribution| per token"
     rgb = P.figure_rgb(fig)
     assert rgb.ndim == 3 and rgb.shape[2] == 3 and rgb.dtype == np.uint8
     # a zero map leaves the image as it is (no tint); the peak is coloured
     layer = P.overlay_rgba(maps[2], P.Normalize(0, 1))
     assert layer[0, 0, 3] == 0 and layer[1, 1, 3] > 0.5
-    path = P.plot_attribution([rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)], [rng.random((2, 2))], ["SW"],
-                              tmp_path / "attr.png")
+    path = P.plot_attribution(
+        [rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)], [rng.random((2, 2))], ["SW"], tmp_path / "attr.png"
+    )
     assert cv2.imread(str(path)).shape[:2] == (round(2.8 * P.DPI), round(3.9 * P.DPI)) and _colours(path) > 20
     with pytest.raises(ValueError):
         P.attribution_figure(images, maps[:2], ["NW", "NE"])
@@ -191,6 +202,7 @@ def test_cctv_pixels_match_the_rendered_robot():
 
 # --- infravla.train.scalars: the same curves, live, in a Rerun recording -------------------------
 
+
 def _rerun(*args):
     import shutil
     import subprocess
@@ -206,8 +218,13 @@ def test_scalar_log_writes_a_recording_rerun_reads(tmp_path):
 
     from infravla.train.scalars import ScalarLog, entity_path
 
-    assert [entity_path(k) for k in ("loss", "lr", "val_loss", "val_snippet_loss", "x/y")] == \
-        ["train/loss", "train/lr", "val/loss", "val/snippet_loss", "x/y"]
+    assert [entity_path(k) for k in ("loss", "lr", "val_loss", "val_snippet_loss", "x/y")] == [
+        "train/loss",
+        "train/lr",
+        "val/loss",
+        "val/snippet_loss",
+        "x/y",
+    ]
     path = tmp_path / "runs" / "x" / "train.rrd"
     log = ScalarLog(path, flush_every=5)
     for rec in _curve(30, val_every=10):

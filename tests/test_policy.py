@@ -1,4 +1,5 @@
 """The policy's token layout, the CCTV branch, the Table VI switches and LoRA (including the eval-mode trap)."""
+
 import copy
 
 import pytest
@@ -13,8 +14,12 @@ SMALL = dict(d_model=32, n_layers=2, n_heads=2, vision=VisionConfig(width=16))
 
 def batch(b=2, n=4):
     g = torch.Generator().manual_seed(0)
-    return (torch.randint(0, 255, (b, 64, 64, 3), dtype=torch.uint8, generator=g), torch.randn(b, 5, generator=g),
-            torch.randn(b, 384, generator=g), torch.randint(0, 255, (b, n, 128, 128, 3), dtype=torch.uint8, generator=g))
+    return (
+        torch.randint(0, 255, (b, 64, 64, 3), dtype=torch.uint8, generator=g),
+        torch.randn(b, 5, generator=g),
+        torch.randn(b, 384, generator=g),
+        torch.randint(0, 255, (b, n, 128, 128, 3), dtype=torch.uint8, generator=g),
+    )
 
 
 def test_token_layout_matches_the_paper():
@@ -42,11 +47,14 @@ def test_cctv_encoder_initialised_from_onboard():
     assert m.cctv is not m.onboard
 
 
-@pytest.mark.parametrize("switch,check", [
-    (dict(cctv_tokens_per_view=16), lambda m, sl: sl["cctv"].stop - sl["cctv"].start == 4 * 16),
-    (dict(shared_cctv_encoder=True), lambda m, sl: m.cctv is None),
-    (dict(cctv_first=True), lambda m, sl: sl["cctv"].start == 0),
-])
+@pytest.mark.parametrize(
+    "switch,check",
+    [
+        (dict(cctv_tokens_per_view=16), lambda m, sl: sl["cctv"].stop - sl["cctv"].start == 4 * 16),
+        (dict(shared_cctv_encoder=True), lambda m, sl: m.cctv is None),
+        (dict(cctv_first=True), lambda m, sl: sl["cctv"].start == 0),
+    ],
+)
 def test_table_six_switches(switch, check):
     m = InfraVLAPolicy(InfraVLAConfig(**SMALL, **switch))
     _, sl = m.embed_tokens(*batch())
@@ -78,10 +86,15 @@ def test_lora_acts_in_eval_mode():
         with pm.disable_adapter():
             off = pm(*x)
     assert (on - off).abs().max() > 1e-3
-    trainable = {n.split(".")[2] if n.startswith("base_model.model.") else n for n, p in pm.named_parameters() if p.requires_grad}
+    trainable = {
+        n.split(".")[2] if n.startswith("base_model.model.") else n for n, p in pm.named_parameters() if p.requires_grad
+    }
     assert trainable  # adapters, the head and the new CCTV embeddings
-    assert all(("lora_" in n) or ("head" in n) or ("cctv_pos" in n) or ("view_emb" in n)
-               for n, p in pm.named_parameters() if p.requires_grad)
+    assert all(
+        ("lora_" in n) or ("head" in n) or ("cctv_pos" in n) or ("view_emb" in n)
+        for n, p in pm.named_parameters()
+        if p.requires_grad
+    )
 
 
 def test_waypoint_loss():
@@ -201,8 +214,13 @@ def test_cctv_token_cache_gives_the_full_computation(layout):
     m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_read_only=layout == "read_only")).eval()
     fast, full = PolicyRunner(m), PolicyRunner(m, incremental=False)
     rng = np.random.default_rng(0)
-    obs = {"onboard": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8), "pose": np.zeros(3), "goal": np.zeros(3),
-           "instruction": None, "cctv": rng.integers(0, 255, (4, 128, 128, 3), dtype=np.uint8)}
+    obs = {
+        "onboard": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8),
+        "pose": np.zeros(3),
+        "goal": np.zeros(3),
+        "instruction": None,
+        "cctv": rng.integers(0, 255, (4, 128, 128, 3), dtype=np.uint8),
+    }
     for step in range(5):
         if step:
             obs = {**obs, "cctv": obs["cctv"].copy()}

@@ -1,4 +1,5 @@
 """The shortcut probes on policies trained here from scratch, and on a planted dependency."""
+
 import json
 import subprocess
 import sys
@@ -21,8 +22,23 @@ def cli(*args):
 
 
 def _train(data, out, use_cctv=True, steps=150):
-    train(TrainConfig(data=str(data), steps=steps, batch=16, lr=3e-3, use_cctv=use_cctv, lora=False, upsample=False,
-                      vision_init=None, val_every=steps, save_every=10_000, policy=TINY_POLICY), out, progress=False)
+    train(
+        TrainConfig(
+            data=str(data),
+            steps=steps,
+            batch=16,
+            lr=3e-3,
+            use_cctv=use_cctv,
+            lora=False,
+            upsample=False,
+            vision_init=None,
+            val_every=steps,
+            save_every=10_000,
+            policy=TINY_POLICY,
+        ),
+        out,
+        progress=False,
+    )
     return out / "policy"
 
 
@@ -34,38 +50,78 @@ def policies(tmp_path_factory):
     copycat = _train(write_cue_dataset(root / "onboard_cue", "onboard", seed=1), root / "copycat")
     probe_cctv = write_cue_dataset(root / "probe_cctv", "cctv", scenes=6, val_scenes=0, seed=2)
     probe_onboard = write_cue_dataset(root / "probe_onboard", "onboard", scenes=6, val_scenes=0, seed=3)
-    return {"honest": honest, "copycat": copycat, "probe_cctv": probe_cctv, "probe_onboard": probe_onboard, "root": root}
+    return {
+        "honest": honest,
+        "copycat": copycat,
+        "probe_cctv": probe_cctv,
+        "probe_onboard": probe_onboard,
+        "root": root,
+    }
 
 
 def test_probe_passes_the_camera_policy_and_flags_the_shortcut(policies):
     """The check users copy into their CI: the same probe set must pass one policy and flag the other."""
-    honest = run_probes(policies["honest"], "spatial", data=policies["probe_cctv"], attribution_frames=0, progress=False)
-    copycat = run_probes(policies["copycat"], "spatial", data=policies["probe_cctv"], attribution_frames=0, progress=False)
+    honest = run_probes(
+        policies["honest"], "spatial", data=policies["probe_cctv"], attribution_frames=0, progress=False
+    )
+    copycat = run_probes(
+        policies["copycat"], "spatial", data=policies["probe_cctv"], attribution_frames=0, progress=False
+    )
     assert honest["verdict"] == USES_CAMERAS and honest["swap_score"] > 0.9, (honest["swap_score"], honest["ablation"])
     assert copycat["verdict"] == SHORTCUT, (copycat["swap_score"], copycat["ablation"])
     # Where its own on-board view shows the way, the copycat follows it against the swapped views.
-    onboard = run_probes(policies["copycat"], "spatial", data=policies["probe_onboard"], attribution_frames=0, progress=False)
+    onboard = run_probes(
+        policies["copycat"], "spatial", data=policies["probe_onboard"], attribution_frames=0, progress=False
+    )
     assert onboard["verdict"] == SHORTCUT and onboard["swap_score"] < 0.1
 
 
 def test_probe_cli_exit_codes_and_json(policies, tmp_path):
     out = tmp_path / "p.json"
     png = tmp_path / "attr.png"
-    r = cli("probe", "--checkpoint", str(policies["honest"]), "--task", "spatial", "--data", str(policies["probe_cctv"]),
-            "--json", str(out), "--attribution-png", str(png), "--quiet")
+    r = cli(
+        "probe",
+        "--checkpoint",
+        str(policies["honest"]),
+        "--task",
+        "spatial",
+        "--data",
+        str(policies["probe_cctv"]),
+        "--json",
+        str(out),
+        "--attribution-png",
+        str(png),
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr + r.stdout
     import cv2
 
     img = cv2.imread(str(png))  # one camera in this synthetic scene, drawn with its colour bar
-    assert img is not None and img.shape[0] >= 100 and img.shape[1] >= 100 and len(np.unique(img.reshape(-1, 3), axis=0)) > 20
+    assert (
+        img is not None
+        and img.shape[0] >= 100
+        and img.shape[1] >= 100
+        and len(np.unique(img.reshape(-1, 3), axis=0)) > 20
+    )
     doc = json.loads(out.read_text())
     assert doc["verdict"] == USES_CAMERAS and {"swap_score", "ablation", "attribution", "thresholds"} <= set(doc)
     shares = doc["attribution"]["shares"]
     assert abs(sum(shares.values()) - 1) < 1e-6
-    r = cli("probe", "--checkpoint", str(policies["copycat"]), "--task", "spatial", "--data", str(policies["probe_cctv"]), "--quiet")
+    r = cli(
+        "probe",
+        "--checkpoint",
+        str(policies["copycat"]),
+        "--task",
+        "spatial",
+        "--data",
+        str(policies["probe_cctv"]),
+        "--quiet",
+    )
     assert r.returncode == 1, r.stderr + r.stdout
     # Bad input: the other task, a dataset without pairs, a dataset without snippets -> clear message, exit 2.
-    r = cli("probe", "--checkpoint", str(policies["honest"]), "--task", "semantic", "--data", str(policies["probe_cctv"]))
+    r = cli(
+        "probe", "--checkpoint", str(policies["honest"]), "--task", "semantic", "--data", str(policies["probe_cctv"])
+    )
     assert r.returncode == 2 and "trained on the spatial task" in r.stderr
     nopairs = write_cue_dataset(tmp_path / "nopairs", "cctv", scenes=2, val_scenes=0, pairs=False)
     r = cli("probe", "--checkpoint", str(policies["honest"]), "--task", "spatial", "--data", str(nopairs))
@@ -140,7 +196,10 @@ def test_swap_probe_reports_per_step_votes(policies):
     assert r["n_pairs"] == 6 and all(len(p["steps"]) == 12 for p in r["pairs"])  # both directions, 6 steps each
     assert {"follows", "dist_own_m", "dist_swapped_m"} <= set(r["pairs"][0]["steps"][0])
     with pytest.raises(ProbeError):
-        swap_probe(load_policy(policies["honest"])[0], Dataset(write_cue_dataset(policies["root"] / "np", "cctv", 2, 0, pairs=False)))
+        swap_probe(
+            load_policy(policies["honest"])[0],
+            Dataset(write_cue_dataset(policies["root"] / "np", "cctv", 2, 0, pairs=False)),
+        )
 
 
 def test_counterfactual_of_changes_only_the_camera_evidence():

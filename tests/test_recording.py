@@ -1,4 +1,5 @@
 """Rollouts as Rerun recordings: what a saved .rrd holds, live streaming, and no half-written files."""
+
 import numpy as np
 import pytest
 
@@ -14,15 +15,30 @@ def semantic_policy():
 
 def test_a_saved_rollout_holds_the_views_waypoints_and_plan(semantic_policy, tmp_path):
     sc = gen.testset("semantic", "test")[1]
-    rec, saved, recorder = record_rollout(semantic_policy, sc, save=tmp_path / "a.rrd", latest=tmp_path / "run.rrd",
-                                          max_steps=6, attribution_every=3)
+    rec, saved, recorder = record_rollout(
+        semantic_policy, sc, save=tmp_path / "a.rrd", latest=tmp_path / "run.rrd", max_steps=6, attribution_every=3
+    )
     assert saved.path == tmp_path / "a.rrd" and saved.latest == tmp_path / "run.rrd"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.rrd", "run.rrd"]  # no temporary file left
     verify_recording(saved.path)
     ents = recording_entities(saved.latest)
-    for e in ["/cctv/NW", "/cctv/NE", "/cctv/SW", "/cctv/SE", "/robot/onboard", "/plan/waypoints", "/plan/shelves",
-              "/plan/objects", "/plan/astar", "/plan/robot", "/plan/executed", "/metrics/goal_distance_m",
-              "/attribution/heatmaps", "/attribution/shares/cctv_NW", "/outcome"]:
+    for e in [
+        "/cctv/NW",
+        "/cctv/NE",
+        "/cctv/SW",
+        "/cctv/SE",
+        "/robot/onboard",
+        "/plan/waypoints",
+        "/plan/shelves",
+        "/plan/objects",
+        "/plan/astar",
+        "/plan/robot",
+        "/plan/executed",
+        "/metrics/goal_distance_m",
+        "/attribution/heatmaps",
+        "/attribution/shares/cctv_NW",
+        "/outcome",
+    ]:
         assert e in ents, e
     assert rec.steps == 6 and sorted(recorder.attributions) == [0, 3]
     for att in recorder.attributions.values():
@@ -76,10 +92,28 @@ def test_rollout_cli_writes_a_recording(tmp_path, capsys):
     f = tmp_path / "s.json"
     f.write_text(sc.to_json())
     out = tmp_path / "rec" / "run.rrd"
-    assert main(["rollout", "--checkpoint", "spatial-stage1", "--scenario", str(f), "--save", str(out),
-                 "--max-steps", "5", "--quiet", "--json"]) == 0
+    assert (
+        main(
+            [
+                "rollout",
+                "--checkpoint",
+                "spatial-stage1",
+                "--scenario",
+                str(f),
+                "--save",
+                str(out),
+                "--max-steps",
+                "5",
+                "--quiet",
+                "--json",
+            ]
+        )
+        == 0
+    )
     verify_recording(out)
     # the wrong task's checkpoint is a clear error, and nothing is written
     bad = tmp_path / "x.rrd"
-    assert main(["rollout", "--checkpoint", "semantic-stage1", "--scenario", str(f), "--save", str(bad), "--quiet"]) == 2
+    assert (
+        main(["rollout", "--checkpoint", "semantic-stage1", "--scenario", str(f), "--save", str(bad), "--quiet"]) == 2
+    )
     assert "semantic task" in capsys.readouterr().err and not bad.exists()

@@ -1,4 +1,5 @@
 """infravla failures: an evaluation's records grouped by scenario, each failure given a kind."""
+
 import json
 
 import numpy as np
@@ -15,8 +16,9 @@ def record(sc, end_xy=None, success=False, collision=False, aisles=(), astar=("W
     start = np.array([sc.start.x, sc.start.y, sc.start.yaw])
     end = start if end_xy is None else np.array([*end_xy, 0.0])
     poses = np.stack([start, (start + end) / 2, end])
-    return RolloutRecord(sc, poses, np.zeros((2, 8, 4)), np.zeros((2, 2)), success, collision, 2, 1.0,
-                         list(aisles), list(astar)).to_dict()
+    return RolloutRecord(
+        sc, poses, np.zeros((2, 8, 4)), np.zeros((2, 2)), success, collision, 2, 1.0, list(aisles), list(astar)
+    ).to_dict()
 
 
 def spatial(pattern: str, start: int):
@@ -32,11 +34,21 @@ def test_spatial_failures_are_grouped_by_start_and_pattern():
         record(north_ws, collision=True, aisles=("WS",), astar=("WN", "EN")),  # the blocked aisle
         record(north_ws, aisles=("WN", "EN"), astar=("WN", "EN")),  # right route, never arrived
     ]
-    assert [failure_kind(r) for r in recs] == [None, "collision before any aisle", "collision on the route",
-                                               "wrong aisle", "timeout"]
+    assert [failure_kind(r) for r in recs] == [
+        None,
+        "collision before any aisle",
+        "collision on the route",
+        "wrong aisle",
+        "timeout",
+    ]
     rep = failure_report(recs)
     assert rep["task"] == "spatial" and rep["rollouts"] == 5 and rep["success"] == 1
-    assert rep["failures"] == {"wrong aisle": 1, "collision before any aisle": 1, "collision on the route": 1, "timeout": 1}
+    assert rep["failures"] == {
+        "wrong aisle": 1,
+        "collision before any aisle": 1,
+        "collision on the route": 1,
+        "timeout": 1,
+    }
     groups = {(g["start_y"], g["blocked"]): g for g in rep["groups"]}
     assert set(groups) == {(-4, "WN"), (4, "WS")}
     assert groups[(-4, "WN")]["rollouts"] == 3 and groups[(-4, "WN")]["success"] == 1
@@ -57,8 +69,11 @@ def test_spatial_failures_are_grouped_by_start_and_pattern():
 def test_semantic_failures_name_the_wrong_side():
     sc = gen.testset("semantic", "synonyms")[0]
     obj = sc.target_object()
-    recs = [record(sc, (obj.x, obj.y), success=True), record(sc, (obj.x, obj.y), collision=True),
-            record(sc)]  # never left the start: no decision
+    recs = [
+        record(sc, (obj.x, obj.y), success=True),
+        record(sc, (obj.x, obj.y), collision=True),
+        record(sc),
+    ]  # never left the start: no decision
     rep = failure_report(recs)
     assert [g["instruction"] for g in rep["groups"]] == [sc.instruction]
     assert rep["failures"] == {"wrong side": 1, "collision": 1, "timeout": 0}

@@ -1,4 +1,5 @@
 """Scenario schema: round trips, and every kind of invalid document names its field and reason."""
+
 import copy
 import json
 import subprocess
@@ -52,11 +53,14 @@ def test_two_objects_in_one_aisle(semantic_doc):
     assert e.field == "objects[1]" and "one object per aisle" in e.reason
 
 
-@pytest.mark.parametrize("where,x,y,reason", [
-    ("start", 30.0, 0.0, "off the floor"),
-    ("start", -10.0, 0.0, "inside an obstacle"),
-    ("start", 0.0, 6.9, "off the floor"),
-])
+@pytest.mark.parametrize(
+    "where,x,y,reason",
+    [
+        ("start", 30.0, 0.0, "off the floor"),
+        ("start", -10.0, 0.0, "inside an obstacle"),
+        ("start", 0.0, 6.9, "off the floor"),
+    ],
+)
 def test_start_off_floor_or_in_obstacle(semantic_doc, where, x, y, reason):
     semantic_doc[where].update(x=x, y=y)
     e = _err(semantic_doc)
@@ -69,17 +73,27 @@ def test_goal_inside_obstacle(spatial_doc):
     assert e.field == "goal" and "inside an obstacle" in e.reason and "shelf:E-north" in e.reason
 
 
-@pytest.mark.parametrize("mutate,field,reason", [
-    (lambda d: d["start"].update(x="0"), "start.x", "must be a number"),
-    (lambda d: d["start"].update(yaw=True), "start.yaw", "must be a number"),
-    (lambda d: d.update(objects={}), "objects", "must be a list"),
-    (lambda d: d.update(task="cooking"), "task", "must be one of"),
-    (lambda d: d.update(colour="red"), "colour", "unknown field"),
-    (lambda d: d.pop("start"), "start", "is required"),
-    (lambda d: d.update(target="forklift", objects=d["objects"][:1] if d["objects"][0]["kind"] != "forklift" else d["objects"][1:2]), "target", "not among"),
-    (lambda d: d.update(instruction=""), "instruction", "non-empty"),
-    (lambda d: d.update(seed=1.5), "seed", "integer"),
-])
+@pytest.mark.parametrize(
+    "mutate,field,reason",
+    [
+        (lambda d: d["start"].update(x="0"), "start.x", "must be a number"),
+        (lambda d: d["start"].update(yaw=True), "start.yaw", "must be a number"),
+        (lambda d: d.update(objects={}), "objects", "must be a list"),
+        (lambda d: d.update(task="cooking"), "task", "must be one of"),
+        (lambda d: d.update(colour="red"), "colour", "unknown field"),
+        (lambda d: d.pop("start"), "start", "is required"),
+        (
+            lambda d: d.update(
+                target="forklift",
+                objects=d["objects"][:1] if d["objects"][0]["kind"] != "forklift" else d["objects"][1:2],
+            ),
+            "target",
+            "not among",
+        ),
+        (lambda d: d.update(instruction=""), "instruction", "non-empty"),
+        (lambda d: d.update(seed=1.5), "seed", "integer"),
+    ],
+)
 def test_wrong_types_and_fields(semantic_doc, mutate, field, reason):
     mutate(semantic_doc)
     e = _err(semantic_doc)
@@ -119,8 +133,9 @@ def test_cli_validate_exit_codes(tmp_path, semantic_doc):
     bad = tmp_path / "bad.json"
     semantic_doc["objects"][0]["kind"] = "piano"
     bad.write_text(json.dumps(semantic_doc))
-    run = lambda f: subprocess.run([sys.executable, "-m", "infravla.cli", "scenario", "validate", str(f)],
-                                   capture_output=True, text=True)
+    run = lambda f: subprocess.run(
+        [sys.executable, "-m", "infravla.cli", "scenario", "validate", str(f)], capture_output=True, text=True
+    )
     r = run(good)
     assert r.returncode == 0, r.stderr
     r = run(bad)

@@ -1,4 +1,5 @@
 """The viser scene editor: drags and clicks become validated scenario edits."""
+
 import pytest
 
 from infravla.tasks import generators as gen

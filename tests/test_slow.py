@@ -1,4 +1,5 @@
 """Paper-size reproductions (``python -m pytest -m slow``): minutes, not seconds."""
+
 import pytest
 
 from infravla.data.datagen import PAPER_SCENES, DatagenConfig, generate

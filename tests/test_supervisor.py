@@ -1,4 +1,5 @@
 """The A* supervisor: never through an inflated obstacle, every demonstration ends inside the success radius."""
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """A tiny end-to-end run of the real entry points: datagen -> base -> InfraVLA with LoRA -> eval."""
+
 import json
 import subprocess
 import sys
@@ -22,8 +23,15 @@ from infravla.train.finetune import (
 )
 
 SIM = SimConfig(cctv_size=32, onboard_size=16)  # 4 CCTV tokens per view after 2x2 pooling
-POLICY = {"d_model": 32, "n_layers": 2, "n_heads": 2, "vision": {"width": 16, "text_dim": 384},
-          "onboard_size": 16, "cctv_size": 32, "cctv_tokens_per_view": 4}
+POLICY = {
+    "d_model": 32,
+    "n_layers": 2,
+    "n_heads": 2,
+    "vision": {"width": 16, "text_dim": 384},
+    "onboard_size": 16,
+    "cctv_size": 32,
+    "cctv_tokens_per_view": 4,
+}
 
 
 def cli(*args):
@@ -94,8 +102,12 @@ def test_instruction_aliases_replace_only_canonical_instructions_by_their_own_ob
 
     table = AliasTable()
     kinds = ["box", "forklift", "traffic_cone", "barrel", None, "custom"]
-    rows = [instruction_features(default_instruction(k)) if k not in (None, "custom") else
-            instruction_features("go to the shelf" if k else None) for k in kinds]
+    rows = [
+        instruction_features(default_instruction(k))
+        if k not in (None, "custom")
+        else instruction_features("go to the shelf" if k else None)
+        for k in kinds
+    ]
     lang = torch.from_numpy(np.stack(rows))
     assert table.kind_of(lang).tolist()[4:] == [-1, -1]
     out = table.apply(lang, 1.0, np.random.default_rng(3))
@@ -138,7 +150,7 @@ def test_phrasing_splits_are_the_test_scenes_with_every_phrasing_3_times_per_obj
         scs = gen.testset("semantic", split)
         assert len(scs) == 12 * len(templates) and len({s.name for s in scs}) == len(scs)
         for p, t in enumerate(templates):
-            group = scs[12 * p: 12 * (p + 1)]
+            group = scs[12 * p : 12 * (p + 1)]
             assert Counter(s.target for s in group) == {k: 3 for k in OBJECT_NAMES}
             assert all(s.instruction == phrase(t, OBJECT_NAMES[s.target]) for s in group)
             assert all((tuple(s.objects), s.target) in test for s in group)
@@ -152,8 +164,12 @@ def test_instruction_phrasings_replace_canonical_instructions_by_a_training_phra
 
     table = PhrasingTable()
     kinds = ["box", "forklift", "traffic_cone", "barrel", None, "custom"]
-    rows = [instruction_features(default_instruction(k)) if k not in (None, "custom") else
-            instruction_features("go to the shelf" if k else None) for k in kinds]
+    rows = [
+        instruction_features(default_instruction(k))
+        if k not in (None, "custom")
+        else instruction_features("go to the shelf" if k else None)
+        for k in kinds
+    ]
     lang = torch.from_numpy(np.stack(rows))
     out = table.apply(lang, 1.0, 0.0, np.random.default_rng(3))
     assert torch.equal(out, table.apply(lang, 1.0, 0.0, np.random.default_rng(3)))
@@ -175,14 +191,42 @@ def test_instruction_phrasings_replace_canonical_instructions_by_a_training_phra
 
 
 def test_base_then_infravla_then_eval(tmp_path, data):
-    base = train(TrainConfig(data=str(data), steps=6, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=POLICY,
-                             val_every=3, save_every=100, vision_init=None), tmp_path / "base", progress=False)
+    base = train(
+        TrainConfig(
+            data=str(data),
+            steps=6,
+            batch=4,
+            lr=1e-3,
+            use_cctv=False,
+            lora=False,
+            policy=POLICY,
+            val_every=3,
+            save_every=100,
+            vision_init=None,
+        ),
+        tmp_path / "base",
+        progress=False,
+    )
     assert not base["use_cctv"]
     # A cosine schedule and instruction noise, so the resume check below also covers a rate that changes
     # with the step and noise drawn per step.
-    cfg = json.dumps({"data": str(data), "steps": 6, "batch": 4, "lr": 1e-3, "init": str(tmp_path / "base" / "policy"),
-                      "use_cctv": True, "lora": True, "val_every": 3, "save_every": 3, "schedule": "cosine", "warmup": 2,
-                      "instruction_noise": 0.05, "instruction_aliases": 0.5})
+    cfg = json.dumps(
+        {
+            "data": str(data),
+            "steps": 6,
+            "batch": 4,
+            "lr": 1e-3,
+            "init": str(tmp_path / "base" / "policy"),
+            "use_cctv": True,
+            "lora": True,
+            "val_every": 3,
+            "save_every": 3,
+            "schedule": "cosine",
+            "warmup": 2,
+            "instruction_noise": 0.05,
+            "instruction_aliases": 0.5,
+        }
+    )
     (tmp_path / "stage1.json").write_text(cfg)
     r = cli("train", "--config", str(tmp_path / "stage1.json"), "--out", str(tmp_path / "s1"), "--quiet", "--json")
     assert r.returncode == 0, r.stderr
@@ -206,8 +250,20 @@ def test_base_then_infravla_then_eval(tmp_path, data):
     for (k, a), (_, b) in zip(model.state_dict().items(), m2.state_dict().items()):
         assert torch.allclose(a, b, atol=1e-6), k
     # Closed loop on two test scenarios, records saved.
-    r = cli("eval", "--checkpoint", str(tmp_path / "s1" / "policy"), "--scenarios", str(_two_scenarios(tmp_path)),
-            "--json", str(tmp_path / "eval.json"), "--max-steps", "4", "--repeats", "2", "--quiet")
+    r = cli(
+        "eval",
+        "--checkpoint",
+        str(tmp_path / "s1" / "policy"),
+        "--scenarios",
+        str(_two_scenarios(tmp_path)),
+        "--json",
+        str(tmp_path / "eval.json"),
+        "--max-steps",
+        "4",
+        "--repeats",
+        "2",
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     ev = json.loads((tmp_path / "eval.json").read_text())
     assert ev["rollouts"] == 4 and len(ev["records"]) == 4 and "sr" in ev and "clearance_m" in ev
@@ -231,8 +287,11 @@ def _two_scenarios(tmp_path):
 
 
 def test_bad_checkpoints_get_clear_messages(tmp_path, data):
-    train(TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY, vision_init=None),
-          tmp_path / "b", progress=False)
+    train(
+        TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY, vision_init=None),
+        tmp_path / "b",
+        progress=False,
+    )
     ck = tmp_path / "b" / "policy"
     doc = json.loads((ck / "config.json").read_text())
     doc["policy"]["use_cctv"] = True  # config no longer matches the weights
@@ -334,21 +393,57 @@ def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
     """Base pretraining goals and cached stems, stage 1, recovery mining from it, stage 2 on the mixture."""
     monkeypatch.setenv("INFRAVLA_CACHE", str(tmp_path / "cache"))
     pol = {**POLICY, "freeze_vision_stem": True}
-    train(TrainConfig(data=str(data), steps=4, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=pol, goals="base",
-                      val_every=2, vision_init=None), tmp_path / "base", progress=False)
+    train(
+        TrainConfig(
+            data=str(data),
+            steps=4,
+            batch=4,
+            lr=1e-3,
+            use_cctv=False,
+            lora=False,
+            policy=pol,
+            goals="base",
+            val_every=2,
+            vision_init=None,
+        ),
+        tmp_path / "base",
+        progress=False,
+    )
     assert list((tmp_path / "cache" / "stems").glob("*.safetensors"))  # frames encoded once, cached
-    s1 = train(TrainConfig(data=str(data), steps=4, batch=4, lr=1e-3, init=str(tmp_path / "base" / "policy"),
-                           val_every=2), tmp_path / "s1", progress=False)
+    s1 = train(
+        TrainConfig(data=str(data), steps=4, batch=4, lr=1e-3, init=str(tmp_path / "base" / "policy"), val_every=2),
+        tmp_path / "s1",
+        progress=False,
+    )
     assert s1["use_cctv"] and (tmp_path / "s1" / "adapters" / "adapter_config.json").exists()  # peft's format
-    r = cli("mine-recovery", "--checkpoint", str(tmp_path / "s1" / "policy"), "--data", str(data),
-            "--out", str(tmp_path / "rec"), "--k", "2", "--quiet", "--json")
+    r = cli(
+        "mine-recovery",
+        "--checkpoint",
+        str(tmp_path / "s1" / "policy"),
+        "--data",
+        str(data),
+        "--out",
+        str(tmp_path / "rec"),
+        "--k",
+        "2",
+        "--quiet",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     meta = json.loads((tmp_path / "rec" / "dataset.json").read_text())
     assert meta["kind"] == "recovery" and meta["mined"] == 2 and not (tmp_path / "rec.partial").exists()
     for t in meta["trajectories"]:
         assert t["t_on"] <= t["takeover"] <= t["t_off"] and t["frames"] >= 1
-    cfg = TrainConfig(data=str(data), steps=3, batch=4, lr=1e-3, init=str(tmp_path / "s1" / "policy"),
-                      recovery=str(tmp_path / "rec"), mix=[0.8, 0.0, 0.2], val_every=3)
+    cfg = TrainConfig(
+        data=str(data),
+        steps=3,
+        batch=4,
+        lr=1e-3,
+        init=str(tmp_path / "s1" / "policy"),
+        recovery=str(tmp_path / "rec"),
+        mix=[0.8, 0.0, 0.2],
+        val_every=3,
+    )
     s2 = train(cfg, tmp_path / "s2", progress=False)
     assert s2["use_cctv"] and load_policy(tmp_path / "s2" / "policy")[1]["task"] == "semantic"
     # A demonstration dataset is not recovery data, alone or in a list of them.
@@ -362,8 +457,8 @@ def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
     demos, rec = Dataset(data, split="train"), Dataset(tmp_path / "rec")
     w = frame_weights(TrainConfig(mix=[0.8, 0.0, 0.2]), ConcatFrames([demos, rec, rec]))
     n = len(demos)
-    assert w[n:].sum() == pytest.approx(0.2) and w[n:n + len(rec)].sum() == pytest.approx(0.1)
-    assert w[n:n + len(rec)].tolist() == w[n + len(rec):].tolist()
+    assert w[n:].sum() == pytest.approx(0.2) and w[n : n + len(rec)].sum() == pytest.approx(0.1)
+    assert w[n : n + len(rec)].tolist() == w[n + len(rec) :].tolist()
 
 
 def test_batcher_gathers_cached_stems_across_parts_as_one_sequence(data):
@@ -375,8 +470,13 @@ def test_batcher_gathers_cached_stems_across_parts_as_one_sequence(data):
     ds = Dataset(data)
     cf = ConcatFrames([ds, ds])
     g = torch.Generator().manual_seed(0)
-    stems = [{"onboard": torch.randn(len(ds), 4, 3, generator=g).half(),
-              "cctv": torch.randn(len(ds), 2, 4, 3, generator=g).half()} for _ in range(2)]
+    stems = [
+        {
+            "onboard": torch.randn(len(ds), 4, 3, generator=g).half(),
+            "cctv": torch.randn(len(ds), 2, 4, 3, generator=g).half(),
+        }
+        for _ in range(2)
+    ]
     idx = np.array([len(ds) + 3, 0, 2 * len(ds) - 1, 5, len(ds)])
     x, _, _ = FrameBatcher(cf, use_cctv=True, stems=stems)(idx)
     for k, got in (("onboard", x[0]), ("cctv", x[3])):
@@ -395,8 +495,13 @@ def test_stem_cache_keeps_each_cctv_pooling_apart(tmp_path, data, monkeypatch):
 
     def policy(tokens_per_view):
         torch.manual_seed(0)  # same stem weights, so only the pooling tells the two layouts apart
-        return build_policy(TrainConfig(lora=False, vision_init=None, policy={
-            **POLICY, "freeze_vision_stem": True, "cctv_tokens_per_view": tokens_per_view}))
+        return build_policy(
+            TrainConfig(
+                lora=False,
+                vision_init=None,
+                policy={**POLICY, "freeze_vision_stem": True, "cctv_tokens_per_view": tokens_per_view},
+            )
+        )
 
     monkeypatch.setenv("INFRAVLA_CACHE", str(tmp_path / "cache"))
     ds = Dataset(data)
@@ -415,8 +520,11 @@ def test_stem_cache_keeps_each_cctv_pooling_apart(tmp_path, data, monkeypatch):
 def test_table_six_switches_apply_on_top_of_an_initial_checkpoint(tmp_path, data):
     from infravla.train.finetune import build_policy
 
-    train(TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY, vision_init=None),
-          tmp_path / "b", progress=False)
+    train(
+        TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY, vision_init=None),
+        tmp_path / "b",
+        progress=False,
+    )
     init = str(tmp_path / "b" / "policy")
     m = build_policy(TrainConfig(init=init, lora=False, policy={"cctv_tokens_per_view": 1, "cctv_first": True}))
     assert m.cfg.cctv_first and m.cctv_pos.shape[0] == 1
@@ -518,8 +626,21 @@ def test_pair_loss_fits_the_difference_and_adds_to_the_first_step(tmp_path, data
     assert float(pair_difference_loss(t, t, t, u)) == pytest.approx(float(((t - u) ** 2).sum(-1).mean()), rel=1e-5)
     with pytest.raises(ValueError, match="pair_weight"):
         TrainConfig(pair_weight=-1.0)
-    base = train(TrainConfig(data=str(data), steps=1, batch=4, lr=1e-3, use_cctv=False, lora=False, policy=POLICY,
-                             val_every=100, vision_init=None), tmp_path / "base", progress=False)
+    base = train(
+        TrainConfig(
+            data=str(data),
+            steps=1,
+            batch=4,
+            lr=1e-3,
+            use_cctv=False,
+            lora=False,
+            policy=POLICY,
+            val_every=100,
+            vision_init=None,
+        ),
+        tmp_path / "base",
+        progress=False,
+    )
     assert base["steps"] == 1
     cfg = dict(data=str(data), steps=1, batch=16, lr=1e-3, init=str(tmp_path / "base" / "policy"), val_every=100)
     ds = ConcatFrames([Dataset(data, split="train")])
@@ -565,10 +686,10 @@ def test_pair_error_probe_splits_the_error_into_common_and_differential_parts(da
     assert blind["common_share"] == 0.0 and blind["differential_mse"] == blind["mse"] > 0
     offset = rng.standard_normal((50, 32))  # tells them apart exactly, both shifted alike
     shifted = pe.split(offset, offset)
-    assert shifted["common_share"] == 1.0 and shifted["mse"] == pytest.approx(float((offset ** 2).mean()), abs=1e-5)
+    assert shifted["common_share"] == 1.0 and shifted["mse"] == pytest.approx(float((offset**2).mean()), abs=1e-5)
     ea, eb = rng.standard_normal((50, 32)), rng.standard_normal((50, 32))
     s = pe.split(ea, eb)
-    assert s["mse"] == pytest.approx((ea ** 2 + eb ** 2).mean() / 2, abs=1e-5)
+    assert s["mse"] == pytest.approx((ea**2 + eb**2).mean() / 2, abs=1e-5)
     assert s["common_mse"] + s["differential_mse"] == pytest.approx(s["mse"], abs=2e-5)
     # Every decision frame with a partner, each unordered pair once.
     ds = Dataset(data)
@@ -584,7 +705,7 @@ def test_seed_summary_gives_the_mean_and_sample_std_and_names_a_missing_run():
     runs = {"a": {"sr": 1.0, "route_share": 0.9}, "b": {"sr": 0.5, "route_share": 0.7}, "c": {"sr": 0.9}}
     s = ss.summarize(runs, ["a", "b"])
     assert s["runs"] == 2 and "clearance_m" not in s
-    assert s["sr"]["mean"] == pytest.approx(0.75) and s["sr"]["std"] == pytest.approx(0.5 / 2 ** 0.5)
+    assert s["sr"]["mean"] == pytest.approx(0.75) and s["sr"]["std"] == pytest.approx(0.5 / 2**0.5)
     with pytest.raises(KeyError, match="missing"):
         ss.summarize(runs, ["a", "missing"])
     with pytest.raises(ValueError, match="route_share is in only 2 of the 3"):

@@ -1,5 +1,6 @@
 """One error path for bad input: only ``UserError`` escapes the readers, and the command line turns it into
 one line naming the file and field, exit code 2, before any work starts and without leaving files behind."""
+
 import json
 import math
 
@@ -16,14 +17,24 @@ from infravla.tasks import generators as gen
 from infravla.tasks.scenario import Scenario
 from infravla.train.finetune import TrainConfig
 
-FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                          HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 
 # --- property tests: whatever the input, a UserError or nothing --------------------------------
-scalars = st.none() | st.booleans() | st.integers() | st.integers(min_value=-10**500, max_value=10**500) \
-    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=12)
-json_like = st.recursive(scalars, lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
-                         max_leaves=12)
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.integers(min_value=-(10**500), max_value=10**500)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=12)
+)
+json_like = st.recursive(
+    scalars,
+    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
+    max_leaves=12,
+)
 
 SEMANTIC = gen.sample_semantic(0, 0)[0].to_dict()
 SPATIAL = gen.spatial_testset()[0].to_dict()
@@ -119,8 +130,12 @@ def test_train_config_raises_only_user_errors(doc):
 
 
 @FUZZ
-@given(st.dictionaries(st.sampled_from(["format", "task", "snippet_rule", "seed", "sim"]), json_like, max_size=4)
-       .map(lambda d: {"format": FORMAT, **d}) | json_like)
+@given(
+    st.dictionaries(st.sampled_from(["format", "task", "snippet_rule", "seed", "sim"]), json_like, max_size=4).map(
+        lambda d: {"format": FORMAT, **d}
+    )
+    | json_like
+)
 def test_dataset_meta_raises_only_user_errors(tmp_path, meta):
     (tmp_path / "dataset.json").write_text(json.dumps(meta))
     _only_user_errors(Dataset, tmp_path)
@@ -166,7 +181,9 @@ def scenario_files(tmp_path):
     bad = {
         "binary.json": bytes(range(256)),
         "latin1.json": json.dumps({**SPATIAL, "name": "café"}, ensure_ascii=False).encode("latin-1"),
-        "digits.json": json.dumps(SPATIAL).replace(f'"x": {json.dumps(SPATIAL["start"]["x"])}', '"x": ' + "7" * 400, 1).encode(),
+        "digits.json": json.dumps(SPATIAL)
+        .replace(f'"x": {json.dumps(SPATIAL["start"]["x"])}', '"x": ' + "7" * 400, 1)
+        .encode(),
         "deep.json": b"[" * 100_000,
         "inf.json": json.dumps(_replace(SPATIAL, ("goal", "y"), 1.0)).replace('"y": 1.0', '"y": 1e400').encode(),
     }
@@ -175,15 +192,35 @@ def scenario_files(tmp_path):
     return tmp_path
 
 
-@pytest.mark.parametrize("name,field", [("binary.json", "not UTF-8"), ("latin1.json", "not UTF-8"),
-                                        ("digits.json", "start.x: an integer of 400 digits is not a finite number"),
-                                        ("deep.json", "nested too deeply"), ("inf.json", "goal.y: 1e400 is not a finite number")])
+@pytest.mark.parametrize(
+    "name,field",
+    [
+        ("binary.json", "not UTF-8"),
+        ("latin1.json", "not UTF-8"),
+        ("digits.json", "start.x: an integer of 400 digits is not a finite number"),
+        ("deep.json", "nested too deeply"),
+        ("inf.json", "goal.y: 1e400 is not a finite number"),
+    ],
+)
 def test_cli_hostile_scenarios(capsys, scenario_files, name, field):
     f = scenario_files / name
     assert_one_line(*run(capsys, "scenario", "validate", f), name, field)
     before = _listing(scenario_files)
-    assert_one_line(*run(capsys, "rollout", "--checkpoint", "spatial-stage1", "--scenario", f,
-                         "--save", scenario_files / "out" / "r.rrd", "--quiet"), name, field)
+    assert_one_line(
+        *run(
+            capsys,
+            "rollout",
+            "--checkpoint",
+            "spatial-stage1",
+            "--scenario",
+            f,
+            "--save",
+            scenario_files / "out" / "r.rrd",
+            "--quiet",
+        ),
+        name,
+        field,
+    )
     assert _listing(scenario_files) == before
 
 
@@ -192,18 +229,25 @@ def test_cli_eval_names_the_bad_file_among_good_ones(capsys, scenario_files):
     d.mkdir()
     for i in range(3):
         (d / f"s{i}.json").write_text(json.dumps(SPATIAL))
-    (d / "s1.json").write_text(json.dumps(_replace(SPATIAL, ("objects",), [{"kind": "box", "x": 1e400, "y": 0}]))
-                               .replace("Infinity", "1e400"))
-    assert_one_line(*run(capsys, "eval", "--checkpoint", "spatial-stage1", "--scenarios", d, "--quiet"),
-                    "s1.json", "objects[0].x: 1e400 is not a finite number")
+    (d / "s1.json").write_text(
+        json.dumps(_replace(SPATIAL, ("objects",), [{"kind": "box", "x": 1e400, "y": 0}])).replace("Infinity", "1e400")
+    )
+    assert_one_line(
+        *run(capsys, "eval", "--checkpoint", "spatial-stage1", "--scenarios", d, "--quiet"),
+        "s1.json",
+        "objects[0].x: 1e400 is not a finite number",
+    )
 
 
-@pytest.mark.parametrize("policy,names", [
-    (None, ["config.json", "must be a JSON object"]),
-    ({"d_model": "abc"}, ["config.json", "d_model: 'abc' is not an integer"]),
-    ({"n_heads": 3}, ["config.json", "n_heads: 3 does not divide d_model = 128"]),
-    ({"cctv_size": -128}, ["config.json", "cctv_size: -128"]),
-])
+@pytest.mark.parametrize(
+    "policy,names",
+    [
+        (None, ["config.json", "must be a JSON object"]),
+        ({"d_model": "abc"}, ["config.json", "d_model: 'abc' is not an integer"]),
+        ({"n_heads": 3}, ["config.json", "n_heads: 3 does not divide d_model = 128"]),
+        ({"cctv_size": -128}, ["config.json", "cctv_size: -128"]),
+    ],
+)
 def test_cli_bad_checkpoint_config(capsys, tmp_path, scenario_files, policy, names):
     from infravla.policy.checkpoint import FORMAT as CKPT
 
@@ -212,17 +256,33 @@ def test_cli_bad_checkpoint_config(capsys, tmp_path, scenario_files, policy, nam
     doc = [1, 2] if policy is None else {"format": CKPT, "policy": {**InfraVLAConfig().to_dict(), **policy}, "meta": {}}
     (ck / "config.json").write_text(json.dumps(doc))
     assert_one_line(*run(capsys, "eval", "--checkpoint", ck, "--task", "spatial", "--quiet"), *names)
-    assert_one_line(*run(capsys, "rollout", "--checkpoint", ck, "--scenario", scenario_files / "good.json",
-                         "--save", tmp_path / "r.rrd", "--quiet"), *names)
+    assert_one_line(
+        *run(
+            capsys,
+            "rollout",
+            "--checkpoint",
+            ck,
+            "--scenario",
+            scenario_files / "good.json",
+            "--save",
+            tmp_path / "r.rrd",
+            "--quiet",
+        ),
+        *names,
+    )
     assert not (tmp_path / "r.rrd").exists()
 
 
 def test_policy_config_fails_at_load_not_forward():
     with pytest.raises(UserError, match="n_heads: 3"):
         InfraVLAConfig(n_heads=3)
-    for bad, field in ((dict(d_model=True), "d_model"), (dict(mlp_ratio=math.nan), "mlp_ratio"),
-                       (dict(onboard_size=0), "onboard_size"), (dict(cctv_size=100), "cctv_size"),
-                       (dict(lora_dropout=1.5), "lora_dropout")):
+    for bad, field in (
+        (dict(d_model=True), "d_model"),
+        (dict(mlp_ratio=math.nan), "mlp_ratio"),
+        (dict(onboard_size=0), "onboard_size"),
+        (dict(cctv_size=100), "cctv_size"),
+        (dict(lora_dropout=1.5), "lora_dropout"),
+    ):
         with pytest.raises(UserError, match=field):
             InfraVLAConfig(**bad)
 
@@ -230,22 +290,31 @@ def test_policy_config_fails_at_load_not_forward():
 def test_cli_unwritable_outputs_fail_before_the_run(capsys, tmp_path):
     afile = tmp_path / "afile"
     afile.write_text("x")
-    for path, why in (("/proc/x/y.json", "cannot create the folder /proc/x"), (afile / "y.json", "is a file, not a folder"),
-                      (tmp_path, "is a folder")):
+    for path, why in (
+        ("/proc/x/y.json", "cannot create the folder /proc/x"),
+        (afile / "y.json", "is a file, not a folder"),
+        (tmp_path, "is a folder"),
+    ):
         # a checkpoint that does not exist: the path check must come first, so its message shows
         assert_one_line(*run(capsys, "eval", "--checkpoint", "no-such-ckpt", "--json", path, "--quiet"), "--json", why)
-        assert_one_line(*run(capsys, "probe", "--checkpoint", "no-such-ckpt", "--task", "spatial", "--json", path,
-                             "--quiet"), "--json", why)
+        assert_one_line(
+            *run(capsys, "probe", "--checkpoint", "no-such-ckpt", "--task", "spatial", "--json", path, "--quiet"),
+            "--json",
+            why,
+        )
     assert _listing(tmp_path) == ["afile"]
 
 
-@pytest.mark.parametrize("args,names", [
-    (["probe", "--task", "spatial", "--confidence", "1.5"], ["--confidence", "1.5", "(0, 1)"]),
-    (["probe", "--task", "spatial", "--swap-min", "nan"], ["--swap-min", "nan is not a finite number"]),
-    (["probe", "--task", "spatial", "--ablation-min-m", "-1"], ["--ablation-min-m", "-1"]),
-    (["eval", "--max-steps", "0"], ["--max-steps 0", "at least 1"]),
-    (["eval", "--repeats", "0"], ["--repeats 0", "at least 1"]),
-])
+@pytest.mark.parametrize(
+    "args,names",
+    [
+        (["probe", "--task", "spatial", "--confidence", "1.5"], ["--confidence", "1.5", "(0, 1)"]),
+        (["probe", "--task", "spatial", "--swap-min", "nan"], ["--swap-min", "nan is not a finite number"]),
+        (["probe", "--task", "spatial", "--ablation-min-m", "-1"], ["--ablation-min-m", "-1"]),
+        (["eval", "--max-steps", "0"], ["--max-steps 0", "at least 1"]),
+        (["eval", "--repeats", "0"], ["--repeats 0", "at least 1"]),
+    ],
+)
 def test_cli_bad_numbers_fail_before_the_run(capsys, args, names):
     assert_one_line(*run(capsys, *args[:1], "--checkpoint", "no-such-ckpt", *args[1:]), *names)
 
@@ -253,14 +322,33 @@ def test_cli_bad_numbers_fail_before_the_run(capsys, args, names):
 def test_cli_rollout_arguments(capsys, scenario_files):
     good = scenario_files / "good.json"
     before = _listing(scenario_files)
-    assert_one_line(*run(capsys, "rollout", "--checkpoint", "no-such-ckpt", "--scenario", good, "--max-steps", "0"),
-                    "--max-steps 0")
+    assert_one_line(
+        *run(capsys, "rollout", "--checkpoint", "no-such-ckpt", "--scenario", good, "--max-steps", "0"), "--max-steps 0"
+    )
     (scenario_files / "adir").mkdir()
     before = _listing(scenario_files)
-    assert_one_line(*run(capsys, "rollout", "--checkpoint", "no-such-ckpt", "--scenario", good,
-                         "--save", scenario_files / "adir"), "--save", "is a folder")
-    assert_one_line(*run(capsys, "rollout", "--checkpoint", "no-such-ckpt", "--scenario", good,
-                         "--save", scenario_files / "out" / "r.rrd", "--live", "notaurl"), "--live", "notaurl", "rerun+http://")
+    assert_one_line(
+        *run(capsys, "rollout", "--checkpoint", "no-such-ckpt", "--scenario", good, "--save", scenario_files / "adir"),
+        "--save",
+        "is a folder",
+    )
+    assert_one_line(
+        *run(
+            capsys,
+            "rollout",
+            "--checkpoint",
+            "no-such-ckpt",
+            "--scenario",
+            good,
+            "--save",
+            scenario_files / "out" / "r.rrd",
+            "--live",
+            "notaurl",
+        ),
+        "--live",
+        "notaurl",
+        "rerun+http://",
+    )
     assert _listing(scenario_files) == before
 
 
@@ -276,13 +364,19 @@ def test_recorder_leaves_no_temporary_file(tmp_path):
     assert _listing(tmp_path) == ["adir"]
 
 
-@pytest.mark.parametrize("setting,names", [("sim.cctv_size=-5", ["sim.cctv_size", "-5"]),
-                                           ("sim.cctv_fov_deg=nan", ["sim.cctv_fov_deg", "nan is not a finite number"]),
-                                           ("sim.onboard_fov_deg=180", ["sim.onboard_fov_deg", "(0, 180)"])])
+@pytest.mark.parametrize(
+    "setting,names",
+    [
+        ("sim.cctv_size=-5", ["sim.cctv_size", "-5"]),
+        ("sim.cctv_fov_deg=nan", ["sim.cctv_fov_deg", "nan is not a finite number"]),
+        ("sim.onboard_fov_deg=180", ["sim.onboard_fov_deg", "(0, 180)"]),
+    ],
+)
 def test_cli_datagen_bad_camera_settings(capsys, tmp_path, setting, names):
     out = tmp_path / "ds"
-    assert_one_line(*run(capsys, "datagen", "--task", "spatial", "--scenes", "1", "--out", out, "--set", setting,
-                         "--quiet"), *names)
+    assert_one_line(
+        *run(capsys, "datagen", "--task", "spatial", "--scenes", "1", "--out", out, "--set", setting, "--quiet"), *names
+    )
     assert not out.exists()
 
 
@@ -299,35 +393,47 @@ def _scene_without_pairs(path):
             g.attrs[n] = 0
 
 
-@pytest.mark.parametrize("case,names", [("list", ["dataset.json", "must be a JSON object", "list"]),
-                                        ("no-task", ["dataset.json", "task: is required"]),
-                                        ("bad-task", ["dataset.json", "task: 'driving'"]),
-                                        ("binary", ["dataset.json", "not UTF-8"]),
-                                        ("no-pairs", ["scene_00000.h5", "pairs: is missing"])])
+@pytest.mark.parametrize(
+    "case,names",
+    [
+        ("list", ["dataset.json", "must be a JSON object", "list"]),
+        ("no-task", ["dataset.json", "task: is required"]),
+        ("bad-task", ["dataset.json", "task: 'driving'"]),
+        ("binary", ["dataset.json", "not UTF-8"]),
+        ("no-pairs", ["scene_00000.h5", "pairs: is missing"]),
+    ],
+)
 def test_cli_bad_datasets(capsys, tmp_path, case, names):
     root = tmp_path / "ds"
     (root / "scenes").mkdir(parents=True)
     meta = {"list": [], "no-task": {"format": FORMAT}, "bad-task": {"format": FORMAT, "task": "driving"}}.get(
-        case, {"format": FORMAT, "task": "spatial"})
+        case, {"format": FORMAT, "task": "spatial"}
+    )
     (root / "dataset.json").write_bytes(b"\xff\xfe{" if case == "binary" else json.dumps(meta).encode())
     if case == "no-pairs":
         _scene_without_pairs(root / "scenes" / "scene_00000.h5")
     assert_one_line(*run(capsys, "dataset", "stats", root), *names)
-    assert_one_line(*run(capsys, "probe", "--checkpoint", "spatial-stage1", "--task", "spatial", "--data", root,
-                         "--quiet"), *names)
+    assert_one_line(
+        *run(capsys, "probe", "--checkpoint", "spatial-stage1", "--task", "spatial", "--data", root, "--quiet"), *names
+    )
 
 
 def test_cli_train_config_errors(capsys, tmp_path):
     cfg = tmp_path / "train.json"
-    for doc, names in (([], ["train.json", "must be a JSON object"]),
-                       ({"steps": "abc"}, ["train.json", "steps: 'abc' is not an integer"]),
-                       ({"lr": 1e400}, ["train.json", "lr: 1e400 is not a finite number"]),
-                       ({"policy": {"n_heads": 3}}, ["train.json: policy", "n_heads: 3 does not divide"])):
+    for doc, names in (
+        ([], ["train.json", "must be a JSON object"]),
+        ({"steps": "abc"}, ["train.json", "steps: 'abc' is not an integer"]),
+        ({"lr": 1e400}, ["train.json", "lr: 1e400 is not a finite number"]),
+        ({"policy": {"n_heads": 3}}, ["train.json: policy", "n_heads: 3 does not divide"]),
+    ):
         cfg.write_text(json.dumps(doc).replace("Infinity", "1e400"))
         assert_one_line(*run(capsys, "train", "--config", cfg, "--out", tmp_path / "run", "--quiet"), *names)
     cfg.write_text('{"steps": 10}')
-    assert_one_line(*run(capsys, "train", "--config", cfg, "--out", tmp_path / "run", "--set", "steps.x=1"),
-                    "--set", "steps is not an object")
+    assert_one_line(
+        *run(capsys, "train", "--config", cfg, "--out", tmp_path / "run", "--set", "steps.x=1"),
+        "--set",
+        "steps is not an object",
+    )
     assert not (tmp_path / "run").exists()
 
 
@@ -345,7 +451,10 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
 def test_cli_out_folder_under_a_file(capsys, tmp_path):
     afile = tmp_path / "afile"
     afile.write_text("x")
-    assert_one_line(*run(capsys, "datagen", "--task", "spatial", "--scenes", "1", "--out", afile / "ds", "--quiet"),
-                    "--out", "is a file, not a folder")
+    assert_one_line(
+        *run(capsys, "datagen", "--task", "spatial", "--scenes", "1", "--out", afile / "ds", "--quiet"),
+        "--out",
+        "is a file, not a folder",
+    )
     assert_one_line(*run(capsys, "scenario", "testset", "--task", "spatial", "--out", afile), "--out", "afile")
     assert _listing(tmp_path) == ["afile"]

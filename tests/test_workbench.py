@@ -1,4 +1,5 @@
 """The Streamlit workbench under streamlit.testing: every page, invalid edits, a rollout, the 3D sync."""
+
 import sys
 import time
 from pathlib import Path
@@ -146,9 +147,18 @@ def _record(sc, poses, **kw):
     from infravla.supervisor.planner import plan, route_aisles
 
     poses = np.asarray(poses, dtype=float)
-    d = dict(scenario=sc, poses=poses, predictions=np.zeros((len(poses) - 1, 8, 4)), commands=np.zeros((len(poses) - 1, 2)),
-             success=False, collision=False, steps=len(poses) - 1, shelf_clearance_m=0.5,
-             aisles=route_aisles(poses[:, :2]), astar_aisles=route_aisles(plan(sc).path))
+    d = dict(
+        scenario=sc,
+        poses=poses,
+        predictions=np.zeros((len(poses) - 1, 8, 4)),
+        commands=np.zeros((len(poses) - 1, 2)),
+        success=False,
+        collision=False,
+        steps=len(poses) - 1,
+        shelf_clearance_m=0.5,
+        aisles=route_aisles(poses[:, :2]),
+        astar_aisles=route_aisles(plan(sc).path),
+    )
     return RolloutRecord(**{**d, **kw})
 
 
@@ -167,8 +177,18 @@ def _spatial_swap_collision():
 def _finished_job(record, swap_with=None, checkpoint="spatial-stage2"):
     from infravla.viz.jobs import RolloutJob, RunSpec
 
-    job = RolloutJob([RunSpec(label=f"{checkpoint} on {record.scenario.name}", model=None, scenario=record.scenario,
-                              swap_with=swap_with, checkpoint=checkpoint)], max_steps=300)
+    job = RolloutJob(
+        [
+            RunSpec(
+                label=f"{checkpoint} on {record.scenario.name}",
+                model=None,
+                scenario=record.scenario,
+                swap_with=swap_with,
+                checkpoint=checkpoint,
+            )
+        ],
+        max_steps=300,
+    )
     job.states[0].record, job.states[0].done = record, True
     return job
 

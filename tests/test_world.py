@@ -1,4 +1,5 @@
 """The pybullet world: the two-pass ceiling render is exact; what the cameras see."""
+
 import numpy as np
 
 from infravla import floorplan as fp

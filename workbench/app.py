@@ -3,6 +3,7 @@
 Pages: scenario editor (form + 3D scene), rollouts streamed to Rerun, the counterfactual swap and
 attribution over CCTV tokens. All logic lives in the `infravla` package; this folder is only UI.
 """
+
 from __future__ import annotations
 
 import sys
@@ -28,8 +29,10 @@ PAGES = {
 
 with st.sidebar:
     st.title("InfraVLA Workbench")
-    st.caption("Navigation policies that see a warehouse through the robot's own camera and the building's four "
-               "ceiling (CCTV) cameras. Find out whether a policy really looks at the cameras.")
+    st.caption(
+        "Navigation policies that see a warehouse through the robot's own camera and the building's four "
+        "ceiling (CCTV) cameras. Find out whether a policy really looks at the cameras."
+    )
     page = st.radio("View", list(PAGES), key="page", captions=[d for _, d in PAGES.values()])
     sc = common.scenario()
     st.divider()
@@ -38,7 +41,9 @@ with st.sidebar:
     st.caption(f"Recordings: `{common.recordings()}/` · servers on `{common.options().host}`")
     address = st.get_option("server.address")
     if address not in ("127.0.0.1", "localhost", "::1") and common.options().host == "127.0.0.1":
-        st.warning(f"Streamlit listens on `{address or 'every interface'}`. Started outside the repository root? Its "
-                   "`.streamlit/config.toml` binds 127.0.0.1; or pass `--server.address 127.0.0.1`.")
+        st.warning(
+            f"Streamlit listens on `{address or 'every interface'}`. Started outside the repository root? Its "
+            "`.streamlit/config.toml` binds 127.0.0.1; or pass `--server.address 127.0.0.1`."
+        )
 
 PAGES[page][0].render()

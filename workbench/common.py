@@ -1,5 +1,6 @@
 """Shared state of the workbench: options, cached resources (models, viewers, the 3D editor) and the
 current scenario. UI only; every computation is in ``infravla``."""
+
 from __future__ import annotations
 
 import argparse
@@ -114,7 +115,9 @@ def as_edit(sc: Scenario, original: Scenario) -> Scenario:
         return dataclasses.replace(sc, name=original.name)
     if original.name and original.name.startswith(EDITED):
         return dataclasses.replace(sc, name=original.name)
-    return dataclasses.replace(sc, name=f"{EDITED}{original.name}" if original.name else f"edited {original.task} scenario")
+    return dataclasses.replace(
+        sc, name=f"{EDITED}{original.name}" if original.name else f"edited {original.task} scenario"
+    )
 
 
 def display_name(sc: Scenario) -> str:
@@ -126,7 +129,7 @@ def file_stem(sc: Scenario) -> str:
     "semantic-test-000-barrel-edited"."""
     name = sc.name or sc.task
     if name.startswith(EDITED):
-        name = f"{name[len(EDITED):]}-edited"
+        name = f"{name[len(EDITED) :]}-edited"
     return re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-") or sc.task
 
 

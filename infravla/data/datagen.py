@@ -10,6 +10,7 @@ pairs still differ only in the instruction (semantic) or the blocking (spatial):
 ``start_jitter_m`` / ``start_jitter_deg``, and a disturbed turn rate with the supervisor's labels
 (DART; see :mod:`infravla.data.demos`). Both are off by default, as in the paper.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -38,8 +39,13 @@ VAL_FRACTION = 0.08  # 48 / 600 (paper)
 DISTURBANCE_CORRELATION = 0.7  # AR(1) per decision step: a disturbance lasts about a second
 DISTURBANCE_STEPS = 1200  # longer than any demonstration (max_seconds x 3 Hz)
 # Meta keys added after the first datasets were written, with the value those datasets were made with.
-_META_DEFAULTS = {"start_jitter_m": 0.0, "start_jitter_deg": 0.0, "disturbance": 0.0, "spatial_routes": 2,
-                  "start": "default"}
+_META_DEFAULTS = {
+    "start_jitter_m": 0.0,
+    "start_jitter_deg": 0.0,
+    "disturbance": 0.0,
+    "spatial_routes": 2,
+    "start": "default",
+}
 
 
 @dataclass(frozen=True)
@@ -67,8 +73,10 @@ class DatagenConfig:
         if self.start not in ("default", "any", "mixed"):
             raise ValueError(f"start must be 'default', 'any' or 'mixed', got {self.start!r}")
         if self.start == "any" and (self.start_jitter_m or self.start_jitter_deg):
-            raise ValueError("start 'any' draws the whole start pose: leave start_jitter_m/start_jitter_deg at 0 "
-                             "(or use start 'mixed', whose default-start scenes are jittered)")
+            raise ValueError(
+                "start 'any' draws the whole start pose: leave start_jitter_m/start_jitter_deg at 0 "
+                "(or use start 'mixed', whose default-start scenes are jittered)"
+            )
         for name in ("start_jitter_m", "start_jitter_deg", "disturbance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -76,7 +84,9 @@ class DatagenConfig:
         if not (isinstance(self.spatial_routes, int) and 2 <= self.spatial_routes <= 4):
             raise ValueError(f"spatial_routes must be 2, 3 or 4 (routes per scene), got {self.spatial_routes!r}")
         if self.task != "spatial" and self.spatial_routes != 2:
-            raise ValueError("spatial_routes is a spatial-task setting (a semantic scene has one trajectory per object)")
+            raise ValueError(
+                "spatial_routes is a spatial-task setting (a semantic scene has one trajectory per object)"
+            )
 
     def any_start(self, index: int) -> bool:
         """Whether scene ``index`` starts anywhere (``start`` "any", or "mixed" and an odd index)."""
@@ -145,8 +155,11 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
         scs = gen.sample_semantic(cfg.seed, index, ood=ood)
         if cfg.any_start(index):
             start = gen.any_start(gen.rng_for(cfg.seed, index, stream=4), scs[0].obstacles(), _start_kind(cfg, index))
-            return ([sc.with_start(start) for sc in scs], [None] * len(scs),
-                    list(itertools.combinations(range(len(scs)), 2)))
+            return (
+                [sc.with_start(start) for sc in scs],
+                [None] * len(scs),
+                list(itertools.combinations(range(len(scs)), 2)),
+            )
         scs = [sc.with_start(_moved(sc.start, offset)) for sc in scs]
         return scs, [None] * len(scs), list(itertools.combinations(range(len(scs)), 2))
     rng = gen.rng_for(cfg.seed, index, stream=2)
@@ -249,8 +262,9 @@ def prepare(cfg: DatagenConfig, root: Path) -> list[int]:
         diff = sorted(k for k in now if old.get(k) != now[k])
         if diff:
             shown = ", ".join(f"{k}: {old.get(k)!r} there, {now[k]!r} now" for k in diff)
-            raise store.DatasetError(f"{root} holds a dataset made with other settings ({shown}); "
-                                     f"use another --out or delete it")
+            raise store.DatasetError(
+                f"{root} holds a dataset made with other settings ({shown}); use another --out or delete it"
+            )
     else:
         store.write_json_atomic(meta_path, meta)
     shutil.rmtree(root / store.PARTIAL, ignore_errors=True)  # leftovers of a killed run
@@ -263,9 +277,16 @@ def generate(cfg: DatagenConfig, root: str | Path, workers: int = 1, progress: b
     """Generate (or resume) a dataset; returns a summary of what this call generated."""
     root = Path(root)
     todo = prepare(cfg, root)
-    summary = {"generated_scenes": 0, "skipped_scenes": cfg.scenes - len(todo), "trajectories": 0, "frames": 0, "failures": []}
-    bar = tqdm(total=cfg.scenes, initial=cfg.scenes - len(todo), unit="scene", disable=not progress,
-               desc=f"datagen {cfg.task}")
+    summary = {
+        "generated_scenes": 0,
+        "skipped_scenes": cfg.scenes - len(todo),
+        "trajectories": 0,
+        "frames": 0,
+        "failures": [],
+    }
+    bar = tqdm(
+        total=cfg.scenes, initial=cfg.scenes - len(todo), unit="scene", disable=not progress, desc=f"datagen {cfg.task}"
+    )
 
     def account(r):
         summary["generated_scenes"] += 1

@@ -4,6 +4,7 @@ Optionally the executed turn rate is disturbed (DART, Laskey et al. 2017): the r
 a little off the supervisor's path, and each frame's waypoint label is what the *undisturbed*
 supervisor would drive from there, so the policy sees how to correct the small errors it will make.
 """
+
 from __future__ import annotations
 
 import copy

@@ -19,6 +19,7 @@ policy derails, mostly small driving errors, so a decision the policy gets wrong
 The result is a dataset folder in the usual format (``kind: recovery`` in dataset.json), so the
 trainer mixes it with the demonstrations at the Table I stage-2 shares.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -93,8 +94,15 @@ def return_segment(sup: Demonstration, demo: np.ndarray, eps_on: float, cap: int
     if n < 1:
         return None
     labels = waypoint_labels(sup.poses)[:n]
-    return dataclasses.replace(sup, poses=sup.poses[:n], commands=sup.commands[:n], onboard=sup.onboard[:n],
-                               cctv=sup.cctv[:n], labels=labels, info={**sup.info, "return_frames": n})
+    return dataclasses.replace(
+        sup,
+        poses=sup.poses[:n],
+        commands=sup.commands[:n],
+        onboard=sup.onboard[:n],
+        cctv=sup.cctv[:n],
+        labels=labels,
+        info={**sup.info, "return_frames": n},
+    )
 
 
 def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=None, progress: bool = True) -> dict:
@@ -152,8 +160,16 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
         if seg is None:
             continue
         store.write_scene(tmp, kept, "train", ds.task, [seg], [], [], [np.zeros(seg.steps, bool)])
-        stats.append({"trajectory": int(ti), "spawn_step": spawn, "t_on": t_on, "t_off": t_off, "takeover": t_take,
-                      "frames": seg.steps})
+        stats.append(
+            {
+                "trajectory": int(ti),
+                "spawn_step": spawn,
+                "t_on": t_on,
+                "t_off": t_off,
+                "takeover": t_take,
+                "frames": seg.steps,
+            }
+        )
         kept += 1
         bar.update(1)
     bar.close()
@@ -161,15 +177,22 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
         shutil.rmtree(tmp, ignore_errors=True)
         what = " into an aisle its demonstration does not use" if cfg.route_errors_only else ""
         raise RuntimeError(f"the policy never derailed{what} on {tried} snippets: no recovery data to mine")
-    meta = {"format": store.FORMAT, "task": ds.task, "kind": "recovery", "source": str(Path(data)),
-            "recovery": asdict(cfg), "mined": kept, "snippets_tried": tried, "trajectories": stats,
-            "sim": ds.meta.get("sim")}
+    meta = {
+        "format": store.FORMAT,
+        "task": ds.task,
+        "kind": "recovery",
+        "source": str(Path(data)),
+        "recovery": asdict(cfg),
+        "mined": kept,
+        "snippets_tried": tried,
+        "trajectories": stats,
+        "sim": ds.meta.get("sim"),
+    }
     store.write_json_atomic(tmp / store.META, meta)
     (tmp / store.PARTIAL).mkdir(exist_ok=True)
     shutil.rmtree(tmp / store.PARTIAL)
     tmp.rename(out)
-    return {"out": str(out), "mined": kept, "snippets_tried": tried,
-            "frames": int(sum(s["frames"] for s in stats))}
+    return {"out": str(out), "mined": kept, "snippets_tried": tried, "frames": int(sum(s["frames"] for s in stats))}
 
 
 def _respawn(scenario: Scenario, pose) -> Scenario | None:
@@ -184,4 +207,3 @@ def _sim_config(ds: Dataset):
 
     sim = ds.meta.get("sim")
     return SimConfig(**sim) if isinstance(sim, dict) else SimConfig()
-

@@ -5,6 +5,7 @@ heading (semantic) or the position (spatial) differs by more than the threshold 
 window around it, ``before`` frames earlier to ``after`` frames later, is the snippet of both
 trajectories. A trajectory's snippet frames are the union over every pair it belongs to.
 """
+
 from __future__ import annotations
 
 import math

@@ -25,6 +25,7 @@ decompressing anything else, and never holds more than the frames it asks for.
 Files are written under ``.partial/`` and moved into ``scenes/`` by an atomic rename, so a killed
 run never leaves a half-written scene where a reader would look.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -71,8 +72,12 @@ def read_meta(root: str | Path) -> dict:
     if meta["task"] not in TASKS:
         raise DatasetError(f"{meta_path}: task: {show(meta['task'])} is not one of {', '.join(TASKS)}")
     rule = meta.get("snippet_rule")
-    if rule is not None and not (isinstance(rule, dict) and isinstance(rule.get("before", 0), int)
-                                 and not isinstance(rule.get("before", 0), bool) and 0 <= rule.get("before", 0) < 10**6):
+    if rule is not None and not (
+        isinstance(rule, dict)
+        and isinstance(rule.get("before", 0), int)
+        and not isinstance(rule.get("before", 0), bool)
+        and 0 <= rule.get("before", 0) < 10**6
+    ):
         raise DatasetError(f"{meta_path}: snippet_rule: {show(rule)} must be an object whose 'before' is a step count")
     return meta
 
@@ -103,7 +108,9 @@ def write_scene(root: Path, index: int, split: str, task: str, demos, pairs, pai
         for k, (d, mask) in enumerate(zip(demos, snippet_masks)):
             g = f.create_group(f"traj_{k}", track_order=True)
             T = d.steps
-            g.create_dataset("onboard", data=d.onboard, chunks=(1,) + d.onboard.shape[1:], track_times=False, **COMPRESSION)
+            g.create_dataset(
+                "onboard", data=d.onboard, chunks=(1,) + d.onboard.shape[1:], track_times=False, **COMPRESSION
+            )
             g.create_dataset("cctv", data=d.cctv, chunks=(1,) + d.cctv.shape[1:], track_times=False, **COMPRESSION)
             g.create_dataset("pose", data=d.poses.astype(np.float32), track_times=False)
             g.create_dataset("waypoints", data=d.waypoints(), track_times=False)
@@ -172,9 +179,16 @@ class Dataset:
                 mask = g["snippet"][()].astype(bool)
                 T = len(mask)
                 self.trajectories.append(
-                    {"scene": si, "traj": ti, "frames": T, "snippet_frames": int(mask.sum()),
-                     "success": bool(g.attrs["success"]), "shelf_clearance_m": float(g.attrs["shelf_clearance_m"]),
-                     "min_clearance_m": float(g.attrs["min_clearance_m"]), "split": str(f.attrs["split"])}
+                    {
+                        "scene": si,
+                        "traj": ti,
+                        "frames": T,
+                        "snippet_frames": int(mask.sum()),
+                        "success": bool(g.attrs["success"]),
+                        "shelf_clearance_m": float(g.attrs["shelf_clearance_m"]),
+                        "min_clearance_m": float(g.attrs["min_clearance_m"]),
+                        "split": str(f.attrs["split"]),
+                    }
                 )
                 scene_ids.append(np.full(T, si, np.int32))
                 traj_ids.append(np.full(T, ti, np.int32))
@@ -186,7 +200,7 @@ class Dataset:
                     pair_windows.append((base + ti, lo, hi, base + other))
                 decision.append(pre)
             self.pairs += [(base + int(a), base + int(b)) for a, b in pairs]
-        cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt))
+        cat = lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt)
         self.frame_scene = cat(scene_ids, np.int32)
         self.frame_traj = cat(traj_ids, np.int32)
         self.frame_step = cat(steps, np.int32)
@@ -289,6 +303,7 @@ _TRAJ_ARRAYS = ("onboard", "cctv", "pose", "waypoints", "snippet")
 def _check_scene(f: h5py.File, path: Path) -> tuple[list[str], np.ndarray, np.ndarray]:
     """A scene file's trajectory keys (in index order), pairs and pair splits, after checking that it
     has everything a reader takes from it; a DatasetError names the file and what is missing."""
+
     def bad(what: str):
         return DatasetError(f"{path}: {what} (not a scene file written by infravla datagen)")
 
@@ -351,8 +366,9 @@ class ConcatFrames:
         self.source = np.concatenate([np.full(len(p), i, np.int32) for i, p in enumerate(parts)])
         self.snippet = np.concatenate([p.snippet for p in parts])
         self.decision = np.concatenate([p.decision for p in parts])
-        self.partner = np.concatenate([np.where(p.partner >= 0, p.partner + off, -1)
-                                       for p, off in zip(parts, self.offsets)])
+        self.partner = np.concatenate(
+            [np.where(p.partner >= 0, p.partner + off, -1) for p, off in zip(parts, self.offsets)]
+        )
 
     def __len__(self) -> int:
         return int(self.offsets[-1])

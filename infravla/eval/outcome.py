@@ -6,6 +6,7 @@ a blocker is called a collision everywhere, the aisles read "through WS then EN"
 named by the name it ran under. The machine-readable form stays ``RolloutRecord.to_dict()`` /
 ``viz.recording.outcome``.
 """
+
 from __future__ import annotations
 
 from infravla import floorplan as fp
@@ -54,7 +55,7 @@ def collided_with(scenario, pose) -> str:
 
 
 def _blocker_owner(thing: str, a, b, letters=("A", "B")) -> str:
-    """"the blocker in WS" -> "A's blocker in WS" when only A (not B) blocks WS, and so on."""
+    """ "the blocker in WS" -> "A's blocker in WS" when only A (not B) blocks WS, and so on."""
     if not thing.startswith("the blocker in ") or b is None:
         return thing
     aisle = thing.rsplit(" ", 1)[1]
@@ -82,7 +83,9 @@ def verdict(record) -> str:
     return "timeout"
 
 
-def describe_outcome(record, swap: tuple | None = None, follows: dict | None = None, letters: tuple[str, str] = ("A", "B")) -> str:
+def describe_outcome(
+    record, swap: tuple | None = None, follows: dict | None = None, letters: tuple[str, str] = ("A", "B")
+) -> str:
     """How ``record`` (a ``RolloutRecord``) went, in one or two sentences of Markdown.
 
     Says success or not and why not (collision, with what; timeout; stopped), which aisles it went
@@ -115,9 +118,13 @@ def describe_outcome(record, swap: tuple | None = None, follows: dict | None = N
     if swap is None:
         return f"{head} on `{scenario_label(sc)}`: {route}."
     if follows is None:
-        raise ValueError("a swap's outcome needs `follows`, from infravla.probes.counterfactual.swap_follows(a, b, record)")
-    text = (f"{head} on `{scenario_label(a)}` ({letters[0]}), seeing the ceiling views of `{scenario_label(b)}` "
-            f"({letters[1]}). {_whose_way(follows, a, record, *letters)}")
+        raise ValueError(
+            "a swap's outcome needs `follows`, from infravla.probes.counterfactual.swap_follows(a, b, record)"
+        )
+    text = (
+        f"{head} on `{scenario_label(a)}` ({letters[0]}), seeing the ceiling views of `{scenario_label(b)}` "
+        f"({letters[1]}). {_whose_way(follows, a, record, *letters)}"
+    )
     return text
 
 
@@ -133,8 +140,10 @@ def _whose_way(f: dict, a, record, A: str = "A", B: str = "B") -> str:
     if f["follows"] == "cctv":
         who = f"**{B}'s way**: it followed the ceiling cameras it was shown ({B}'s)"
     elif f["follows"] == "onboard":
-        who = (f"**{A}'s way**: it followed its own on-board camera ({A}'s scene), not the ceiling "
-               f"cameras ({B}'s): a copycat")
+        who = (
+            f"**{A}'s way**: it followed its own on-board camera ({A}'s scene), not the ceiling "
+            f"cameras ({B}'s): a copycat"
+        )
     else:
         who = f"**neither** {A}'s way nor {B}'s"
         taken = list(f["taken"]) if a.task == "spatial" else []

@@ -6,6 +6,7 @@ reads the blockers from one end start only, or takes one aisle whatever the came
 corner of that grid. Semantic rollouts are grouped by instruction (the synonym split's words).
 These are the counts behind docs/results.md's failure tables (e.g. "southern start, WS blocked").
 """
+
 from __future__ import annotations
 
 from collections import Counter
@@ -52,15 +53,21 @@ def _scenario_fields(rec: dict, lookup: dict) -> dict:
         return rec
     sc = lookup.get(rec["scenario"])
     if sc is None:
-        raise ReportError(f"record {rec['scenario']!r} has no {key!r} field and is not a test-set scenario: "
-                         "re-run infravla eval --json to write it")
+        raise ReportError(
+            f"record {rec['scenario']!r} has no {key!r} field and is not a test-set scenario: "
+            "re-run infravla eval --json to write it"
+        )
     from infravla.eval.rollout import scenario_fields
 
     return {**rec, **scenario_fields(sc)}
 
 
 def _test_scenarios(task: str) -> dict:
-    splits = ("test", "ood", "anystart") if task == "spatial" else ("test", "ood", "anystart", "synonyms", "synonyms-blind", "phrasing", "phrasing-blind")
+    splits = (
+        ("test", "ood", "anystart")
+        if task == "spatial"
+        else ("test", "ood", "anystart", "synonyms", "synonyms-blind", "phrasing", "phrasing-blind")
+    )
     return {sc.name: sc for split in splits for sc in gen.testset(task, split)}
 
 
@@ -76,11 +83,15 @@ def failure_report(records: list[dict]) -> dict:
     if not records:
         raise ReportError("no rollout records to report on (infravla eval --json writes one per rollout)")
     for i, r in enumerate(records):
-        missing = sorted(TASK_REQUIRED.get(r.get("task"), REQUIRED) - set(r)) if isinstance(r, dict) else ["(not an object)"]
+        missing = (
+            sorted(TASK_REQUIRED.get(r.get("task"), REQUIRED) - set(r)) if isinstance(r, dict) else ["(not an object)"]
+        )
         if missing:
             raise ReportError(f"record {i}: missing {', '.join(missing)} (not a record infravla eval --json wrote)")
         if r["task"] not in TASK_REQUIRED:
-            raise ReportError(f"record {i}: task {r['task']!r} is not one infravla eval writes ({', '.join(TASK_REQUIRED)})")
+            raise ReportError(
+                f"record {i}: task {r['task']!r} is not one infravla eval writes ({', '.join(TASK_REQUIRED)})"
+            )
     tasks = {r["task"] for r in records}
     if len(tasks) != 1:
         raise ReportError(f"the records mix tasks: {sorted(tasks)}")
@@ -107,8 +118,13 @@ def failure_report(records: list[dict]) -> dict:
         head = {"start_y": key[0], "blocked": key[1]} if task == "spatial" else {"instruction": key[0]}
         rows.append({**head, "rollouts": c["rollouts"], "success": c["success"], **{k: c[k] for k in kinds}})
     total = sum(groups.values(), Counter())
-    return {"task": task, "rollouts": total["rollouts"], "success": total["success"],
-            "failures": {k: total[k] for k in kinds}, "groups": rows}
+    return {
+        "task": task,
+        "rollouts": total["rollouts"],
+        "success": total["success"],
+        "failures": {k: total[k] for k in kinds},
+        "groups": rows,
+    }
 
 
 def load_records(path: str | Path) -> list[dict]:
@@ -125,8 +141,12 @@ def format_report(rep: dict) -> str:
     head = ["start y", "blocked"] if rep["task"] == "spatial" else ["instruction"]
     cols = head + ["rollouts", "success"] + kinds
     rows = [[str(g[k]) for k in keys + ["rollouts", "success"] + kinds] for g in rep["groups"]]
-    rows.append(["all"] + [""] * (len(head) - 1) + [str(rep["rollouts"]), str(rep["success"])]
-                + [str(rep["failures"][k]) for k in kinds])
+    rows.append(
+        ["all"]
+        + [""] * (len(head) - 1)
+        + [str(rep["rollouts"]), str(rep["success"])]
+        + [str(rep["failures"][k]) for k in kinds]
+    )
     widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
     fmt = lambda r: "  ".join(v.rjust(w) if i >= len(head) else v.ljust(w) for i, (v, w) in enumerate(zip(r, widths)))
     return "\n".join([fmt(cols), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows])
@@ -153,13 +173,21 @@ def report_figure(rep: dict):
                 continue
             values[i, j] = g["success"] / g["rollouts"]
             worst = max(kinds, key=lambda k: g.get(k, 0), default=None)
-            notes[i][j] = f"{g['success']}/{g['rollouts']}" + (f"\n{worst}: {g[worst]}" if worst and g.get(worst) else "")
+            notes[i][j] = f"{g['success']}/{g['rollouts']}" + (
+                f"\n{worst}: {g[worst]}" if worst and g.get(worst) else ""
+            )
     sr = rep["success"] / rep["rollouts"] if rep["rollouts"] else 0.0
-    return heatmap_figure(values, [f"{y:+d} m" for y in starts], patterns, annotations=notes,
-                          title=f"success per start and blocking pattern: {rep['success']} of {rep['rollouts']} "
-                                f"({100 * sr:.0f} %)",
-                          xlabel="blocked aisles", ylabel="start y (m, north at the top)",
-                          cbar_label="success rate (successes / rollouts)", percent=True)
+    return heatmap_figure(
+        values,
+        [f"{y:+d} m" for y in starts],
+        patterns,
+        annotations=notes,
+        title=f"success per start and blocking pattern: {rep['success']} of {rep['rollouts']} ({100 * sr:.0f} %)",
+        xlabel="blocked aisles",
+        ylabel="start y (m, north at the top)",
+        cbar_label="success rate (successes / rollouts)",
+        percent=True,
+    )
 
 
 def plot_report(rep: dict, path: str | Path) -> Path:
@@ -170,4 +198,6 @@ def plot_report(rep: dict, path: str | Path) -> Path:
     try:
         return save_figure(fig, path)
     except OSError as e:
-        raise ReportError(f"{path}: could not write the image ({e.strerror or e}; a .png path in an existing folder?)") from None
+        raise ReportError(
+            f"{path}: could not write the image ({e.strerror or e}; a .png path in an existing folder?)"
+        ) from None

@@ -5,6 +5,7 @@ decision step; success within 1 m; metrics SR, clearance and route share.
 A policy here is any callable ``policy(obs) -> (H, 4)`` waypoints in the robot frame (x fwd, y left,
 cos, sin), so checkpoints, the supervisor and test doubles all run through the same loop.
 """
+
 from __future__ import annotations
 
 import math
@@ -82,7 +83,11 @@ class RolloutRecord:
             "aisles": self.aisles,
             "astar_aisles": self.astar_aisles,
             "same_route": self.same_route,
-            **({"right_quadrant": right_quadrant(self.scenario, self.poses)} if self.scenario.task == "semantic" else {}),
+            **(
+                {"right_quadrant": right_quadrant(self.scenario, self.poses)}
+                if self.scenario.task == "semantic"
+                else {}
+            ),
             **scenario_fields(self.scenario),
             "poses": np.round(self.poses, 4).tolist(),
             "predictions": np.round(self.predictions, 4).tolist(),
@@ -132,9 +137,15 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_st
             break
     poses_a = np.array(poses)
     return RolloutRecord(
-        scenario=scenario, poses=poses_a, predictions=np.array(preds), commands=np.array(cmds),
-        success=bool(info["success"]), collision=bool(info["collision"]), steps=len(preds),
-        shelf_clearance_m=float(shelf), aisles=route_aisles(poses_a[:, :2]),
+        scenario=scenario,
+        poses=poses_a,
+        predictions=np.array(preds),
+        commands=np.array(cmds),
+        success=bool(info["success"]),
+        collision=bool(info["collision"]),
+        steps=len(preds),
+        shelf_clearance_m=float(shelf),
+        aisles=route_aisles(poses_a[:, :2]),
         astar_aisles=route_aisles(make_plan(scenario).path),
         extra={"stopped": True} if stopped else {},
     )
@@ -175,7 +186,7 @@ def repeated_metrics(records: list[RolloutRecord], repeats: int) -> dict:
     if repeats <= 1:
         return out
     n = len(records) // repeats
-    passes = [metrics(records[i * n:(i + 1) * n]) for i in range(repeats)]
+    passes = [metrics(records[i * n : (i + 1) * n]) for i in range(repeats)]
     out["repeats"] = repeats
     for k in ("sr", "decision_share", "route_share"):
         if k in out:

@@ -3,6 +3,7 @@
 Loading checks the weights against the config (every tensor present, none extra, every shape right)
 and fails with a message that names the first mismatch, or the file that is corrupt.
 """
+
 from __future__ import annotations
 
 import json
@@ -49,8 +50,10 @@ def resolve(name_or_path: str | Path) -> Path:
     if (shipped / "config.json").exists():
         return shipped
     names = sorted(d.name for d in SHIPPED.iterdir() if (d / "config.json").exists()) if SHIPPED.exists() else []
-    raise CheckpointError(f"no checkpoint {str(name_or_path)!r}: not a folder, nor a shipped name "
-                          f"(shipped: {', '.join(names) or 'none yet'})")
+    raise CheckpointError(
+        f"no checkpoint {str(name_or_path)!r}: not a folder, nor a shipped name "
+        f"(shipped: {', '.join(names) or 'none yet'})"
+    )
 
 
 def load_policy(name_or_path: str | Path) -> tuple[InfraVLAPolicy, dict]:
@@ -65,8 +68,9 @@ def load_policy(name_or_path: str | Path) -> tuple[InfraVLAPolicy, dict]:
     except UserError as e:
         raise CheckpointError(f"{e}; the checkpoint is corrupt") from None
     if not isinstance(doc, dict):
-        raise CheckpointError(f"{d / 'config.json'}: must be a JSON object with format, policy and meta, "
-                              f"got {type(doc).__name__}")
+        raise CheckpointError(
+            f"{d / 'config.json'}: must be a JSON object with format, policy and meta, got {type(doc).__name__}"
+        )
     if doc.get("format") != FORMAT:
         raise CheckpointError(f"{d / 'config.json'}: format {show(doc.get('format'))}, expected {FORMAT!r}")
     if "policy" not in doc:
@@ -89,11 +93,19 @@ def load_policy(name_or_path: str | Path) -> tuple[InfraVLAPolicy, dict]:
     missing = sorted(set(expected) - set(state))
     extra = sorted(set(state) - set(expected))
     if missing or extra:
-        raise CheckpointError(f"{d}: weights do not match config.json: missing {missing[:3]}, unexpected {extra[:3]}"
-                              + (" (a CCTV policy's weights with use_cctv=false, or the reverse?)" if any("cctv" in k for k in missing + extra) else ""))
+        raise CheckpointError(
+            f"{d}: weights do not match config.json: missing {missing[:3]}, unexpected {extra[:3]}"
+            + (
+                " (a CCTV policy's weights with use_cctv=false, or the reverse?)"
+                if any("cctv" in k for k in missing + extra)
+                else ""
+            )
+        )
     for k, v in expected.items():
         if state[k].shape != v.shape:
-            raise CheckpointError(f"{d}: weight {k} has shape {tuple(state[k].shape)}, config.json implies {tuple(v.shape)}")
+            raise CheckpointError(
+                f"{d}: weight {k} has shape {tuple(state[k].shape)}, config.json implies {tuple(v.shape)}"
+            )
     model.load_state_dict(state)
     return model.eval(), meta
 
@@ -105,6 +117,12 @@ def shipped_policies() -> list[dict]:
         if (d / "config.json").exists():
             doc = json.loads((d / "config.json").read_text())
             meta = doc.get("meta", {})
-            rows.append({"name": d.name, "task": meta.get("task"), "use_cctv": bool(doc.get("policy", {}).get("use_cctv")),
-                         "about": meta.get("description") or meta.get("train", {}).get("about", "")})
+            rows.append(
+                {
+                    "name": d.name,
+                    "task": meta.get("task"),
+                    "use_cctv": bool(doc.get("policy", {}).get("use_cctv")),
+                    "about": meta.get("description") or meta.get("train", {}).get("about", ""),
+                }
+            )
     return rows

@@ -1,4 +1,5 @@
 """Configuration of the base navigation policy and of InfraVLA (paper §III-B, Table VI switches)."""
+
 from __future__ import annotations
 
 import json
@@ -9,8 +10,19 @@ from infravla.policy.vision import PATCH, VisionConfig
 
 # Upper bounds that no CPU-scale policy comes near; they stop a typo (or a 400-digit number) before
 # torch tries to allocate it.
-_MAX = {"d_model": 8192, "n_layers": 256, "n_heads": 256, "horizon": 256, "text_dim": 8192, "onboard_size": 2048,
-        "cctv_size": 2048, "n_cctv": 64, "cctv_tokens_per_view": 65536, "lora_rank": 8192, "lora_alpha": 65536}
+_MAX = {
+    "d_model": 8192,
+    "n_layers": 256,
+    "n_heads": 256,
+    "horizon": 256,
+    "text_dim": 8192,
+    "onboard_size": 2048,
+    "cctv_size": 2048,
+    "n_cctv": 64,
+    "cctv_tokens_per_view": 65536,
+    "lora_rank": 8192,
+    "lora_alpha": 65536,
+}
 
 
 @dataclass
@@ -78,8 +90,12 @@ class InfraVLAConfig:
         for name, hi in _MAX.items():
             v = getattr(self, name)
             require(1 <= v <= hi, name, v, f"must be an integer in [1, {hi}]")
-        require(self.d_model % self.n_heads == 0, "n_heads", self.n_heads,
-                f"does not divide d_model = {self.d_model} (each head gets d_model / n_heads channels)")
+        require(
+            self.d_model % self.n_heads == 0,
+            "n_heads",
+            self.n_heads,
+            f"does not divide d_model = {self.d_model} (each head gets d_model / n_heads channels)",
+        )
         for name in ("onboard_size", "cctv_size"):
             v = getattr(self, name)
             require(v % PATCH == 0, name, v, f"must be a multiple of {PATCH} px (the encoder's patch size)")
@@ -105,8 +121,10 @@ class InfraVLAConfig:
         ratio = cells // self.cctv_tokens_per_view
         side = int(round(ratio**0.5))
         if side * side != ratio or cells % self.cctv_tokens_per_view:
-            raise ValueError(f"cctv_tokens_per_view={self.cctv_tokens_per_view} does not divide the {cells} cells of a "
-                             f"{self.cctv_size} px view into square pools")
+            raise ValueError(
+                f"cctv_tokens_per_view={self.cctv_tokens_per_view} does not divide the {cells} cells of a "
+                f"{self.cctv_size} px view into square pools"
+            )
         return side
 
     def to_dict(self) -> dict:
@@ -132,8 +150,9 @@ class InfraVLAConfig:
             if isinstance(v, dict):
                 extra = sorted(map(str, set(v) - {f.name for f in fields(VisionConfig)}))
                 if extra:
-                    raise ConfigError(f"vision.{extra[0]}: unknown field (allowed: "
-                                      f"{', '.join(f.name for f in fields(VisionConfig))})")
+                    raise ConfigError(
+                        f"vision.{extra[0]}: unknown field (allowed: {', '.join(f.name for f in fields(VisionConfig))})"
+                    )
                 d["vision"] = VisionConfig(**v)
             elif not isinstance(v, VisionConfig):
                 raise ConfigError(f"vision: must be an object with width and text_dim, got {type(v).__name__}")

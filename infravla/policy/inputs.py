@@ -1,4 +1,5 @@
 """Turning recorded frames and live observations into the policy's inputs (one implementation for both)."""
+
 from __future__ import annotations
 
 import math
@@ -25,8 +26,11 @@ def instruction_features(text: str | None) -> np.ndarray:
 
 
 def to_tensors(onboard, goal, lang, cctv=None) -> tuple:
-    t = (torch.as_tensor(np.asarray(onboard)), torch.as_tensor(np.asarray(goal, np.float32)),
-         torch.as_tensor(np.asarray(lang, np.float32)))
+    t = (
+        torch.as_tensor(np.asarray(onboard)),
+        torch.as_tensor(np.asarray(goal, np.float32)),
+        torch.as_tensor(np.asarray(lang, np.float32)),
+    )
     return t + ((torch.as_tensor(np.asarray(cctv)),) if cctv is not None else (None,))
 
 

@@ -3,6 +3,7 @@
 Nothing is downloaded: the model loads from the package's folder with the hub offline. Embeddings are
 unit-norm 384-vectors and are cached per string, since a dataset repeats a handful of instructions.
 """
+
 from __future__ import annotations
 
 import os

@@ -8,6 +8,7 @@ Vision cells pass through the alignment head of the miniature SigLIP into the la
 space, and one token projector maps both that space and the instruction embedding into the
 backbone, so a named object's cells and its name start out as neighbouring tokens.
 """
+
 from __future__ import annotations
 
 import copy
@@ -27,8 +28,13 @@ class Attention(nn.Module):
         self.heads = heads
         self.q, self.k, self.v, self.o = (nn.Linear(d, d) for _ in range(4))
 
-    def forward(self, x: torch.Tensor, queries: slice | None = None, mask: torch.Tensor | None = None,
-                context: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        queries: slice | None = None,
+        mask: torch.Tensor | None = None,
+        context: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
         """Self-attention over ``x``; with ``queries``, only those tokens' outputs (keys and values still
         come from every token). ``mask``: (n, n) boolean, True where a token may attend (None: all).
         ``context``: (keys, values) (B, m, d) of tokens that are attended to but have no outputs."""
@@ -59,8 +65,13 @@ class Block(nn.Module):
         c = self.ln1(context)
         return self.attn.k(c), self.attn.v(c)
 
-    def forward(self, x: torch.Tensor, queries: slice | None = None, mask: torch.Tensor | None = None,
-                context: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        queries: slice | None = None,
+        mask: torch.Tensor | None = None,
+        context: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
         """``context``: this block's (keys, values) of read-only tokens (``context_kv``), attended to by
         ``x`` but not updated, so every block reads the same tokens."""
         h = self.attn(self.ln1(x), queries, mask, context)
@@ -187,8 +198,10 @@ class InfraVLAPolicy(nn.Module):
         instr = lang
         if not cfg.instruction_in_backbone:
             if not (cfg.use_cctv and cfg.cctv_relevance):
-                raise ValueError("instruction_in_backbone=False needs use_cctv and cctv_relevance: without the "
-                                 "relevance channel the policy would get no instruction at all")
+                raise ValueError(
+                    "instruction_in_backbone=False needs use_cctv and cctv_relevance: without the "
+                    "relevance channel the policy would get no instruction at all"
+                )
             instr = torch.zeros_like(lang)
         ob = self.token_proj(self.onboard.cells(onboard, 1)) + self.onboard_pos + self.type_emb[0]
         gt = self.goal_mlp(goal)[:, None] + self.type_emb[1]
@@ -213,7 +226,9 @@ class InfraVLAPolicy(nn.Module):
             act = act + self.token_proj(instr)[:, None]
         if cfg.use_cctv and cfg.cctv_relevance:
             act = act + self.relevance_emb  # the query for "the cells most like the instruction"
-        order = ["onboard", "goal", "language", "cctv"] if not cfg.cctv_first else ["cctv", "onboard", "goal", "language"]
+        order = (
+            ["onboard", "goal", "language", "cctv"] if not cfg.cctv_first else ["cctv", "onboard", "goal", "language"]
+        )
         order = [k for k in order if k in parts] + ["action"]
         parts["action"] = act
         return {k: parts[k] for k in order}
@@ -267,15 +282,17 @@ class InfraVLAPolicy(nn.Module):
         if self.cfg.cctv_read_only and "cctv" in slices:
             # The CCTV tokens leave the sequence and become every block's read-only keys and values.
             c = slices["cctv"]
-            x = torch.cat([tokens[:, :c.start], tokens[:, c.stop:]], 1)
+            x = torch.cat([tokens[:, : c.start], tokens[:, c.stop :]], 1)
             slices = {k: _shift(s, c) for k, s in slices.items() if k != "cctv"}
             return self._blocks(x, slices, self._read_only_context(tokens[:, c], cache))
         return self._blocks(tokens, slices)
 
     def _read_only_context(self, cctv_tokens: torch.Tensor, cache=None) -> list:
         if self.cfg.causal:
-            raise ValueError("cctv_read_only does not combine with causal: the CCTV tokens are no longer "
-                             "in the sequence the causal mask orders")
+            raise ValueError(
+                "cctv_read_only does not combine with causal: the CCTV tokens are no longer "
+                "in the sequence the causal mask orders"
+            )
         return cache.context_kv() if cache is not None else [blk.context_kv(cctv_tokens) for blk in self.blocks]
 
     def _blocks(self, x: torch.Tensor, slices: dict, context: list | None = None) -> torch.Tensor:
@@ -313,7 +330,9 @@ class CCTVTokenCache:
 
     def __init__(self, model: InfraVLAPolicy):
         if model.cfg.cctv_relevance:
-            raise ValueError("CCTVTokenCache does not apply to cctv_relevance policies (each token depends on every cell)")
+            raise ValueError(
+                "CCTVTokenCache does not apply to cctv_relevance policies (each token depends on every cell)"
+            )
         self.model = model
         self.feats: torch.Tensor | None = None  # (N * cells, width) of the last step
         self.tok: torch.Tensor | None = None  # (N * cells, d)
@@ -356,8 +375,11 @@ class CCTVTokenCache:
             self.feats = flat.clone()
             self.tok = torch.empty(n_cells, m.cfg.d_model)
             n, d = f.shape[1], m.cfg.d_model
-            self._adds = (m.cctv_pos.expand(n, -1, -1).reshape(-1, d), m.view_emb[:n, None].expand(-1, f.shape[2], -1).reshape(-1, d),
-                          m.type_emb[3])  # the full computation's additions, row by row
+            self._adds = (
+                m.cctv_pos.expand(n, -1, -1).reshape(-1, d),
+                m.view_emb[:n, None].expand(-1, f.shape[2], -1).reshape(-1, d),
+                m.type_emb[3],
+            )  # the full computation's additions, row by row
             self.kv = None
             new = flat
         elif expected is not None:  # only these can differ: gather them alone (f is often a strided view)
@@ -394,7 +416,10 @@ class CCTVTokenCache:
             else:
                 self.kv[rows] = torch.cat([t for b in blocks for t in b.context_kv(x)], -1)
         kv = self.kv[None]
-        return [(kv[..., 2 * i * d : (2 * i + 1) * d], kv[..., (2 * i + 1) * d : (2 * i + 2) * d]) for i in range(len(blocks))]
+        return [
+            (kv[..., 2 * i * d : (2 * i + 1) * d], kv[..., (2 * i + 1) * d : (2 * i + 2) * d])
+            for i in range(len(blocks))
+        ]
 
 
 def _assemble(parts: dict) -> tuple[torch.Tensor, dict]:
@@ -447,8 +472,13 @@ def wrap_lora(model: InfraVLAPolicy):
     from peft import LoraConfig, get_peft_model
 
     cfg = model.cfg
-    lcfg = LoraConfig(r=cfg.lora_rank, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
-                      target_modules=lora_targets(model), modules_to_save=new_trainable_modules(model))
+    lcfg = LoraConfig(
+        r=cfg.lora_rank,
+        lora_alpha=cfg.lora_alpha,
+        lora_dropout=cfg.lora_dropout,
+        target_modules=lora_targets(model),
+        modules_to_save=new_trainable_modules(model),
+    )
     peft_model = get_peft_model(model, lcfg)
     # The CCTV branch's position and view embeddings are new: train them in full.
     for name, p in peft_model.named_parameters():

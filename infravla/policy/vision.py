@@ -5,6 +5,7 @@ ceiling view gives the 16 x 16 = 256 cells the paper pools 2 x 2 to 64 tokens, a
 on-board view 8 x 8 = 64. Two coordinate channels are appended to RGB so each cell knows where in
 the frame it sits (the feasibility study's CNN needed them to find small objects).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -48,13 +49,15 @@ class PatchEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg = cfg or VisionConfig()
         w = cfg.width
-        self.convs = nn.ModuleList([
-            nn.Conv2d(5, 32, 3, 2, 1),
-            nn.Conv2d(32, 64, 3, 2, 1),
-            nn.Conv2d(64, w, 3, 2, 1),
-            nn.Conv2d(w, w, 3, 1, 1),
-            nn.Conv2d(w, w, 1),
-        ])
+        self.convs = nn.ModuleList(
+            [
+                nn.Conv2d(5, 32, 3, 2, 1),
+                nn.Conv2d(32, 64, 3, 2, 1),
+                nn.Conv2d(64, w, 3, 2, 1),
+                nn.Conv2d(w, w, 3, 1, 1),
+                nn.Conv2d(w, w, 1),
+            ]
+        )
 
     def activation(self, i: int, y: torch.Tensor) -> torch.Tensor:
         """What follows convolution ``i``: GELU, except after the last (the cells stay linear)."""
@@ -94,8 +97,8 @@ def load_vision_state(path: str | Path = SHIPPED_VISION) -> tuple[dict, dict]:
     from safetensors.torch import load_file
 
     state = load_file(str(path))
-    enc = {k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")}
-    align = {k[len("align."):]: v for k, v in state.items() if k.startswith("align.")}
+    enc = {k[len("encoder.") :]: v for k, v in state.items() if k.startswith("encoder.")}
+    align = {k[len("align.") :]: v for k, v in state.items() if k.startswith("align.")}
     return enc, align
 
 
@@ -120,7 +123,9 @@ class IncrementalStem:
         self.batch_views = batch_views
         self.prev: np.ndarray | None = None
         self.acts: list[np.ndarray] = []  # the stem's input (RGB + coordinates), then each layer's output, padded
-        self.pads = [int(c.padding[0]) for c in encoder.convs] + [0]  # the border kept around acts[i] (none on the output)
+        self.pads = [int(c.padding[0]) for c in encoder.convs] + [
+            0
+        ]  # the border kept around acts[i] (none on the output)
         self.recomputed_share = 1.0  # share of the output cells recomputed by the last call
         # Output cells the last call changed, as (view, r0, r1, c0, c1); None: all of them.
         self.changed: list[tuple[int, int, int, int, int]] | None = None
@@ -133,7 +138,9 @@ class IncrementalStem:
             out = self.encoder(images_to_tensor(images), acts)
             # Kept as numpy arrays: slicing them costs a fraction of a tensor's indexing at these few-pixel
             # windows, and torch.from_numpy shares their memory with the convolutions.
-            self.acts = [np.ascontiguousarray((F.pad(a, (p, p, p, p)) if p else a).numpy()) for a, p in zip(acts, self.pads)]
+            self.acts = [
+                np.ascontiguousarray((F.pad(a, (p, p, p, p)) if p else a).numpy()) for a, p in zip(acts, self.pads)
+            ]
             self.prev = images.copy()
             self.recomputed_share = 1.0
             self.changed = None
@@ -153,8 +160,9 @@ class IncrementalStem:
             r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols.min()), int(cols.max()) + 1
             p = pads[0]
             # The same scaling as images_to_tensor, in float32.
-            self.acts[0][v, :3, p + r0 : p + r1, p + c0 : p + c1] = (
-                images[v, r0:r1, c0:c1].transpose(2, 0, 1).astype(np.float32) / np.float32(127.5) - np.float32(1.0))
+            self.acts[0][v, :3, p + r0 : p + r1, p + c0 : p + c1] = images[v, r0:r1, c0:c1].transpose(2, 0, 1).astype(
+                np.float32
+            ) / np.float32(127.5) - np.float32(1.0)
             views.append(v)
             boxes.append(((r0, r1), (c0, c1)))
         np.copyto(self.prev, images)
@@ -178,7 +186,9 @@ class IncrementalStem:
                 (o0, o1, i0, i1), (p0, p1, j0, j1) = (_affected(a0, a1, k, s, pads[i], n_out) for a0, a1 in box)
                 q0 = pads[i]
                 crop = self.acts[i][v : v + 1, :, q0 + i0 : q0 + i1, q0 + j0 : q0 + j1]
-                y = self.encoder.activation(i, F.conv2d(torch.from_numpy(crop), conv.weight, conv.bias, stride=conv.stride)).numpy()
+                y = self.encoder.activation(
+                    i, F.conv2d(torch.from_numpy(crop), conv.weight, conv.bias, stride=conv.stride)
+                ).numpy()
                 q = pads[i + 1]
                 self.acts[i + 1][v, :, q + o0 : q + o1, q + p0 : q + p1] = y[0]
                 box = ((o0, o1), (p0, p1))
@@ -202,8 +212,12 @@ class IncrementalStem:
                 starts = [[min(sp[d][0], n_out - size[d]) for d in (0, 1)] for sp in spans]
                 ext = [(size[d] - 1) * s + k for d in (0, 1)]
                 x = self.acts[i]  # padded by pads[i]: output o reads padded inputs from o * s on
-                crops = np.stack([x[v, :, o[0] * s : o[0] * s + ext[0], o[1] * s : o[1] * s + ext[1]] for v, o in zip(views, starts)])
-                y = self.encoder.activation(i, F.conv2d(torch.from_numpy(crops), conv.weight, conv.bias, stride=conv.stride)).numpy()
+                crops = np.stack(
+                    [x[v, :, o[0] * s : o[0] * s + ext[0], o[1] * s : o[1] * s + ext[1]] for v, o in zip(views, starts)]
+                )
+                y = self.encoder.activation(
+                    i, F.conv2d(torch.from_numpy(crops), conv.weight, conv.bias, stride=conv.stride)
+                ).numpy()
                 q = pads[i + 1]
                 for j, (v, o) in enumerate(zip(views, starts)):
                     self.acts[i + 1][v, :, q + o[0] : q + o[0] + size[0], q + o[1] : q + o[1] + size[1]] = y[j]

@@ -9,6 +9,7 @@ step (about 0.7 s per frame here). Occlusion per token would cost a forward per 
 Baseline: the all-zero token sequence (the action tokens: their value without an instruction). Shares use |attribution| summed over each token's features,
 so they lie in [0, 1] and sum to 1; the signed sums are reported beside them.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,9 +38,15 @@ class Attribution:
     n_steps: int = 48  # integration steps that were needed (all pieces of the path together)
 
     def to_dict(self) -> dict:
-        return {"output": self.output, "shares": self.shares, "signed": self.signed, "n_steps": self.n_steps,
-                "convergence_delta": self.delta, "output_change": self.output_change,
-                "token_maps": {k: np.round(v, 6).tolist() for k, v in self.token_maps.items()}}
+        return {
+            "output": self.output,
+            "shares": self.shares,
+            "signed": self.signed,
+            "n_steps": self.n_steps,
+            "convergence_delta": self.delta,
+            "output_change": self.output_change,
+            "token_maps": {k: np.round(v, 6).tolist() for k, v in self.token_maps.items()},
+        }
 
 
 def _target(pred: torch.Tensor, output: str) -> torch.Tensor:
@@ -50,8 +57,16 @@ def _target(pred: torch.Tensor, output: str) -> torch.Tensor:
     raise ValueError(f"output must be one of {OUTPUTS}, not {output!r}")
 
 
-def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n_steps: int | None = None,
-              camera_names=("NW", "NE", "SW", "SE")) -> Attribution:
+def attribute(
+    model,
+    onboard,
+    goal,
+    lang,
+    cctv=None,
+    output: str = "lateral5",
+    n_steps: int | None = None,
+    camera_names=("NW", "NE", "SW", "SE"),
+) -> Attribution:
     """Attribute one frame's chosen output (numpy inputs of a batch of one) to its input tokens."""
     from captum.attr import IntegratedGradients
 
@@ -87,8 +102,9 @@ def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n
         per = max(4, steps // (len(SEGMENTS) - 1))
         attr = 0
         for a0, a1 in zip(SEGMENTS[:-1], SEGMENTS[1:]):
-            attr = attr + ig.attribute(base + a1 * (tokens - base), baselines=base + a0 * (tokens - base),
-                                       n_steps=per, internal_batch_size=per)
+            attr = attr + ig.attribute(
+                base + a1 * (tokens - base), baselines=base + a0 * (tokens - base), n_steps=per, internal_batch_size=per
+            )
         delta = (attr.sum() - change_t).abs()
         if n_steps is not None or steps >= MAX_STEPS or float(delta) <= DELTA_TOL * max(abs(float(change_t)), 1e-6):
             break
@@ -112,12 +128,14 @@ def attribute(model, onboard, goal, lang, cctv=None, output: str = "lateral5", n
     shares = {k: gsum(mag, g) / total for k, g in groups.items()}
     signed = {k: gsum(per_token, g) for k, g in groups.items()}
     change = float(change_t)
-    side = int(round(model.cfg.cctv_tokens_per_view ** 0.5))
+    side = int(round(model.cfg.cctv_tokens_per_view**0.5))
     maps = {k: mag[g].numpy().reshape(side, side) for k, g in groups.items() if k.startswith("cctv/")}
     return Attribution(shares, signed, float(delta), change, maps, output, steps)
 
 
-def heatmap_overlay(image: np.ndarray, token_map: np.ndarray, vmax: float | None = None, alpha: float = 0.6) -> np.ndarray:
+def heatmap_overlay(
+    image: np.ndarray, token_map: np.ndarray, vmax: float | None = None, alpha: float = 0.6
+) -> np.ndarray:
     """An (H, W, 3) RGB image with the token map up-sampled (nearest) over it as a colour heat map whose
     opacity rises with the value (:func:`infravla.plotting.overlay_rgba`): where the map is low the
     view shows through untinted."""
@@ -138,8 +156,11 @@ def overlay_grid(cctv: np.ndarray, att: Attribution, camera_names=("NW", "NE", "
     """The four CCTV views with their heat maps, side by side (one colour scale for all), as an array;
     :func:`plot_attribution` draws the same with a colour bar and titles."""
     vmax = max((float(v.max()) for v in att.token_maps.values()), default=1.0)
-    tiles = [heatmap_overlay(cctv[i], att.token_maps[f"cctv/{n}"], vmax) for i, n in enumerate(camera_names)
-             if f"cctv/{n}" in att.token_maps]
+    tiles = [
+        heatmap_overlay(cctv[i], att.token_maps[f"cctv/{n}"], vmax)
+        for i, n in enumerate(camera_names)
+        if f"cctv/{n}" in att.token_maps
+    ]
     return np.concatenate(tiles, 1)
 
 
@@ -153,8 +174,9 @@ def token_share_maps(att: Attribution) -> dict[str, np.ndarray]:
     return out
 
 
-def cctv_pixels(x: float, y: float, z: float = fp.ROBOT_HEIGHT, size: int | None = None,
-                sim=None) -> list[tuple[float, float] | None]:
+def cctv_pixels(
+    x: float, y: float, z: float = fp.ROBOT_HEIGHT, size: int | None = None, sim=None
+) -> list[tuple[float, float] | None]:
     """Where the world point (x, y, z) falls in each ceiling view (pixel u, v; None: behind the camera or
     outside the image), by the pinhole model the simulator renders with (pybullet's look-at view with z
     up, a square image of the field of view ``sim.cctv_fov_deg``; ``sim`` a
@@ -184,8 +206,15 @@ def cctv_pixels(x: float, y: float, z: float = fp.ROBOT_HEIGHT, size: int | None
     return out
 
 
-def attribution_figure(cctv: np.ndarray, att: Attribution, pose=None, camera_names=("NW", "NE", "SW", "SE"),
-                       ncols: int = 2, sim=None, title: str | None = None):
+def attribution_figure(
+    cctv: np.ndarray,
+    att: Attribution,
+    pose=None,
+    camera_names=("NW", "NE", "SW", "SE"),
+    ncols: int = 2,
+    sim=None,
+    title: str | None = None,
+):
     """The ceiling views (NW NE / SW SE, as on the floor plan) with each token's share of |attribution|
     alpha-blended over them, one colour scale for all and a colour bar; the robot marked where ``pose``
     ((x, y[, yaw]) in metres, world frame) is given (``sim``: the views' SimConfig, see :func:`cctv_pixels`).
@@ -199,12 +228,24 @@ def attribution_figure(cctv: np.ndarray, att: Attribution, pose=None, camera_nam
     if pose is not None:
         px = cctv_pixels(float(pose[0]), float(pose[1]), size=int(cctv.shape[1]), sim=sim)
         robot = [px[i] if i < len(px) else None for i in idx]
-    title = title if title is not None else (
-        f"integrated gradients of {att.output}: CCTV views hold {100 * sum(att.shares.get(f'cctv/{n}', 0) for n in names):.0f} % "
-        f"of |attribution|")
-    return figure([cctv[i] for i in idx], [shares[f"cctv/{n}"] for n in names], names, robot=robot,
-                  ncols=min(ncols, len(names)), title=title, cbar_label="share of |attribution| per CCTV token",
-                  notes=[f"{100 * att.shares.get(f'cctv/{n}', 0):.1f} %" for n in names])
+    title = (
+        title
+        if title is not None
+        else (
+            f"integrated gradients of {att.output}: CCTV views hold {100 * sum(att.shares.get(f'cctv/{n}', 0) for n in names):.0f} % "
+            f"of |attribution|"
+        )
+    )
+    return figure(
+        [cctv[i] for i in idx],
+        [shares[f"cctv/{n}"] for n in names],
+        names,
+        robot=robot,
+        ncols=min(ncols, len(names)),
+        title=title,
+        cbar_label="share of |attribution| per CCTV token",
+        notes=[f"{100 * att.shares.get(f'cctv/{n}', 0):.1f} %" for n in names],
+    )
 
 
 def plot_attribution(cctv: np.ndarray, att: Attribution, path, pose=None, **kwargs):

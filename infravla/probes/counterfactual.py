@@ -14,6 +14,7 @@ split, where the robot's own view already shows the way it took, is reported bes
 Ablation: blank the CCTV views, shuffle them across cameras, or replace them with another scene's,
 and report the mean change of the predicted waypoints (metres, over the horizon).
 """
+
 from __future__ import annotations
 
 import math
@@ -51,8 +52,14 @@ class Traj:
     def load(cls, ds: Dataset, index: int) -> Traj:
         tr = ds.trajectories[index]
         g = ds._file(tr["scene"])[f"traj_{tr['traj']}"]
-        return cls(Scenario.from_json(g.attrs["scenario"]), g["pose"][()].astype(np.float64), g["waypoints"][()],
-                   g["snippet"][()].astype(bool), g["onboard"][()], g["cctv"][()])
+        return cls(
+            Scenario.from_json(g.attrs["scenario"]),
+            g["pose"][()].astype(np.float64),
+            g["waypoints"][()],
+            g["snippet"][()].astype(bool),
+            g["onboard"][()],
+            g["cctv"][()],
+        )
 
     def inputs(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         goal = self.scenario.goal.as_array() if self.scenario.goal else None
@@ -140,16 +147,29 @@ def swap_steps(model, own: Traj, other: Traj, with_predictions: bool = False) ->
         db = float(np.linalg.norm(pred[k, :, :2] - lb, axis=1).mean())
         dp = own.poses[t] - other.poses[t]
         same = bool(np.hypot(dp[0], dp[1]) <= SAME_POSE_M and abs(math.remainder(dp[2], 2 * math.pi)) <= SAME_YAW_RAD)
-        out["votes"].append({"t": t, "follows": "cctv" if db < da else "onboard", "before_split": same,
-                             "dist_own_m": round(da, 3), "dist_swapped_m": round(db, 3), "label_gap_m": round(gap, 3)})
+        out["votes"].append(
+            {
+                "t": t,
+                "follows": "cctv" if db < da else "onboard",
+                "before_split": same,
+                "dist_own_m": round(da, 3),
+                "dist_swapped_m": round(db, 3),
+                "label_gap_m": round(gap, 3),
+            }
+        )
     return out
 
 
 def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) -> dict:
     """Per-step votes, per-pair scores and the swap score (share of votes for the swapped views)."""
     if not model.cfg.use_cctv:
-        return {"uses_cctv_input": False, "swap_score": None, "pairs": [], "steps": 0,
-                "note": "the policy has no CCTV input: it cannot use the cameras"}
+        return {
+            "uses_cctv_input": False,
+            "swap_score": None,
+            "pairs": [],
+            "steps": 0,
+            "note": "the policy has no CCTV input: it cannot use the cameras",
+        }
     pairs = counterfactual_pairs(ds, max_pairs, seed)
     cache: dict[int, Traj] = {}
 
@@ -160,12 +180,23 @@ def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) ->
 
     out_pairs, votes = [], []
     for a_i, b_i in pairs:
-        pair_votes = [v for own, other in ((traj(a_i), traj(b_i)), (traj(b_i), traj(a_i)))
-                      for v in swap_steps(model, own, other)["votes"]]
+        pair_votes = [
+            v
+            for own, other in ((traj(a_i), traj(b_i)), (traj(b_i), traj(a_i)))
+            for v in swap_steps(model, own, other)["votes"]
+        ]
         if pair_votes:
             score = sum(v["follows"] == "cctv" for v in pair_votes) / len(pair_votes)
-            out_pairs.append({"a": int(a_i), "b": int(b_i), "a_name": traj(a_i).scenario.name,
-                              "b_name": traj(b_i).scenario.name, "score": round(score, 4), "steps": pair_votes})
+            out_pairs.append(
+                {
+                    "a": int(a_i),
+                    "b": int(b_i),
+                    "a_name": traj(a_i).scenario.name,
+                    "b_name": traj(b_i).scenario.name,
+                    "score": round(score, 4),
+                    "steps": pair_votes,
+                }
+            )
             votes += [(v["follows"] == "cctv", v["before_split"]) for v in pair_votes]
     if not votes:
         raise ProbeError(f"{ds.root}: no snippet step where the pair's routes differ: nothing to probe")
@@ -175,10 +206,16 @@ def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) ->
     # the only thing that differs; once the robot has turned, its own view shows the way it committed
     # to, and following it there is consistency, not necessarily copying (reported separately).
     score = before if before else after
-    return {"uses_cctv_input": True, "swap_score": round(float(np.mean(score)), 4),
-            "swap_score_after_split": round(float(np.mean(after)), 4) if after else None,
-            "steps_before_split": len(before), "steps_after_split": len(after),
-            "pairs": out_pairs, "steps": len(votes), "n_pairs": len(out_pairs)}
+    return {
+        "uses_cctv_input": True,
+        "swap_score": round(float(np.mean(score)), 4),
+        "swap_score_after_split": round(float(np.mean(after)), 4) if after else None,
+        "steps_before_split": len(before),
+        "steps_after_split": len(after),
+        "pairs": out_pairs,
+        "steps": len(votes),
+        "n_pairs": len(out_pairs),
+    }
 
 
 def _ablate(kind: str, cctv: np.ndarray, other: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -213,8 +250,10 @@ def ablation_probe(model, ds: Dataset, max_frames: int = 96, seed: int = 0) -> d
     cctv = np.stack([f["cctv"] for f in frames])
     # another scene's views: frames of a different scene file, drawn at random
     scene = ds.frame_scene[idx]
-    other_idx = [int(rng.choice(np.flatnonzero(ds.frame_scene != s))) if (ds.frame_scene != s).any() else int(k)
-                 for s, k in zip(scene, idx)]
+    other_idx = [
+        int(rng.choice(np.flatnonzero(ds.frame_scene != s))) if (ds.frame_scene != s).any() else int(k)
+        for s, k in zip(scene, idx)
+    ]
     other = np.stack([ds[k]["cctv"] for k in other_idx])
     base = predict(model, ob, goal, lang, cctv)
     out = {"uses_cctv_input": True, "frames": len(idx)}
@@ -277,8 +316,9 @@ def swap_follows(a: Scenario, b: Scenario, rec) -> dict:
     return {"taken": taken, "own": own, "swapped": theirs, "follows": follows}
 
 
-def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, max_steps: int = 150,
-                     progress: bool = False) -> dict:
+def closed_loop_swap(
+    model, pairs: list[tuple[Scenario, Scenario]], sim=None, max_steps: int = 150, progress: bool = False
+) -> dict:
     """The swap probe along closed-loop rollouts: drive scenario A while the policy sees B's ceiling views
     (B's scene rendered with the robot where it is in A), and check whose A* route it takes.
 
@@ -311,10 +351,12 @@ def closed_loop_swap(model, pairs: list[tuple[Scenario, Scenario]], sim=None, ma
         env.close()
     decided = [r for r in records if r["follows"] != "neither"]
     score = sum(r["follows"] == "cctv" for r in decided) / len(decided) if decided else None
-    return {"uses_cctv_input": True, "closed_loop_swap_score": None if score is None else round(score, 4),
-            "decided": len(decided), "rollouts": records}
-
-
+    return {
+        "uses_cctv_input": True,
+        "closed_loop_swap_score": None if score is None else round(score, 4),
+        "decided": len(decided),
+        "rollouts": records,
+    }
 
 
 def counterfactual_of(scenario: Scenario) -> Scenario:
@@ -333,8 +375,12 @@ def counterfactual_of(scenario: Scenario) -> Scenario:
         t = scenario.target_object()
         for o in scenario.objects:
             if o.kind != t.kind and fp.hall_quarter(o.x, o.y) != fp.hall_quarter(t.x, t.y):
-                objs = [{**p, "x": (o.x if p["kind"] == t.kind else t.x), "y": (o.y if p["kind"] == t.kind else t.y)}
-                        if p["kind"] in (t.kind, o.kind) else p for p in doc["objects"]]
+                objs = [
+                    {**p, "x": (o.x if p["kind"] == t.kind else t.x), "y": (o.y if p["kind"] == t.kind else t.y)}
+                    if p["kind"] in (t.kind, o.kind)
+                    else p
+                    for p in doc["objects"]
+                ]
                 candidates.append({**doc, "objects": objs, "name": f"{scenario.name or 'scenario'}-cf-{o.kind}"})
     else:
         other = {"WN": "WS", "WS": "WN", "EN": "ES", "ES": "EN"}
@@ -374,8 +420,13 @@ def swap_along(model, scenario: Scenario, other: Scenario, poses: np.ndarray, si
         for x, y, yaw in np.asarray(poses, dtype=np.float64):
             own_w.set_robot_pose(x, y, yaw)
             other_w.set_robot_pose(x, y, yaw)
-            obs = {"onboard": own_w.render_onboard(), "cctv": own_w.render_cctv(), "goal": goal,
-                   "pose": np.array([x, y, yaw], np.float32), "instruction": scenario.instruction or ""}
+            obs = {
+                "onboard": own_w.render_onboard(),
+                "cctv": own_w.render_cctv(),
+                "goal": goal,
+                "pose": np.array([x, y, yaw], np.float32),
+                "instruction": scenario.instruction or "",
+            }
             frames_own.append(policy_inputs(obs))
             frames_other.append(other_w.render_cctv())
     finally:

@@ -6,6 +6,7 @@ A policy passes when its counterfactual votes follow the swapped CCTV views (sha
 above chance with ``confidence``) and replacing the views with another scene's moves its waypoints by at least
 ``ablation_min_m``; thresholds are configuration, their defaults are discussed in docs/probes.md.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -79,9 +80,16 @@ def verdict(swap: dict, ablation: dict, th: Thresholds) -> str:
     return USES_CAMERAS if ok else SHORTCUT
 
 
-def run_probes(checkpoint, task: str, data: str | Path | None = None, thresholds: Thresholds | None = None,
-               max_pairs: int | None = 48, attribution_frames: int = 4, closed_loop: int = 4,
-               progress: bool = True) -> dict:
+def run_probes(
+    checkpoint,
+    task: str,
+    data: str | Path | None = None,
+    thresholds: Thresholds | None = None,
+    max_pairs: int | None = 48,
+    attribution_frames: int = 4,
+    closed_loop: int = 4,
+    progress: bool = True,
+) -> dict:
     from infravla.data.store import Dataset
     from infravla.policy.checkpoint import load_policy
     from infravla.sim.config import SimConfig
@@ -118,12 +126,27 @@ def run_probes(checkpoint, task: str, data: str | Path | None = None, thresholds
         pairs = counterfactual_pairs(ds, closed_loop)
         closed = closed_loop_swap(model, [(scen(a), scen(b)) for a, b in pairs], progress=progress)
     v = verdict(swap, abl, th)
-    return {"checkpoint": str(checkpoint), "task": task, "verdict": v, "uses_cameras": v == USES_CAMERAS,
-            "swap_score": swap["swap_score"], "swap_score_lower_bound": swap.get("swap_score_lower_bound"), "ablation": abl, "attribution": att, "thresholds": asdict(th),
-            "closed_loop_swap_score": closed["closed_loop_swap_score"] if closed else None, "closed_loop": closed,
-            "swap": swap, "data": str(data),
-            "seconds": {"probe_set": round(t1 - t0, 2), "swap": round(t2 - t1, 2),
-                        "closed_loop": round(time.perf_counter() - t3, 2), "total": round(time.perf_counter() - t0, 2)}}
+    return {
+        "checkpoint": str(checkpoint),
+        "task": task,
+        "verdict": v,
+        "uses_cameras": v == USES_CAMERAS,
+        "swap_score": swap["swap_score"],
+        "swap_score_lower_bound": swap.get("swap_score_lower_bound"),
+        "ablation": abl,
+        "attribution": att,
+        "thresholds": asdict(th),
+        "closed_loop_swap_score": closed["closed_loop_swap_score"] if closed else None,
+        "closed_loop": closed,
+        "swap": swap,
+        "data": str(data),
+        "seconds": {
+            "probe_set": round(t1 - t0, 2),
+            "swap": round(t2 - t1, 2),
+            "closed_loop": round(time.perf_counter() - t3, 2),
+            "total": round(time.perf_counter() - t0, 2),
+        },
+    }
 
 
 def _attribution_summary(model, ds, n: int) -> dict:
@@ -138,12 +161,22 @@ def _attribution_summary(model, ds, n: int) -> dict:
     for k in idx:
         f = ds[int(k)]
         sc = Scenario.from_json(f["scenario"])
-        a = attribute(model, f["onboard"][None], goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
-                      instruction_features(sc.instruction)[None], f["cctv"][None])
+        a = attribute(
+            model,
+            f["onboard"][None],
+            goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
+            instruction_features(sc.instruction)[None],
+            f["cctv"][None],
+        )
         shares.append(a.shares)
         if first is None:
             first = (a, f["cctv"])
         deltas.append(abs(a.delta) / max(abs(a.output_change), 1e-9))
     mean = {k: round(float(np.mean([s[k] for s in shares])), 8) for k in shares[0]}  # still sums to 1 within 1e-6
-    return {"frames": len(idx), "shares": mean, "_first": first, "cctv_share": round(sum(v for k, v in mean.items() if k.startswith("cctv/")), 4),
-            "max_relative_delta": round(float(max(deltas)), 6)}
+    return {
+        "frames": len(idx),
+        "shares": mean,
+        "_first": first,
+        "cctv_share": round(sum(v for k, v in mean.items() if k.startswith("cctv/")), 4),
+        "max_relative_delta": round(float(max(deltas)), 6),
+    }

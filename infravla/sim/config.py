@@ -1,4 +1,5 @@
 """Rendering configuration of the simulated warehouse."""
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -33,10 +34,15 @@ class SimConfig:
         for name in ("cctv_fov_deg", "onboard_fov_deg"):
             v = getattr(self, name)
             require(0 < v < 180, f"sim.{name}", v, "must be a field of view in (0, 180) degrees")
-        require(0 <= self.cctv_aim_fraction <= 1, "sim.cctv_aim_fraction", self.cctv_aim_fraction,
-                "must lie in [0, 1] (0: near end of the aisle, 1: far end)")
-        require(self.onboard_far_m > 0.05, "sim.onboard_far_m", self.onboard_far_m,
-                "must be beyond the near plane (0.05 m)")
+        require(
+            0 <= self.cctv_aim_fraction <= 1,
+            "sim.cctv_aim_fraction",
+            self.cctv_aim_fraction,
+            "must lie in [0, 1] (0: near end of the aisle, 1: far end)",
+        )
+        require(
+            self.onboard_far_m > 0.05, "sim.onboard_far_m", self.onboard_far_m, "must be beyond the near plane (0.05 m)"
+        )
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -12,6 +12,7 @@ Action: (v, w) in m/s and rad/s, clipped to the robot's limits.
 and ``shelf_clearance_m``. An episode ends on success (within 1 m, paper Table I), on a collision
 (the robot stops where it touched) or after ``max_steps``.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -35,8 +36,13 @@ _CHARSET = "".join(chr(c) for c in range(32, 127))
 class WarehouseEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": fp.DECISION_HZ}
 
-    def __init__(self, task: str = "semantic", config: SimConfig | None = None, max_steps: int = 300,
-                 render_mode: str | None = None):
+    def __init__(
+        self,
+        task: str = "semantic",
+        config: SimConfig | None = None,
+        max_steps: int = 300,
+        render_mode: str | None = None,
+    ):
         if task not in ("semantic", "spatial"):
             raise ValueError(f"unknown task {task!r}")
         self.task = task
@@ -46,13 +52,15 @@ class WarehouseEnv(gym.Env):
         self.world = Warehouse(self.config)
         c, o = self.config.cctv_size, self.config.onboard_size
         big = np.float32(1e3)
-        self.observation_space = spaces.Dict({
-            "onboard": spaces.Box(0, 255, (o, o, 3), np.uint8),
-            "cctv": spaces.Box(0, 255, (len(fp.CAMERA_NAMES), c, c, 3), np.uint8),
-            "pose": spaces.Box(-big, big, (3,), np.float32),
-            "goal": spaces.Box(-big, big, (3,), np.float32),
-            "instruction": spaces.Text(max_length=200, min_length=0, charset=_CHARSET),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "onboard": spaces.Box(0, 255, (o, o, 3), np.uint8),
+                "cctv": spaces.Box(0, 255, (len(fp.CAMERA_NAMES), c, c, 3), np.uint8),
+                "pose": spaces.Box(-big, big, (3,), np.float32),
+                "goal": spaces.Box(-big, big, (3,), np.float32),
+                "instruction": spaces.Text(max_length=200, min_length=0, charset=_CHARSET),
+            }
+        )
         self.action_space = spaces.Box(
             np.array([0.0, -fp.ROBOT_MAX_TURN_RATE], np.float32),
             np.array([fp.ROBOT_MAX_SPEED, fp.ROBOT_MAX_TURN_RATE], np.float32),

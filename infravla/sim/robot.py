@@ -1,4 +1,5 @@
 """The robot: a kinematic unicycle (differential drive) with exact collision checks."""
+
 from __future__ import annotations
 
 import math
@@ -11,7 +12,9 @@ from infravla import geometry as geo
 
 def clip_command(v: float, w: float) -> tuple[float, float]:
     """Clip a velocity command to the robot's limits (forward only, as the paper's controller)."""
-    return float(np.clip(v, 0.0, fp.ROBOT_MAX_SPEED)), float(np.clip(w, -fp.ROBOT_MAX_TURN_RATE, fp.ROBOT_MAX_TURN_RATE))
+    return float(np.clip(v, 0.0, fp.ROBOT_MAX_SPEED)), float(
+        np.clip(w, -fp.ROBOT_MAX_TURN_RATE, fp.ROBOT_MAX_TURN_RATE)
+    )
 
 
 def unicycle_step(x: float, y: float, yaw: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
@@ -20,7 +23,11 @@ def unicycle_step(x: float, y: float, yaw: float, v: float, w: float, dt: float)
         return x + v * dt * math.cos(yaw), y + v * dt * math.sin(yaw), yaw
     ny = yaw + w * dt
     r = v / w
-    return x + r * (math.sin(ny) - math.sin(yaw)), y - r * (math.cos(ny) - math.cos(yaw)), math.atan2(math.sin(ny), math.cos(ny))
+    return (
+        x + r * (math.sin(ny) - math.sin(yaw)),
+        y - r * (math.cos(ny) - math.cos(yaw)),
+        math.atan2(math.sin(ny), math.cos(ny)),
+    )
 
 
 def collides(obstacles: geo.Obstacles, x: float, y: float) -> bool:

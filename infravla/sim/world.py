@@ -10,6 +10,7 @@ client holding only the robot is rendered per step, and the two are merged by a 
 z-buffer the renderer runs, done in two passes, pixel-identical to a full render (a test checks it)
 and about ten times cheaper.
 """
+
 from __future__ import annotations
 
 import math
@@ -52,8 +53,12 @@ class Warehouse:
         self._scenario_bodies: list[int] = []
         self.body_labels: dict[int, str] = {}  # body uid -> "object:barrel", "blocker:EN", "robot", ...
         self._cams = fp.ceiling_cameras(self.config.cctv_aim_fraction)
-        self._cctv_views = [p.computeViewMatrix(c.eye, c.target, (0, 0, 1), physicsClientId=self.client) for c in self._cams]
-        self._cctv_proj = p.computeProjectionMatrixFOV(self.config.cctv_fov_deg, 1.0, 0.5, 60.0, physicsClientId=self.client)
+        self._cctv_views = [
+            p.computeViewMatrix(c.eye, c.target, (0, 0, 1), physicsClientId=self.client) for c in self._cams
+        ]
+        self._cctv_proj = p.computeProjectionMatrixFOV(
+            self.config.cctv_fov_deg, 1.0, 0.5, 60.0, physicsClientId=self.client
+        )
         self._onboard_proj = p.computeProjectionMatrixFOV(
             self.config.onboard_fov_deg, 1.0, 0.05, self.config.onboard_far_m, physicsClientId=self.client
         )
@@ -98,11 +103,17 @@ class Warehouse:
         vis = []
         for part in parts:
             if part.shape == p.GEOM_BOX:
-                vis.append(p.createVisualShape(p.GEOM_BOX, halfExtents=part.size, rgbaColor=part.rgba, physicsClientId=cid))
+                vis.append(
+                    p.createVisualShape(p.GEOM_BOX, halfExtents=part.size, rgbaColor=part.rgba, physicsClientId=cid)
+                )
             else:
                 vis.append(
                     p.createVisualShape(
-                        p.GEOM_CYLINDER, radius=part.size[0], length=part.size[1], rgbaColor=part.rgba, physicsClientId=cid
+                        p.GEOM_CYLINDER,
+                        radius=part.size[0],
+                        length=part.size[1],
+                        rgbaColor=part.rgba,
+                        physicsClientId=cid,
                     )
                 )
         n = len(parts) - 1
@@ -141,17 +152,23 @@ class Warehouse:
             parts = [_Part(p.GEOM_BOX, (sw / 2, sh / 2, fp.SHELF_HEIGHT / 2), (0, 0, 0), SHELF_RGBA)]
             # Orange beams on the long faces at two levels: racking as it looks from the ceiling.
             for z in (0.8, 1.6):
-                parts.append(_Part(p.GEOM_BOX, (sw / 2, sh / 2 + 0.01, 0.05), (0, 0, z - fp.SHELF_HEIGHT / 2), SHELF_BEAM_RGBA))
+                parts.append(
+                    _Part(p.GEOM_BOX, (sw / 2, sh / 2 + 0.01, 0.05), (0, 0, z - fp.SHELF_HEIGHT / 2), SHELF_BEAM_RGBA)
+                )
             self._static.append(self._body(parts, (sx, sy, fp.SHELF_HEIGHT / 2), f"shelf:{name}"))
         t = fp.WALL_THICKNESS
-        for (wx, wy, hx, hy) in (
+        for wx, wy, hx, hy in (
             (cx, fp.Y_MAX + t / 2, w / 2 + t, t / 2),
             (cx, fp.Y_MIN - t / 2, w / 2 + t, t / 2),
             (fp.X_MAX + t / 2, cy, t / 2, h / 2),
             (fp.X_MIN - t / 2, cy, t / 2, h / 2),
         ):
             self._static.append(
-                self._body([_Part(p.GEOM_BOX, (hx, hy, fp.WALL_HEIGHT / 2), (0, 0, 0), WALL_RGBA)], (wx, wy, fp.WALL_HEIGHT / 2), "wall")
+                self._body(
+                    [_Part(p.GEOM_BOX, (hx, hy, fp.WALL_HEIGHT / 2), (0, 0, 0), WALL_RGBA)],
+                    (wx, wy, fp.WALL_HEIGHT / 2),
+                    "wall",
+                )
             )
 
     def _object_parts(self, kind: str) -> list[_Part]:
@@ -200,7 +217,9 @@ class Warehouse:
             self.body_labels.pop(uid, None)
         self._scenario_bodies = []
         for o in scenario.objects:
-            self._scenario_bodies.append(self._body(self._object_parts(o.kind), (o.x, o.y, 0), f"object:{o.kind}", o.yaw))
+            self._scenario_bodies.append(
+                self._body(self._object_parts(o.kind), (o.x, o.y, 0), f"object:{o.kind}", o.yaw)
+            )
         for b in scenario.blockers:
             barrier, forklift = b.shapes()
             hb = geo.BLOCKER_BARRIER_HEIGHT
@@ -211,12 +230,16 @@ class Warehouse:
             ]
             label = f"blocker:{b.aisle}"
             self._scenario_bodies.append(self._body(stripes, (barrier.cx, barrier.cy, 0), label))
-            self._scenario_bodies.append(self._body(self._object_parts("forklift"), (forklift.cx, forklift.cy, 0), label))
+            self._scenario_bodies.append(
+                self._body(self._object_parts("forklift"), (forklift.cx, forklift.cy, 0), label)
+            )
         self.scenario = scenario
         # The static pass: the scene without the robot, once per camera.
         p.resetBasePositionAndOrientation(self.robot, (0, 0, -100.0), (0, 0, 0, 1), physicsClientId=self.client)
         s = self.config.cctv_size
-        self._static_cctv = [self._render(s, v, self._cctv_proj, True, self.client, depth=True) for v in self._cctv_views]
+        self._static_cctv = [
+            self._render(s, v, self._cctv_proj, True, self.client, depth=True) for v in self._cctv_views
+        ]
         self.set_robot_pose(*scenario.start.as_array())
 
     def set_robot_pose(self, x: float, y: float, yaw: float) -> None:
@@ -233,8 +256,15 @@ class Warehouse:
     def _render(self, size: int, view, proj, segmentation: bool, client: int | None = None, depth: bool = False):
         flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
         _, _, rgba, dep, seg = p.getCameraImage(
-            size, size, view, proj, shadow=0, lightDirection=(0.3, 0.2, 1.0),
-            renderer=p.ER_TINY_RENDERER, flags=flags, physicsClientId=self.client if client is None else client,
+            size,
+            size,
+            view,
+            proj,
+            shadow=0,
+            lightDirection=(0.3, 0.2, 1.0),
+            renderer=p.ER_TINY_RENDERER,
+            flags=flags,
+            physicsClientId=self.client if client is None else client,
         )
         out = [np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[..., :3]]
         if depth:

@@ -6,6 +6,7 @@ grows as the Euclidean distance field falls below 1.5 m, which keeps the path in
 aisles; the cell path is smoothed with a natural cubic spline, accepted only if the spline keeps the
 same inflated clearance (else denser knots are tried, down to the cell path itself).
 """
+
 from __future__ import annotations
 
 import heapq
@@ -92,8 +93,16 @@ def astar(grid: Grid, start: tuple[float, float], goal_mask: np.ndarray, heurist
     h = heuristic.ravel().tolist()
     r = RESOLUTION
     d2 = r * math.sqrt(2) / 2
-    steps = [(-1, 0, r / 2), (1, 0, r / 2), (0, -1, r / 2), (0, 1, r / 2),
-             (-1, -1, d2), (-1, 1, d2), (1, -1, d2), (1, 1, d2)]
+    steps = [
+        (-1, 0, r / 2),
+        (1, 0, r / 2),
+        (0, -1, r / 2),
+        (0, 1, r / 2),
+        (-1, -1, d2),
+        (-1, 1, d2),
+        (1, -1, d2),
+        (1, 1, d2),
+    ]
     moves = [(di * nx + dj, di, dj, w) for di, dj, w in steps]
     s = si * nx + sj
     g = {s: 0.0}
@@ -175,15 +184,18 @@ def plan(scenario: Scenario, grid: Grid | None = None, obstacles: geo.Obstacles 
         goal_mask[grid.cell(scenario.goal.x, scenario.goal.y)] = True
         heuristic = gd
     if not goal_mask.any():
-        raise Unreachable("target" if scenario.task == "semantic" else "goal",
-                          "no free cell near it: it is walled in by obstacles")
+        raise Unreachable(
+            "target" if scenario.task == "semantic" else "goal", "no free cell near it: it is walled in by obstacles"
+        )
     start = (scenario.start.x, scenario.start.y)
     cells, cost, expanded = astar(grid, start, goal_mask, heuristic)
     if cells is None:
         what = f"the {scenario.target}" if scenario.task == "semantic" else "the goal"
-        raise Unreachable("target" if scenario.task == "semantic" else "goal",
-                          f"unreachable: no collision-free path from the start to {what} "
-                          f"(blocked aisles: {', '.join(scenario.blocked_aisles) or 'none'})")
+        raise Unreachable(
+            "target" if scenario.task == "semantic" else "goal",
+            f"unreachable: no collision-free path from the start to {what} "
+            f"(blocked aisles: {', '.join(scenario.blocked_aisles) or 'none'})",
+        )
     pts = np.array([[grid.xs[j], grid.ys[i]] for i, j in cells])
     pts[0] = start
     if scenario.task == "spatial":

@@ -1,4 +1,5 @@
 """Pure-pursuit path tracking at 30 Hz (paper §IV-A)."""
+
 from __future__ import annotations
 
 import math

@@ -2,6 +2,7 @@
 centre line", "aisle WS blocked at x = -8". The workbench's form reads and writes through these, so its
 widgets and the JSON document can never disagree.
 """
+
 from __future__ import annotations
 
 from infravla import floorplan as fp
@@ -62,7 +63,7 @@ def field_owner(field: str, doc: dict) -> str:
     for key, prefix, name in (("objects", "object", "kind"), ("blockers", "blocker", "aisle")):
         if head.startswith(f"{key}["):
             try:
-                return f"{prefix}:{doc[key][int(head[len(key) + 1:-1])][name]}"
+                return f"{prefix}:{doc[key][int(head[len(key) + 1 : -1])][name]}"
             except (KeyError, IndexError, ValueError, TypeError):
                 return "document"
     return head if head in ("start", "goal", "target", "instruction") else "document"
@@ -72,6 +73,8 @@ def summary(sc: Scenario) -> str:
     """One line for captions: what the scenario asks."""
     if sc.task == "semantic":
         o = sc.target_object()
-        return f"semantic: \"{sc.instruction}\"; the {geo.OBJECT_NAMES[o.kind]} stands in {fp.aisle_at(o.x, o.y) or 'the open floor'}"
-    return (f"spatial: from ({sc.start.x:.1f}, {sc.start.y:.1f}) to ({sc.goal.x:.1f}, {sc.goal.y:.1f}); "
-            f"blocked: {', '.join(sc.blocked_aisles) or 'none'}")
+        return f'semantic: "{sc.instruction}"; the {geo.OBJECT_NAMES[o.kind]} stands in {fp.aisle_at(o.x, o.y) or "the open floor"}'
+    return (
+        f"spatial: from ({sc.start.x:.1f}, {sc.start.y:.1f}) to ({sc.goal.x:.1f}, {sc.goal.y:.1f}); "
+        f"blocked: {', '.join(sc.blocked_aisles) or 'none'}"
+    )

@@ -3,6 +3,7 @@
 Every draw comes from a ``numpy.random.Generator`` seeded from (seed, index) through
 ``SeedSequence``, so scene *i* of seed *s* is the same whichever worker draws it and in whatever order.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -102,8 +103,14 @@ def sample_semantic(seed: int, index: int = 0, ood: str = "all") -> list[Scenari
 # The nine blocking patterns: none, one of four aisles, one aisle in each row.
 PATTERNS: tuple[tuple[str, ...], ...] = (
     (),
-    ("WN",), ("WS",), ("EN",), ("ES",),
-    ("WN", "EN"), ("WN", "ES"), ("WS", "EN"), ("WS", "ES"),
+    ("WN",),
+    ("WS",),
+    ("EN",),
+    ("ES",),
+    ("WN", "EN"),
+    ("WN", "ES"),
+    ("WS", "EN"),
+    ("WS", "ES"),
 )
 # Held out by the spatial OOD split: one single-aisle pattern, one with an aisle blocked in each row.
 OOD_SPATIAL_PATTERNS: tuple[tuple[str, ...], ...] = (("EN",), ("WS", "ES"))
@@ -163,13 +170,15 @@ def start_kind_ok(x: float, y: float, obstacles: geo.Obstacles, kind: str) -> bo
     if kind == "wall":
         return float(geo.wall_distance(x, y)) <= near
     if kind == "shelf_end":
-        return any(r.y0 <= y <= r.y1 and (r.x0 - near <= x < r.x0 or r.x1 < x <= r.x1 + near)
-                   for r in fp.SHELVES.values())
+        return any(
+            r.y0 <= y <= r.y1 and (r.x0 - near <= x < r.x0 or r.x1 < x <= r.x1 + near) for r in fp.SHELVES.values()
+        )
     raise ValueError(f"unknown start kind {kind!r} ({', '.join(START_KINDS)})")
 
 
-def any_start(rng: np.random.Generator, obstacles: geo.Obstacles, kind: str = "free",
-              toward: tuple[float, float] | None = None) -> Pose2D:
+def any_start(
+    rng: np.random.Generator, obstacles: geo.Obstacles, kind: str = "free", toward: tuple[float, float] | None = None
+) -> Pose2D:
     """A start of ``kind`` on the free floor (rejection sampling, uniform over the allowed area) and a
     heading uniform in every direction, or, given ``toward`` (x, y), facing away from it (within 30 deg)."""
     m = START_CLEARANCE
@@ -217,8 +226,9 @@ def _word_split(words_of: dict[str, tuple[str, ...]], tag: str, reps: int, strea
                         if fp.aisle_at(*next((o.x, o.y) for o in objs if o.kind == kind)) == aisle:
                             break
                     slug = word.replace(" ", "_").replace("'", "")
-                    sc = semantic_scenarios(objs, f"semantic-{tag}-{slug}-{aisle}-{rep}", TEST_SEED,
-                                            {kind: f"move toward the {word}"})
+                    sc = semantic_scenarios(
+                        objs, f"semantic-{tag}-{slug}-{aisle}-{rep}", TEST_SEED, {kind: f"move toward the {word}"}
+                    )
                     out.append(next(s for s in sc if s.target == kind))
     return out
 
@@ -256,7 +266,9 @@ def semantic_testset(split: str = "test") -> list[Scenario]:
         return out
     if split == "anystart":
         return [sc for sc, _ in anystart_scenarios("semantic")]
-    raise ValueError(f"unknown semantic split {split!r} (test, ood, synonyms, synonyms-blind, {', '.join(PHRASING_SPLITS)}, anystart)")
+    raise ValueError(
+        f"unknown semantic split {split!r} (test, ood, synonyms, synonyms-blind, {', '.join(PHRASING_SPLITS)}, anystart)"
+    )
 
 
 def spatial_testset(split: str = "test") -> list[Scenario]:
@@ -304,8 +316,15 @@ def anystart_scenarios(task: str) -> list[tuple[Scenario, str]]:
     if task == "spatial":
         west, east = fp.OPEN_AREAS["west"], fp.OPEN_AREAS["east"]
         xs = {a: round(float(np.mean(blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
-        every = Scenario("spatial", Pose2D(west.center[0], 0.0, 0.0), (), spatial_blockers(fp.AISLE_NAMES, xs),
-                         None, None, Pose2D(east.center[0], 0.0, 0.0))
+        every = Scenario(
+            "spatial",
+            Pose2D(west.center[0], 0.0, 0.0),
+            (),
+            spatial_blockers(fp.AISLE_NAMES, xs),
+            None,
+            None,
+            Pose2D(east.center[0], 0.0, 0.0),
+        )
         for j in range(N_ANYSTART):
             pattern = PATTERNS[1 + j % 8]
             goal = Pose2D(east.center[0], SPATIAL_TEST_GOALS_Y[j // 8 % 3], 0.0)

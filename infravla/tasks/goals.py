@@ -5,6 +5,7 @@ centre: the robot could never come within 1 m of a 2.4 m forklift's centre). The
 to 0.75 m of the footprint, so every demonstration ends 0.25 m inside the success radius, whatever
 the object. Spatial: within 1 m of the goal position; the supervisor drives to the goal itself.
 """
+
 from __future__ import annotations
 
 import numpy as np

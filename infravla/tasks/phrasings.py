@@ -11,6 +11,7 @@ templates; ``tests/test_train.py`` checks it.
 - ``BLIND_PHRASINGS`` (split ``phrasing-blind``): written by a helper who saw neither this repository
   nor our training phrasings ("phrasings nobody on the team wrote"), kept verbatim.
 """
+
 from __future__ import annotations
 
 import re

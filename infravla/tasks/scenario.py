@@ -23,6 +23,7 @@ aisle it names (WN, WS, EN, ES) at ``x``, the centre of its barrier; its forklif
 and the reason. Whether the goal can be reached is the supervisor's question
 (``infravla.supervisor.check_reachable``), since it needs the planner's grid.
 """
+
 from __future__ import annotations
 
 import json
@@ -204,7 +205,9 @@ def _number(doc: dict, key: str, where: str, default=None) -> float:
 def _check_keys(doc: dict, allowed: set[str], where: str) -> None:
     extra = sorted(set(doc) - allowed)
     if extra:
-        raise ScenarioError(f"{where}.{extra[0]}" if where else extra[0], f"unknown field (allowed: {', '.join(sorted(allowed))})")
+        raise ScenarioError(
+            f"{where}.{extra[0]}" if where else extra[0], f"unknown field (allowed: {', '.join(sorted(allowed))})"
+        )
 
 
 def _pose(doc, where: str) -> Pose2D:
@@ -289,7 +292,7 @@ def _parse(doc) -> Scenario:
     seed = doc.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
         raise ScenarioError("seed", f"must be an integer, got {show(seed)}")
-    if seed is not None and not -2**63 <= seed < 2**64:
+    if seed is not None and not -(2**63) <= seed < 2**64:
         raise ScenarioError("seed", f"{show(seed)} is out of range (a 64-bit integer)")
     if "start" not in doc:
         raise ScenarioError("start", "is required")
@@ -308,7 +311,10 @@ def _parse(doc) -> Scenario:
             raise ScenarioError(where, f"the {geo.OBJECT_NAMES[kind]} at ({obj.x:.2f}, {obj.y:.2f}) is off the floor")
         for shelf in geo.SHELF_SHAPES:
             if _overlaps(sh, shelf):
-                raise ScenarioError(where, f"the {geo.OBJECT_NAMES[kind]} at ({obj.x:.2f}, {obj.y:.2f}) is inside shelf {shelf.label.split(':')[1]}")
+                raise ScenarioError(
+                    where,
+                    f"the {geo.OBJECT_NAMES[kind]} at ({obj.x:.2f}, {obj.y:.2f}) is inside shelf {shelf.label.split(':')[1]}",
+                )
         objects.append(obj)
 
     blockers: list[Blocker] = []
@@ -324,12 +330,16 @@ def _parse(doc) -> Scenario:
         if x0 < r.x0 or x1 > r.x1:
             lo = r.x0 + (x - x0)
             hi = r.x1 - (x1 - x)
-            raise ScenarioError(f"{where}.x", f"blocker at x={x:.2f} does not fit in aisle {aisle}: x must lie in [{lo:.2f}, {hi:.2f}]")
+            raise ScenarioError(
+                f"{where}.x", f"blocker at x={x:.2f} does not fit in aisle {aisle}: x must lie in [{lo:.2f}, {hi:.2f}]"
+            )
         blockers.append(Blocker(aisle, x))
 
     # the field path for the CLI, the thing by name for people: "the box overlaps the barrel (objects[0])"
     shapes = [(f"objects[{i}]", f"the {geo.OBJECT_NAMES[o.kind]}", o.shape()) for i, o in enumerate(objects)]
-    shapes += [(f"blockers[{i}]", f"the blocker in aisle {b.aisle}", s) for i, b in enumerate(blockers) for s in b.shapes()]
+    shapes += [
+        (f"blockers[{i}]", f"the blocker in aisle {b.aisle}", s) for i, b in enumerate(blockers) for s in b.shapes()
+    ]
     for i in range(len(shapes)):
         for j in range(i + 1, len(shapes)):
             (wa, na, a), (wb, nb, b) = shapes[i], shapes[j]
@@ -345,7 +355,10 @@ def _parse(doc) -> Scenario:
             a = fp.aisle_at(o.x, o.y)
             if a is not None:
                 if a in by_aisle:
-                    raise ScenarioError(f"objects[{i}]", f"the {geo.OBJECT_NAMES[o.kind]} and the {geo.OBJECT_NAMES[by_aisle[a]]} are both in aisle {a}; the semantic task has one object per aisle")
+                    raise ScenarioError(
+                        f"objects[{i}]",
+                        f"the {geo.OBJECT_NAMES[o.kind]} and the {geo.OBJECT_NAMES[by_aisle[a]]} are both in aisle {a}; the semantic task has one object per aisle",
+                    )
                 by_aisle[a] = o.kind
         target = doc.get("target")
         if target is None:

@@ -7,6 +7,7 @@ isotropic noise (which blurs the four names together; see docs/results.md). The 
 down before any measurement and shares no word list with the synonym test split
 (``infravla.tasks.generators.SYNONYMS``); the test checks the disjointness.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -123,7 +124,7 @@ def typo(text: str, rng: np.random.Generator) -> str:
     i = spots[int(rng.integers(len(spots)))]
     j = int(rng.integers(len(words[i]) - 1))
     w = words[i]
-    words[i] = w[:j] + w[j + 1] + w[j] + w[j + 2:]
+    words[i] = w[:j] + w[j + 1] + w[j] + w[j + 2 :]
     return " ".join(words)
 
 
@@ -133,8 +134,9 @@ class PhrasingTable:
     ``apply`` replaces canonical instructions by one of these, so the language token sees the object
     said in many ways rather than in one template."""
 
-    def __init__(self, phrasings=TRAINING_PHRASINGS, aliases: dict[str, tuple[str, ...]] = TRAINING_ALIASES,
-                 typo_seed: int = 0):
+    def __init__(
+        self, phrasings=TRAINING_PHRASINGS, aliases: dict[str, tuple[str, ...]] = TRAINING_ALIASES, typo_seed: int = 0
+    ):
         from infravla.policy import language
         from infravla.tasks.phrasings import phrase
 

@@ -9,6 +9,7 @@ OmniVLA's SigLIP tower arrives aligned with language; ours is trained here, read
 4. probe the frozen result on held-out scenes: which object is this? (by cosine to the name), on
    cells, on the 2 x 2 pooled CCTV tokens the policy sees, and zero-shot with unseen synonyms.
 """
+
 from __future__ import annotations
 
 import json
@@ -91,7 +92,9 @@ def render_views(n_scenes: int, seed: int, ceiling_size: int, onboard_size: int,
     for i in tqdm(range(n_scenes), desc="render alignment views", disable=not progress):
         sc = gen.sample_semantic(seed + 1000, i)[0] if i % 2 == 0 else _scatter_scene(rng)
         world.load(sc)
-        world.set_robot_pose(float(rng.uniform(-20, 20)), float(rng.choice([-3.0, 0.0, 3.0])), float(rng.uniform(-3, 3)))
+        world.set_robot_pose(
+            float(rng.uniform(-20, 20)), float(rng.choice([-3.0, 0.0, 3.0])), float(rng.uniform(-3, 3))
+        )
         uid_to_kind = {world.bodies_labelled(f"object:{k}")[0]: j for j, k in enumerate(KINDS)}
         views = [(c.eye, c.target, ceiling_size, world.config.cctv_fov_deg, True) for c in cams]
         for _ in range(2):
@@ -211,7 +214,11 @@ def _pool_labels(labels: np.ndarray, pool: int) -> np.ndarray:
     """Labels of pooled tokens: the object on most of the pool's labelled cells (ties: the lower kind
     index), else -1."""
     n, h, w = labels.shape
-    b = labels.reshape(n, h // pool, pool, w // pool, pool).transpose(0, 1, 3, 2, 4).reshape(n, h // pool, w // pool, -1)
+    b = (
+        labels.reshape(n, h // pool, pool, w // pool, pool)
+        .transpose(0, 1, 3, 2, 4)
+        .reshape(n, h // pool, w // pool, -1)
+    )
     counts = np.stack([(b == k).sum(-1) for k in range(len(KINDS))], -1)
     out = counts.argmax(-1)
     out[counts.max(-1) == 0] = -1
@@ -252,5 +259,6 @@ def _plot_curve(curve: list[float], path: Path) -> Path:
     """The alignment loss per step (raw and EMA-smoothed, log scale) as a PNG, saved atomically."""
     from infravla.plotting import plot_loss_curve
 
-    return plot_loss_curve(curve, path, title="stage 0: vision-language alignment",
-                           ylabel="SigLIP loss (summed over view sets)")
+    return plot_loss_curve(
+        curve, path, title="stage 0: vision-language alignment", ylabel="SigLIP loss (summed over view sets)"
+    )

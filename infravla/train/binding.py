@@ -10,6 +10,7 @@ tokens stayed at chance in every variant tried. This probe isolates it, read top
 4. report held-out accuracy per step, with the aligned encoder and, as a control, the same
    architecture with an untrained encoder (chance is 25 %), and zero-shot with unseen synonyms.
 """
+
 from __future__ import annotations
 
 import json
@@ -136,8 +137,9 @@ def similarity_readout(cells: torch.Tensor, aisles: np.ndarray, words: list[str]
 
 
 @torch.no_grad()
-def similarity_readout_per_word(cells: torch.Tensor, aisles: np.ndarray, words: list[str] | None = None,
-                                top: int = 1) -> list[float]:
+def similarity_readout_per_word(
+    cells: torch.Tensor, aisles: np.ndarray, words: list[str] | None = None, top: int = 1
+) -> list[float]:
     """``similarity_readout`` for each of the four object kinds (in ``geometry.OBJECT_KINDS`` order)."""
     words = words or [geo.OBJECT_NAMES[k] for k in geo.OBJECT_KINDS]
     bank = _instructions(words)
@@ -179,7 +181,9 @@ def train_readout(cfg: BindingConfig, cells_tr, aisles_tr, cells_te, aisles_te, 
         loss.backward()
         opt.step()
         if step % 25 == 0 or step == cfg.steps - 1:
-            curve.append({"step": step + 1, "loss": round(float(loss.detach()), 4), "test_accuracy": round(accuracy(canon), 4)})
+            curve.append(
+                {"step": step + 1, "loss": round(float(loss.detach()), 4), "test_accuracy": round(accuracy(canon), 4)}
+            )
     return {
         "curve": curve,
         "test_accuracy": accuracy(canon),
@@ -189,7 +193,9 @@ def train_readout(cfg: BindingConfig, cells_tr, aisles_tr, cells_te, aisles_te, 
     }
 
 
-def run(cfg: BindingConfig, out_dir: str | Path, vision_path: str | Path = SHIPPED_VISION, progress: bool = True) -> dict:
+def run(
+    cfg: BindingConfig, out_dir: str | Path, vision_path: str | Path = SHIPPED_VISION, progress: bool = True
+) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -200,11 +206,13 @@ def run(cfg: BindingConfig, out_dir: str | Path, vision_path: str | Path = SHIPP
     control = (PatchEncoder().eval(), AlignmentHead(VisionConfig()).eval())
     features = {"aligned": load_vision(vision_path), "untrained": control}
     # The method, then one control for each of its two parts.
-    variants = (("aligned_encoder", "aligned", cfg),
-                ("untrained_encoder", "untrained", cfg),
-                ("aligned_encoder_no_similarity_init", "aligned", replace(cfg, similarity_init=False)),
-                ("aligned_encoder_query_token", "aligned", replace(cfg, readout="query")),
-                ("aligned_encoder_instructed_query_token", "aligned", replace(cfg, readout="instructed_query")))
+    variants = (
+        ("aligned_encoder", "aligned", cfg),
+        ("untrained_encoder", "untrained", cfg),
+        ("aligned_encoder_no_similarity_init", "aligned", replace(cfg, similarity_init=False)),
+        ("aligned_encoder_query_token", "aligned", replace(cfg, readout="query")),
+        ("aligned_encoder_instructed_query_token", "aligned", replace(cfg, readout="instructed_query")),
+    )
     cache = {}
     for name, feat, vcfg in variants:
         if feat not in cache:

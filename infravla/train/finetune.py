@@ -9,6 +9,7 @@
 4. every ``save_every`` steps write a resumable state (weights and optimizer, safetensors + JSON);
    at the end the merged policy, its learning curve as JSON and PNG.
 """
+
 from __future__ import annotations
 
 import json
@@ -98,8 +99,12 @@ class TrainConfig:
         require(self.smooth_weight >= 0, "smooth_weight", self.smooth_weight, "must be >= 0")
         require(self.goals in ("scenario", "base"), "goals", self.goals, "is not one of 'scenario', 'base'")
         if self.mix is not None:
-            require(len(self.mix) == 3 and all(m >= 0 for m in self.mix) and sum(self.mix) > 0, "mix", self.mix,
-                    "must be three shares >= 0 (snippets, other frames, recovery), not all zero")
+            require(
+                len(self.mix) == 3 and all(m >= 0 for m in self.mix) and sum(self.mix) > 0,
+                "mix",
+                self.mix,
+                "must be three shares >= 0 (snippets, other frames, recovery), not all zero",
+            )
         if not (math.isfinite(self.instruction_phrasings) and 0 <= self.instruction_phrasings <= 1):
             raise ValueError(f"instruction_phrasings: {self.instruction_phrasings!r} must be a share in [0, 1]")
         if not (math.isfinite(self.instruction_aliases) and 0 <= self.instruction_aliases <= 1):
@@ -164,7 +169,9 @@ def sampling_weights(snippet: np.ndarray, share: float | None) -> np.ndarray:
     return w / w.sum()
 
 
-def object_in_view(scenario: Scenario, pose, fov_deg: float = 90.0, far_m: float = 10.0, margin_deg: float = 5.0) -> bool:
+def object_in_view(
+    scenario: Scenario, pose, fov_deg: float = 90.0, far_m: float = 10.0, margin_deg: float = 5.0
+) -> bool:
     """Whether the named object's centre lies in the on-board camera's field of view with no shelf between."""
     import math
 
@@ -209,8 +216,10 @@ def frame_weights(cfg: TrainConfig, ds: ConcatFrames) -> np.ndarray:
         return sampling_weights(ds.snippet, share)
     if not cfg.decision_share < share:
         raise ValueError(f"decision_share {cfg.decision_share} must be below the snippet share {share}")
-    return mixture_weights([ds.decision, ds.snippet & ~ds.decision, ~ds.snippet],
-                           [cfg.decision_share, share - cfg.decision_share, 1 - share])
+    return mixture_weights(
+        [ds.decision, ds.snippet & ~ds.decision, ~ds.snippet],
+        [cfg.decision_share, share - cfg.decision_share, 1 - share],
+    )
 
 
 class FrameBatcher:
@@ -245,7 +254,9 @@ class FrameBatcher:
 
     def _compute_goal(self, f: dict, sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
         if self.goals == "scenario":
-            return goal_features(f["pose"], sc.goal.as_array() if sc.goal else None), instruction_features(sc.instruction)
+            return goal_features(f["pose"], sc.goal.as_array() if sc.goal else None), instruction_features(
+                sc.instruction
+            )
         if object_in_view(sc, f["pose"]):
             return goal_features(f["pose"], None), instruction_features(sc.instruction)
         key = (f["source"], f["scene"], f["traj"])
@@ -268,8 +279,12 @@ class FrameBatcher:
             cctv = self._gather("cctv", ix) if self.use_cctv else None
             x = (ob, torch.from_numpy(np.stack(goal)), torch.from_numpy(np.stack(lang)), cctv)
         else:
-            x = to_tensors(np.stack([f["onboard"] for f in frames]), np.stack(goal), np.stack(lang),
-                           np.stack([f["cctv"] for f in frames]) if self.use_cctv else None)
+            x = to_tensors(
+                np.stack([f["onboard"] for f in frames]),
+                np.stack(goal),
+                np.stack(lang),
+                np.stack([f["cctv"] for f in frames]) if self.use_cctv else None,
+            )
         return x, torch.from_numpy(np.stack(wp)), np.array(snip)
 
     def _gather(self, key: str, ix: np.ndarray) -> torch.Tensor:
@@ -288,16 +303,31 @@ class FrameBatcher:
 
 # Fields a fine-tuning config may set on top of an initial checkpoint: how the CCTV branch is added
 # (Table VI switches) and how LoRA adapts it. Anything else would change the pretrained weights' shapes.
-EXTENSION_FIELDS = {"cctv_tokens_per_view", "shared_cctv_encoder", "cctv_first", "n_cctv", "freeze_onboard_encoder",
-                    "freeze_encoder_and_backbone", "freeze_vision_stem", "lora_rank", "lora_alpha", "lora_dropout",
-                    "cctv_relevance", "causal", "instruction_in_backbone", "cctv_read_only"}
+EXTENSION_FIELDS = {
+    "cctv_tokens_per_view",
+    "shared_cctv_encoder",
+    "cctv_first",
+    "n_cctv",
+    "freeze_onboard_encoder",
+    "freeze_encoder_and_backbone",
+    "freeze_vision_stem",
+    "lora_rank",
+    "lora_alpha",
+    "lora_dropout",
+    "cctv_relevance",
+    "causal",
+    "instruction_in_backbone",
+    "cctv_read_only",
+}
 STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv", "cctv_relevance"}
 
 
 def _apply_extension_switches(model, overrides: dict) -> None:
     bad = sorted(set(overrides) - EXTENSION_FIELDS)
     if bad:
-        raise ValueError(f"policy fields {bad} cannot change on an initial checkpoint (allowed: {sorted(EXTENSION_FIELDS)})")
+        raise ValueError(
+            f"policy fields {bad} cannot change on an initial checkpoint (allowed: {sorted(EXTENSION_FIELDS)})"
+        )
     if model.cfg.use_cctv:
         clash = sorted(k for k in set(overrides) & STRUCTURAL if overrides[k] != getattr(model.cfg, k))
         if clash:
@@ -387,8 +417,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     if base_model.cfg.freeze_vision_stem:
         from infravla.train.stems import encode_dataset
 
-        stems = [encode_dataset(base_model, p, "train" if i == 0 else None, use_cctv, progress=progress)
-                 for i, p in enumerate(parts)]
+        stems = [
+            encode_dataset(base_model, p, "train" if i == 0 else None, use_cctv, progress=progress)
+            for i, p in enumerate(parts)
+        ]
     batcher = FrameBatcher(ds, use_cctv, cfg.goals, stems)
     val_batcher = _val_batcher(base_model, val, use_cctv, cfg.goals, progress) if len(val) else None
     params = [p for p in model.parameters() if p.requires_grad]
@@ -450,8 +482,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     save_policy(model, out / "policy", meta={"task": task, "train": asdict(cfg), "steps": cfg.steps})
     (out / "curve.json").write_text(json.dumps(curve) + "\n")
     plot_curve(curve, out / "curve.png")
-    return {"out": str(out), "steps": cfg.steps, "seconds_this_run": round(time.perf_counter() - t0, 1),
-            "final": curve[-1] if curve else {}, "use_cctv": base.cfg.use_cctv}
+    return {
+        "out": str(out),
+        "steps": cfg.steps,
+        "seconds_this_run": round(time.perf_counter() - t0, 1),
+        "final": curve[-1] if curve else {},
+        "use_cctv": base.cfg.use_cctv,
+    }
 
 
 def _val_batcher(policy, val: Dataset, use_cctv: bool, goals: str, progress: bool) -> FrameBatcher:
@@ -475,8 +512,12 @@ def validation_loss(checkpoint: str | Path, data: str | Path, progress: bool = T
         raise ValueError(f"{data}: the validation split has no frames")
     goals = (meta.get("train") or {}).get("goals", "scenario")
     batcher = _val_batcher(model, val, model.cfg.use_cctv, goals, progress)
-    return {"checkpoint": str(checkpoint), "data": str(data), "val_frames": len(val),
-            **_validate(model, batcher, np.arange(len(val)), 0.0)}
+    return {
+        "checkpoint": str(checkpoint),
+        "data": str(data),
+        "val_frames": len(val),
+        **_validate(model, batcher, np.arange(len(val)), 0.0),
+    }
 
 
 @torch.no_grad()

@@ -8,6 +8,7 @@ Entity paths: ``train/loss``, ``train/lr`` (and ``train/<name>`` for any other s
 ``val/snippet_loss`` (``val_<name>`` becomes ``val/<name>``), all on the sequence timeline ``step``.
 Written against rerun-sdk 0.46 (``rr.Scalars``, ``RecordingStream.set_time(..., sequence=)``).
 """
+
 from __future__ import annotations
 
 import math
@@ -39,8 +40,9 @@ class ScalarLog:
     (or a ``with`` block) flushes it and ends the recording. A finetune curve record logs as
     ``scalars.log(**rec)``."""
 
-    def __init__(self, path: str | Path, application_id: str = APP_ID, recording_id: str | None = None,
-                 flush_every: int = 50):
+    def __init__(
+        self, path: str | Path, application_id: str = APP_ID, recording_id: str | None = None, flush_every: int = 50
+    ):
         import rerun as rr
 
         self.rr = rr

@@ -7,6 +7,7 @@ cached on disk, keyed by the stem weights and the dataset's identity, so the nex
 data (another seed, another recipe row) starts at once. The cache is only an accelerator: delete it
 at will; a partly written file never counts (atomic rename).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -46,8 +47,9 @@ def _dataset_digest(ds: Dataset, split: str | None) -> str:
 
 
 @torch.no_grad()
-def encode_dataset(policy, ds: Dataset, split: str | None, use_cctv: bool, batch: int = 64,
-                   progress: bool = True) -> dict[str, torch.Tensor]:
+def encode_dataset(
+    policy, ds: Dataset, split: str | None, use_cctv: bool, batch: int = 64, progress: bool = True
+) -> dict[str, torch.Tensor]:
     """{"onboard": (F, cells, width) float16[, "cctv": (F, N, cells, width) float16]}, cached on disk."""
     from safetensors.torch import load_file, save_file
 

@@ -4,6 +4,7 @@ The worker threads never touch the UI; the UI polls ``RolloutJob`` (the pattern 
 blocking loop in the script is aborted by any widget interaction). Environments are pooled, because
 building the pybullet hall costs more than the first frame is allowed to take.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -84,7 +85,9 @@ class RunState:
 class RolloutJob:
     """One rollout per ``RunSpec``, each in its own thread (two checkpoints side by side on one scenario)."""
 
-    def __init__(self, runs: list[RunSpec], max_steps: int = 150, attribution_every: int = 0, pool: EnvPool | None = None):
+    def __init__(
+        self, runs: list[RunSpec], max_steps: int = 150, attribution_every: int = 0, pool: EnvPool | None = None
+    ):
         self.runs = runs
         self.max_steps = max_steps
         self.attribution_every = attribution_every
@@ -122,9 +125,19 @@ class RolloutJob:
 
         try:
             st.record, st.saved, st.recorder = record_rollout(
-                spec.model, spec.scenario, save=spec.save, live_uri=spec.live_uri, latest=spec.latest,
-                max_steps=self.max_steps, attribution_every=self.attribution_every, stop=self.stop,
-                on_step=on_step, env=env, title=spec.label, swap_with=spec.swap_with)
+                spec.model,
+                spec.scenario,
+                save=spec.save,
+                live_uri=spec.live_uri,
+                latest=spec.latest,
+                max_steps=self.max_steps,
+                attribution_every=self.attribution_every,
+                stop=self.stop,
+                on_step=on_step,
+                env=env,
+                title=spec.label,
+                swap_with=spec.swap_with,
+            )
         except Exception as e:  # shown in the UI; the recorder has already removed its partial file
             st.error = f"{type(e).__name__}: {e}"
             traceback.print_exc()

@@ -2,6 +2,7 @@
 
 North is up and east is right, as in the paper's figures.
 """
+
 from __future__ import annotations
 
 import math
@@ -44,13 +45,19 @@ def _shape(img, sh: geo.Shape, color) -> None:
         cv2.fillPoly(img, [_to_px(sh.corners())], color, cv2.LINE_AA)
 
 
-def plan_view(scenario: Scenario, astar_path: np.ndarray | None = None, executed: np.ndarray | None = None,
-              extra_paths: list[tuple[np.ndarray, tuple[int, int, int]]] | None = None) -> np.ndarray:
+def plan_view(
+    scenario: Scenario,
+    astar_path: np.ndarray | None = None,
+    executed: np.ndarray | None = None,
+    extra_paths: list[tuple[np.ndarray, tuple[int, int, int]]] | None = None,
+) -> np.ndarray:
     """The plan view as an RGB uint8 image."""
     w = int(fp.HALL_LENGTH * PX_PER_M) + 2 * MARGIN
     h = int(fp.HALL_WIDTH * PX_PER_M) + 2 * MARGIN + 2 * LEGEND_LINE_PX + 8
     img = np.full((h, w, 3), 255, np.uint8)
-    cv2.rectangle(img, tuple(_to_px([[fp.X_MIN, fp.Y_MAX]])[0]), tuple(_to_px([[fp.X_MAX, fp.Y_MIN]])[0]), (235, 235, 235), -1)
+    cv2.rectangle(
+        img, tuple(_to_px([[fp.X_MIN, fp.Y_MAX]])[0]), tuple(_to_px([[fp.X_MAX, fp.Y_MIN]])[0]), (235, 235, 235), -1
+    )
     for name, r in fp.SHELVES.items():
         _shape(img, geo.rect_shape(r, name), (90, 90, 90))
     for name, r in fp.AISLES.items():
@@ -77,7 +84,7 @@ def plan_view(scenario: Scenario, astar_path: np.ndarray | None = None, executed
         cv2.drawMarker(img, (int(g[0]), int(g[1])), (40, 140, 40), cv2.MARKER_STAR, 16, 2)
     else:
         cv2.circle(img, (int(g[0]), int(g[1])), 18, (40, 140, 40), 2, cv2.LINE_AA)
-    for path, color in (extra_paths or []):
+    for path, color in extra_paths or []:
         cv2.polylines(img, [_to_px(path[:, :2])], False, color, 2, cv2.LINE_AA)
     if astar_path is not None:
         cv2.polylines(img, [_to_px(astar_path[:, :2])], False, (0, 140, 255), 2, cv2.LINE_AA)
@@ -96,10 +103,15 @@ def plan_view(scenario: Scenario, astar_path: np.ndarray | None = None, executed
 
 def legend_lines(scenario: Scenario) -> list[str]:
     """The two lines under the plan: the scenario and its goal, then the colour key."""
-    goal_txt = f"target: {scenario.instruction!r}" if scenario.task == "semantic" else \
-        f"goal ({scenario.goal.x:.1f}, {scenario.goal.y:.1f}); blocked: {', '.join(scenario.blocked_aisles) or 'none'}"
-    return [f"{scenario.name or scenario.task}   {goal_txt}",
-            "A* path: orange   executed: red   start: black   cameras: purple"]
+    goal_txt = (
+        f"target: {scenario.instruction!r}"
+        if scenario.task == "semantic"
+        else f"goal ({scenario.goal.x:.1f}, {scenario.goal.y:.1f}); blocked: {', '.join(scenario.blocked_aisles) or 'none'}"
+    )
+    return [
+        f"{scenario.name or scenario.task}   {goal_txt}",
+        "A* path: orange   executed: red   start: black   cameras: purple",
+    ]
 
 
 def save_png(path: str | Path, rgb: np.ndarray, scale: int = 1) -> None:

@@ -1,5 +1,6 @@
 """The processes and ports the viewers and background jobs share: free loopback ports, the rerun
 binary, a process's resident memory. The bottom of ``infravla.viz``: it imports nothing of the package."""
+
 from __future__ import annotations
 
 import shutil

@@ -15,6 +15,7 @@ Timelines: ``step`` (decision index; the images of step t and the waypoints pred
 t) and ``sim_time``. The plan view is drawn in a 2D view whose y axis points down, so world (x, y) is
 logged as (x, -y): north stays up.
 """
+
 from __future__ import annotations
 
 import math
@@ -81,15 +82,20 @@ def blueprint(title: str = "rollout"):
     cams = [rrb.Spatial2DView(origin=f"cctv/{n}", name=f"ceiling {n}") for n in CAMERAS]
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(rrb.Grid(*cams), rrb.Horizontal(
-                rrb.Spatial2DView(origin="robot/onboard", name="on-board"),
-                rrb.Spatial2DView(origin="attribution/heatmaps", name="attribution over CCTV tokens")),
-                row_shares=[2, 1]),
+            rrb.Vertical(
+                rrb.Grid(*cams),
+                rrb.Horizontal(
+                    rrb.Spatial2DView(origin="robot/onboard", name="on-board"),
+                    rrb.Spatial2DView(origin="attribution/heatmaps", name="attribution over CCTV tokens"),
+                ),
+                row_shares=[2, 1],
+            ),
             rrb.Vertical(
                 rrb.Spatial2DView(origin="plan", name=f"plan view: {title}"),
                 rrb.TimeSeriesView(origin="metrics", name="speed, distance to goal, clearance"),
                 rrb.TimeSeriesView(origin="attribution/shares", name="attribution shares"),
-                row_shares=[2, 1, 1]),
+                row_shares=[2, 1, 1],
+            ),
             column_shares=[1, 1],
         ),
         collapse_panels=True,
@@ -108,8 +114,10 @@ LIVE_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 def check_live_uri(uri, option: str = "live viewer address") -> None:
     """Raise RecordingError unless ``uri`` looks like a Rerun gRPC address (rerun+http://HOST:PORT/proxy)."""
     if not isinstance(uri, str) or not any(uri.startswith(s) and len(uri) > len(s) for s in LIVE_SCHEMES):
-        raise RecordingError(f"{option} {uri!r} is not a Rerun viewer address: expected "
-                             f"rerun+http://HOST:PORT/proxy (schemes: {', '.join(LIVE_SCHEMES)})")
+        raise RecordingError(
+            f"{option} {uri!r} is not a Rerun viewer address: expected "
+            f"rerun+http://HOST:PORT/proxy (schemes: {', '.join(LIVE_SCHEMES)})"
+        )
 
 
 class RolloutRecorder:
@@ -119,8 +127,16 @@ class RolloutRecorder:
     rollout never leaves a half-written ``.rrd`` behind under the real name.
     """
 
-    def __init__(self, scenario: Scenario, save: str | Path | None = None, live_uri: str | None = None,
-                 title: str | None = None, model=None, attribution_every: int = 0, latest: str | Path | None = None):
+    def __init__(
+        self,
+        scenario: Scenario,
+        save: str | Path | None = None,
+        live_uri: str | None = None,
+        title: str | None = None,
+        model=None,
+        attribution_every: int = 0,
+        latest: str | Path | None = None,
+    ):
         import rerun as rr
 
         self.rr = rr
@@ -166,16 +182,31 @@ class RolloutRecorder:
         rr, rec, sc = self.rr, self.rec, self.scenario
         from infravla.supervisor.planner import plan as make_plan
 
-        hall = _plan([[fp.X_MIN, fp.Y_MIN], [fp.X_MAX, fp.Y_MIN], [fp.X_MAX, fp.Y_MAX], [fp.X_MIN, fp.Y_MAX], [fp.X_MIN, fp.Y_MIN]])
+        hall = _plan(
+            [
+                [fp.X_MIN, fp.Y_MIN],
+                [fp.X_MAX, fp.Y_MIN],
+                [fp.X_MAX, fp.Y_MAX],
+                [fp.X_MIN, fp.Y_MAX],
+                [fp.X_MIN, fp.Y_MIN],
+            ]
+        )
         rec.log("plan/hall", rr.LineStrips2D([hall], colors=[[120, 120, 120]], draw_order=0.0), static=True)
         shelves = [_outline(geo.rect_shape(r, n)) for n, r in fp.SHELVES.items()]
         rec.log("plan/shelves", rr.LineStrips2D(shelves, colors=[[90, 90, 90]], radii=0.08), static=True)
         if sc.objects:
-            rec.log("plan/objects", rr.LineStrips2D(
-                [_outline(o.shape()) for o in sc.objects], radii=0.1,
-                colors=[_rgb(geo.OBJECT_SPECS[o.kind].rgba) for o in sc.objects],
-                labels=[geo.OBJECT_NAMES[o.kind] + (" (target)" if o.kind == sc.target else "") for o in sc.objects]),
-                static=True)
+            rec.log(
+                "plan/objects",
+                rr.LineStrips2D(
+                    [_outline(o.shape()) for o in sc.objects],
+                    radii=0.1,
+                    colors=[_rgb(geo.OBJECT_SPECS[o.kind].rgba) for o in sc.objects],
+                    labels=[
+                        geo.OBJECT_NAMES[o.kind] + (" (target)" if o.kind == sc.target else "") for o in sc.objects
+                    ],
+                ),
+                static=True,
+            )
         if sc.blockers:
             strips, colors, labels = [], [], []
             for b in sc.blockers:
@@ -185,17 +216,37 @@ class RolloutRecorder:
                 labels += [f"blocked {b.aisle}", ""]
             rec.log("plan/blockers", rr.LineStrips2D(strips, colors=colors, labels=labels, radii=0.1), static=True)
         cams = fp.ceiling_cameras()
-        rec.log("plan/cameras", rr.Points2D(_plan([c.eye[:2] for c in cams]), labels=list(CAMERAS),
-                                            colors=[[160, 60, 160]], radii=0.3), static=True)
+        rec.log(
+            "plan/cameras",
+            rr.Points2D(_plan([c.eye[:2] for c in cams]), labels=list(CAMERAS), colors=[[160, 60, 160]], radii=0.3),
+            static=True,
+        )
         gx, gy = goal_point(sc)
-        rec.log("plan/goal", rr.Points2D(_plan([[gx, gy]]), radii=SUCCESS_RADIUS if sc.task == "spatial" else 0.3,
-                                         colors=[[40, 160, 40, 90]], labels=["goal"] if sc.task == "spatial" else None),
-                static=True)
-        rec.log("plan/astar", rr.LineStrips2D([_plan(make_plan(sc).path[:, :2])], colors=[[255, 140, 0]], radii=0.06),
-                static=True)
-        desc = (f"**{self.title}**: {sc.task} task; " + (f"instruction *{sc.instruction}*" if sc.task == "semantic"
-                else f"goal ({sc.goal.x:.1f}, {sc.goal.y:.1f}), blocked: {', '.join(sc.blocked_aisles) or 'none'}"))
-        rec.log("scenario", rr.TextDocument(desc + "\n\n```json\n" + sc.to_json() + "\n```", media_type="text/markdown"), static=True)
+        rec.log(
+            "plan/goal",
+            rr.Points2D(
+                _plan([[gx, gy]]),
+                radii=SUCCESS_RADIUS if sc.task == "spatial" else 0.3,
+                colors=[[40, 160, 40, 90]],
+                labels=["goal"] if sc.task == "spatial" else None,
+            ),
+            static=True,
+        )
+        rec.log(
+            "plan/astar",
+            rr.LineStrips2D([_plan(make_plan(sc).path[:, :2])], colors=[[255, 140, 0]], radii=0.06),
+            static=True,
+        )
+        desc = f"**{self.title}**: {sc.task} task; " + (
+            f"instruction *{sc.instruction}*"
+            if sc.task == "semantic"
+            else f"goal ({sc.goal.x:.1f}, {sc.goal.y:.1f}), blocked: {', '.join(sc.blocked_aisles) or 'none'}"
+        )
+        rec.log(
+            "scenario",
+            rr.TextDocument(desc + "\n\n```json\n" + sc.to_json() + "\n```", media_type="text/markdown"),
+            static=True,
+        )
 
     # --- per step -------------------------------------------------------------------------
     def _time(self, t: int) -> None:
@@ -211,8 +262,12 @@ class RolloutRecorder:
         x, y, yaw = pose
         self._executed.append((x, y))
         rec.log("plan/robot", rr.Points2D(_plan([[x, y]]), radii=fp.ROBOT_RADIUS, colors=[[20, 20, 20]]))
-        rec.log("plan/heading", rr.Arrows2D(origins=_plan([[x, y]]), vectors=[[0.9 * math.cos(yaw), -0.9 * math.sin(yaw)]],
-                                            colors=[[20, 20, 20]]))
+        rec.log(
+            "plan/heading",
+            rr.Arrows2D(
+                origins=_plan([[x, y]]), vectors=[[0.9 * math.cos(yaw), -0.9 * math.sin(yaw)]], colors=[[20, 20, 20]]
+            ),
+        )
         rec.log("plan/executed", rr.LineStrips2D([_plan(self._executed)], colors=[[200, 0, 0]], radii=0.05))
         rec.log("metrics/goal_distance_m", rr.Scalars(info["goal_distance_m"]))
         rec.log("metrics/clearance_m", rr.Scalars(info["clearance_m"]))
@@ -228,7 +283,12 @@ class RolloutRecorder:
         rec.log("plan/waypoints", rr.Points2D(pts, radii=0.12, colors=colors))
         rec.log("metrics/speed_mps", rr.Scalars(command[0]))
         rec.log("metrics/turn_rate_radps", rr.Scalars(command[1]))
-        if self.model is not None and self.attribution_every > 0 and t % self.attribution_every == 0 and self.model.cfg.use_cctv:
+        if (
+            self.model is not None
+            and self.attribution_every > 0
+            and t % self.attribution_every == 0
+            and self.model.cfg.use_cctv
+        ):
             self.log_attribution(t, seen)
 
     def log_attribution(self, t: int, seen: dict, output: str = "lateral5"):
@@ -242,8 +302,12 @@ class RolloutRecorder:
         for k, v in att.shares.items():
             self.rec.log(f"attribution/shares/{k.replace('/', '_')}", self.rr.Scalars(v))
         if att.token_maps:
-            self.rec.log("attribution/heatmaps", self.rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))),
-                                                                      media_type="image/jpeg"))
+            self.rec.log(
+                "attribution/heatmaps",
+                self.rr.EncodedImage(
+                    contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"
+                ),
+            )
         return att
 
     def on_step(self, step) -> None:
@@ -264,11 +328,13 @@ class RolloutRecorder:
 
     def log_outcome(self, record) -> None:
         d = outcome(record)
-        lines = [f"**{'success' if d['success'] else 'stopped' if d['stopped'] else 'collision' if d['collision'] else 'failure'}**"
-                 f" after {d['steps']} steps ({d['steps'] / fp.DECISION_HZ:.1f} s)",
-                 f"- closest distance to a shelf: {d['shelf_clearance_m']:.2f} m",
-                 f"- aisles taken: {', '.join(d['aisles']) or 'none'}; A*: {', '.join(d['astar_aisles']) or 'none'}"
-                 f" ({'same route' if d['same_route'] else 'different route'})"]
+        lines = [
+            f"**{'success' if d['success'] else 'stopped' if d['stopped'] else 'collision' if d['collision'] else 'failure'}**"
+            f" after {d['steps']} steps ({d['steps'] / fp.DECISION_HZ:.1f} s)",
+            f"- closest distance to a shelf: {d['shelf_clearance_m']:.2f} m",
+            f"- aisles taken: {', '.join(d['aisles']) or 'none'}; A*: {', '.join(d['astar_aisles']) or 'none'}"
+            f" ({'same route' if d['same_route'] else 'different route'})",
+        ]
         self.rec.log("outcome", self.rr.TextDocument("\n".join(lines), media_type="text/markdown"))
 
     def close(self) -> Saved:
@@ -320,8 +386,9 @@ def heatmap_grid(cctv: np.ndarray, att, pose=None) -> np.ndarray:
     return figure_rgb(attribution_figure(cctv, att, pose, camera_names=CAMERAS, ncols=2))
 
 
-def append_attribution(recording_id: str, t: int, seen: dict, att, save: str | Path | None = None,
-                       live_uri: str | None = None) -> Path | None:
+def append_attribution(
+    recording_id: str, t: int, seen: dict, att, save: str | Path | None = None, live_uri: str | None = None
+) -> Path | None:
     """Log one step's attribution into an existing recording (same recording id: the viewer merges it, and
     ``rerun run.rrd run.attribution.rrd`` shows both); saved atomically to ``save``."""
     import rerun as rr
@@ -343,7 +410,10 @@ def append_attribution(recording_id: str, t: int, seen: dict, att, save: str | P
     for k, v in att.shares.items():
         rec.log(f"attribution/shares/{k.replace('/', '_')}", rr.Scalars(v))
     if att.token_maps:
-        rec.log("attribution/heatmaps", rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"))
+        rec.log(
+            "attribution/heatmaps",
+            rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"),
+        )
     rec.flush(timeout_sec=30.0)
     rec.disconnect()
     if tmp is not None:
@@ -352,14 +422,32 @@ def append_attribution(recording_id: str, t: int, seen: dict, att, save: str | P
 
 
 def outcome(record) -> dict:
-    return {"success": record.success, "collision": record.collision, "stopped": bool(record.extra.get("stopped")),
-            "steps": record.steps, "shelf_clearance_m": round(record.shelf_clearance_m, 3), "aisles": record.aisles,
-            "astar_aisles": record.astar_aisles, "same_route": record.same_route}
+    return {
+        "success": record.success,
+        "collision": record.collision,
+        "stopped": bool(record.extra.get("stopped")),
+        "steps": record.steps,
+        "shelf_clearance_m": round(record.shelf_clearance_m, 3),
+        "aisles": record.aisles,
+        "astar_aisles": record.astar_aisles,
+        "same_route": record.same_route,
+    }
 
 
-def record_rollout(model, scenario: Scenario, save: str | Path | None = None, live_uri: str | None = None,
-                   latest: str | Path | None = None, max_steps: int | None = None, attribution_every: int = 0,
-                   stop=None, on_step=None, env=None, title: str | None = None, swap_with: Scenario | None = None):
+def record_rollout(
+    model,
+    scenario: Scenario,
+    save: str | Path | None = None,
+    live_uri: str | None = None,
+    latest: str | Path | None = None,
+    max_steps: int | None = None,
+    attribution_every: int = 0,
+    stop=None,
+    on_step=None,
+    env=None,
+    title: str | None = None,
+    swap_with: Scenario | None = None,
+):
     """Roll ``model`` out on ``scenario`` closed loop, logging every step into a new recording.
 
     Returns ``(RolloutRecord, Saved, recorder)``. ``on_step`` is called after the recorder with each
@@ -376,8 +464,15 @@ def record_rollout(model, scenario: Scenario, save: str | Path | None = None, li
     if own_env:
         env = WarehouseEnv(scenario.task, SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size))
     try:
-        recorder = RolloutRecorder(scenario, save=save, live_uri=live_uri, title=title, model=model,
-                                   attribution_every=attribution_every, latest=latest)
+        recorder = RolloutRecorder(
+            scenario,
+            save=save,
+            live_uri=live_uri,
+            title=title,
+            model=model,
+            attribution_every=attribution_every,
+            latest=latest,
+        )
     except BaseException:
         if own_env:
             env.close()

@@ -5,6 +5,7 @@ Every edit is validated by ``Scenario.from_dict``, the same check as the CLI and
 edit becomes the editor's scenario (and bumps ``version``, which the workbench polls); an invalid one is
 reported in ``error`` and the scene snaps back to the last valid scenario, so nothing is lost.
 """
+
 from __future__ import annotations
 
 import math
@@ -140,12 +141,20 @@ class SceneEditor:
     # --- drawing -----------------------------------------------------------------------------
     def _draw_static(self) -> None:
         scene = self.server.scene
-        scene.add_box("/hall/floor", color=(225, 225, 225), dimensions=(fp.HALL_LENGTH, fp.HALL_WIDTH, 0.02),
-                      position=(0.0, 0.0, -0.011))
+        scene.add_box(
+            "/hall/floor",
+            color=(225, 225, 225),
+            dimensions=(fp.HALL_LENGTH, fp.HALL_WIDTH, 0.02),
+            position=(0.0, 0.0, -0.011),
+        )
         for name, r in fp.SHELVES.items():
             cx, cy = r.center
-            scene.add_box(f"/hall/shelves/{name}", color=(110, 110, 110), dimensions=(r.x1 - r.x0, r.y1 - r.y0, fp.SHELF_HEIGHT),
-                          position=(cx, cy, fp.SHELF_HEIGHT / 2))
+            scene.add_box(
+                f"/hall/shelves/{name}",
+                color=(110, 110, 110),
+                dimensions=(r.x1 - r.x0, r.y1 - r.y0, fp.SHELF_HEIGHT),
+                position=(cx, cy, fp.SHELF_HEIGHT / 2),
+            )
         for name, r in fp.AISLES.items():
             cx, cy = r.center
             scene.add_label(f"/hall/aisles/{name}", name, position=(cx, cy, 0.05), anchor="center-center")
@@ -154,8 +163,9 @@ class SceneEditor:
             scene.add_label(f"/hall/cameras/{cam.name}/label", f"camera {cam.name}", position=(0.0, 0.0, 0.5))
 
     def _control(self, name: str, item: str, x: float, y: float, axes=(True, True, False)):
-        ctl = self.server.scene.add_transform_controls(f"/edit/{name}", scale=1.5, disable_rotations=True,
-                                                       active_axes=axes, position=(x, y, 0.05))
+        ctl = self.server.scene.add_transform_controls(
+            f"/edit/{name}", scale=1.5, disable_rotations=True, active_axes=axes, position=(x, y, 0.05)
+        )
 
         @ctl.on_update
         def _(event) -> None:
@@ -178,11 +188,17 @@ class SceneEditor:
             hx, hy = spec.half_extents
             color = _rgb(spec.rgba)
             if spec.shape == "disc":
-                body = scene.add_cylinder(f"{ctl.name}/body", radius=hx, height=spec.height, color=color,
-                                          position=(0.0, 0.0, spec.height / 2))
+                body = scene.add_cylinder(
+                    f"{ctl.name}/body", radius=hx, height=spec.height, color=color, position=(0.0, 0.0, spec.height / 2)
+                )
             else:
-                body = scene.add_box(f"{ctl.name}/body", color=color, dimensions=(2 * hx, 2 * hy, spec.height),
-                                     wxyz=_yaw_wxyz(o.yaw), position=(0.0, 0.0, spec.height / 2))
+                body = scene.add_box(
+                    f"{ctl.name}/body",
+                    color=color,
+                    dimensions=(2 * hx, 2 * hy, spec.height),
+                    wxyz=_yaw_wxyz(o.yaw),
+                    position=(0.0, 0.0, spec.height / 2),
+                )
             tag = geo.OBJECT_NAMES[o.kind] + ("  (target)" if o.kind == sc.target else "")
             scene.add_label(f"{ctl.name}/label", tag, position=(0.0, 0.0, spec.height + 0.4))
             if sc.task == "semantic":
@@ -193,24 +209,44 @@ class SceneEditor:
             for i, sh in enumerate(b.shapes()):
                 h = geo.BLOCKER_BARRIER_HEIGHT if i == 0 else geo.OBJECT_SPECS["forklift"].height
                 color = _rgb(geo.BLOCKER_BARRIER_RGBA) if i == 0 else _rgb(geo.OBJECT_SPECS["forklift"].rgba)
-                scene.add_box(f"{ctl.name}/part{i}", color=color, dimensions=(2 * sh.hx, 2 * sh.hy, h),
-                              position=(sh.cx - b.x, 0.0, h / 2))
+                scene.add_box(
+                    f"{ctl.name}/part{i}",
+                    color=color,
+                    dimensions=(2 * sh.hx, 2 * sh.hy, h),
+                    position=(sh.cx - b.x, 0.0, h / 2),
+                )
             scene.add_label(f"{ctl.name}/label", f"blocked {b.aisle}", position=(0.0, 0.0, 2.8))
         s = sc.start
         ctl = self._control("start", "start", s.x, s.y)
-        scene.add_cylinder(f"{ctl.name}/robot", radius=fp.ROBOT_RADIUS, height=fp.ROBOT_HEIGHT, color=(30, 30, 30),
-                           position=(0.0, 0.0, fp.ROBOT_HEIGHT / 2))
-        scene.add_box(f"{ctl.name}/heading", color=(240, 240, 240), dimensions=(0.5, 0.08, 0.05),
-                      wxyz=_yaw_wxyz(s.yaw), position=(0.25 * math.cos(s.yaw), 0.25 * math.sin(s.yaw), fp.ROBOT_HEIGHT + 0.03))
+        scene.add_cylinder(
+            f"{ctl.name}/robot",
+            radius=fp.ROBOT_RADIUS,
+            height=fp.ROBOT_HEIGHT,
+            color=(30, 30, 30),
+            position=(0.0, 0.0, fp.ROBOT_HEIGHT / 2),
+        )
+        scene.add_box(
+            f"{ctl.name}/heading",
+            color=(240, 240, 240),
+            dimensions=(0.5, 0.08, 0.05),
+            wxyz=_yaw_wxyz(s.yaw),
+            position=(0.25 * math.cos(s.yaw), 0.25 * math.sin(s.yaw), fp.ROBOT_HEIGHT + 0.03),
+        )
         scene.add_label(f"{ctl.name}/label", "start", position=(0.0, 0.0, 1.0))
         if sc.goal is not None:
             ctl = self._control("goal", "goal", sc.goal.x, sc.goal.y)
-            scene.add_cylinder(f"{ctl.name}/disc", radius=1.0, height=0.02, color=(60, 170, 60), opacity=0.6,
-                               position=(0.0, 0.0, 0.01))
+            scene.add_cylinder(
+                f"{ctl.name}/disc", radius=1.0, height=0.02, color=(60, 170, 60), opacity=0.6, position=(0.0, 0.0, 0.01)
+            )
             scene.add_label(f"{ctl.name}/label", "goal (or click the floor)", position=(0.0, 0.0, 0.6))
-        hint = ("drag an object or the start; **click an object** to make it the target" if sc.task == "semantic"
-                else "drag the start, the goal or a blocker (along its aisle); **click the floor** to set the goal")
-        self._status.content = (f"**{sc.name or sc.task}** · {hint}" + (f"\n\n:warning: {self.error}" if self.error else ""))
+        hint = (
+            "drag an object or the start; **click an object** to make it the target"
+            if sc.task == "semantic"
+            else "drag the start, the goal or a blocker (along its aisle); **click the floor** to set the goal"
+        )
+        self._status.content = f"**{sc.name or sc.task}** · {hint}" + (
+            f"\n\n:warning: {self.error}" if self.error else ""
+        )
 
     def close(self) -> None:
         self.server.stop()

@@ -5,6 +5,7 @@ listen on every interface), a memory limit for the server's buffer, and dies wit
 instead of with a garbage-collected stream object. Both servers bind to 127.0.0.1 unless the caller
 deliberately passes another host.
 """
+
 from __future__ import annotations
 
 import atexit
@@ -24,9 +25,6 @@ from infravla.viz.processes import rerun_cli as _rerun_cli
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_MEMORY_LIMIT = "512MiB"  # the server's buffer for late-joining viewers; older messages are dropped
-
-
-
 
 
 def _die_with_parent() -> None:
@@ -76,8 +74,15 @@ class ViewerError(UserError, RuntimeError):
 class LiveViewer:
     """``rerun --serve-web`` bound to ``host``; SDKs stream to ``uri``, browsers open ``url``."""
 
-    def __init__(self, host: str = DEFAULT_HOST, grpc_port: int = 0, web_port: int = 0,
-                 memory_limit: str = DEFAULT_MEMORY_LIMIT, public_host: str | None = None, timeout_s: float = 30.0):
+    def __init__(
+        self,
+        host: str = DEFAULT_HOST,
+        grpc_port: int = 0,
+        web_port: int = 0,
+        memory_limit: str = DEFAULT_MEMORY_LIMIT,
+        public_host: str | None = None,
+        timeout_s: float = 30.0,
+    ):
         self.host = host
         self.public_host = public_host or (host if host != "0.0.0.0" else "127.0.0.1")
         self.grpc_port = grpc_port or free_port(host)
@@ -88,10 +93,24 @@ class LiveViewer:
         self._log = tempfile.NamedTemporaryFile(prefix="infravla-rerun-", suffix=".log", delete=False)
         env = {**os.environ, "RERUN_ANALYTICS": "0"}
         self.proc = _popen(
-            _rerun_cli() + ["--serve-web", "--bind", host, "--port", str(self.grpc_port),
-                            "--web-viewer-port", str(self.web_port), "--server-memory-limit", memory_limit],
-            stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+            _rerun_cli()
+            + [
+                "--serve-web",
+                "--bind",
+                host,
+                "--port",
+                str(self.grpc_port),
+                "--web-viewer-port",
+                str(self.web_port),
+                "--server-memory-limit",
+                memory_limit,
+            ],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+        )
         atexit.register(self.close)
         deadline = time.monotonic() + timeout_s
         while not (port_in_use(host, self.grpc_port) and port_in_use(host, self.web_port)):

@@ -1,5 +1,6 @@
 """Attribution over the input tokens for one step of a rollout: heat maps over the ceiling views and
 modality shares (integrated gradients, captum)."""
+
 from __future__ import annotations
 
 import common
@@ -7,8 +8,10 @@ import streamlit as st
 
 from infravla.probes.attribution import OUTPUTS
 
-OUTPUT_LABELS = {"lateral5": "lateral offset of the 5th (executed) waypoint",
-                 "waypoints": "the whole waypoint vector (squared norm)"}
+OUTPUT_LABELS = {
+    "lateral5": "lateral offset of the 5th (executed) waypoint",
+    "waypoints": "the whole waypoint vector (squared norm)",
+}
 
 
 def _frame(sc, pose, cfg) -> dict:
@@ -24,17 +27,23 @@ def _frame(sc, pose, cfg) -> dict:
 
 def render() -> None:
     st.header("Attribution over CCTV tokens")
-    st.caption("Which input tokens the chosen output depends on, by integrated gradients on the token embeddings "
-               "(the baseline is the all-zero sequence, the action tokens keeping their instruction-free value). "
-               "Shares of |attribution| per modality sum to 1; the convergence delta is captum's completeness gap "
-               "and should be small next to the output change. See docs/probes.md for why this method.")
+    st.caption(
+        "Which input tokens the chosen output depends on, by integrated gradients on the token embeddings "
+        "(the baseline is the all-zero sequence, the action tokens keeping their instruction-free value). "
+        "Shares of |attribution| per modality sum to 1; the convergence delta is captum's completeness gap "
+        "and should be small next to the output change. See docs/probes.md for why this method."
+    )
     last = st.session_state.get("last_rollout")
     sc = common.scenario()
     if last and last["states"][0].record is not None:
         spec, state = last["runs"][0], last["states"][0]
         rec, ckpt = state.record, spec.checkpoint
-        src = st.radio("Frames from", [f"the last rollout ({spec.label})", "the current scenario's start"], key="attr_src",
-                       horizontal=True)
+        src = st.radio(
+            "Frames from",
+            [f"the last rollout ({spec.label})", "the current scenario's start"],
+            key="attr_src",
+            horizontal=True,
+        )
         use_rollout = src.startswith("the last")
     else:
         use_rollout = False
@@ -57,17 +66,24 @@ def render() -> None:
     seen = _frame(scenario, pose, model.cfg)
     att = _attribute(ckpt, scenario.to_json(), tuple(float(v) for v in pose), output)
     if not model.cfg.use_cctv:
-        st.info(f"{ckpt} has no ceiling-camera input (the baseline): its attribution is over the on-board view, "
-                "the goal and the instruction only.")
+        st.info(
+            f"{ckpt} has no ceiling-camera input (the baseline): its attribution is over the on-board view, "
+            "the goal and the instruction only."
+        )
     from infravla.viz.recording import heatmap_grid
 
     left, right = st.columns([1.6, 1])
     with left:
-        st.image(heatmap_grid(seen["cctv"], att, pose=tuple(float(v) for v in pose)), width="stretch",
-                 caption="ceiling views NW NE / SW SE with |attribution| per CCTV token (one colour scale for all)")
+        st.image(
+            heatmap_grid(seen["cctv"], att, pose=tuple(float(v) for v in pose)),
+            width="stretch",
+            caption="ceiling views NW NE / SW SE with |attribution| per CCTV token (one colour scale for all)",
+        )
     with right:
         st.image(seen["onboard"], caption="on-board view", width=220)
-        st.bar_chart({k: v for k, v in att.shares.items()}, horizontal=True, y_label="", x_label="share of |attribution|")
+        st.bar_chart(
+            {k: v for k, v in att.shares.items()}, horizontal=True, y_label="", x_label="share of |attribution|"
+        )
         m1, m2 = st.columns(2)
         m1.metric("output change from baseline", f"{att.output_change:.3f}")
         m2.metric("convergence delta", f"{att.delta:.2e}")
@@ -77,7 +93,10 @@ def render() -> None:
 
             side = state.saved.path.with_suffix(".attribution.rrd") if state.saved and state.saved.path else None
             append_attribution(state.recorder.recording_id, t, seen, att, save=side, live_uri=common.viewer(0).uri)
-            st.success(f"logged at step {t} into the live viewer" + (f" and `{side}` (open both: `rerun {state.saved.path} {side}`)" if side else ""))
+            st.success(
+                f"logged at step {t} into the live viewer"
+                + (f" and `{side}` (open both: `rerun {state.saved.path} {side}`)" if side else "")
+            )
 
 
 @st.cache_data(max_entries=64, show_spinner="integrated gradients over the tokens (about a second) ...")

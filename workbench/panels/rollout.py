@@ -1,4 +1,5 @@
 """Rollouts streamed live to embedded Rerun viewers, one or two checkpoints side by side."""
+
 from __future__ import annotations
 
 import time
@@ -18,11 +19,19 @@ def start_job(names: list[str], sc, max_steps: int, attribution_every: int, swap
     for i, name in enumerate(names):
         model, _ = common.policy(name)
         tag = "swap-" if swap_with is not None else ""
-        runs.append(RunSpec(
-            label=f"{name} on {common.display_name(sc)}" + (f" seeing {swap_with.name or 'B'}'s cameras" if swap_with is not None else ""),
-            model=model, scenario=sc, save=common.recordings() / f"{stamp}-{tag}{name}-{common.file_stem(sc)}.rrd",
-            latest=common.recordings() / ("run.rrd" if i == 0 else "run-compare.rrd"),
-            live_uri=common.viewer(i).uri, swap_with=swap_with, checkpoint=name))
+        runs.append(
+            RunSpec(
+                label=f"{name} on {common.display_name(sc)}"
+                + (f" seeing {swap_with.name or 'B'}'s cameras" if swap_with is not None else ""),
+                model=model,
+                scenario=sc,
+                save=common.recordings() / f"{stamp}-{tag}{name}-{common.file_stem(sc)}.rrd",
+                latest=common.recordings() / ("run.rrd" if i == 0 else "run-compare.rrd"),
+                live_uri=common.viewer(i).uri,
+                swap_with=swap_with,
+                checkpoint=name,
+            )
+        )
     job = RolloutJob(runs, max_steps=max_steps, attribution_every=attribution_every, pool=common.env_pool()).start()
     st.session_state["job"] = job
     return job
@@ -67,26 +76,52 @@ def progress() -> None:
 def render() -> None:
     sc = common.scenario()
     st.header("Rollout")
-    st.caption("The policy drives the robot closed loop at 3 Hz on the current scenario: each step it predicts 8 "
-               "waypoints from the on-board view, the four ceiling views, its goal and the instruction, and the 5th "
-               "waypoint is executed. The viewer shows the ceiling views, the on-board view, the plan view with the "
-               "A* path, the executed path and the predicted waypoints (5th in magenta), and time series. Every "
-               f"rollout is also saved to `{common.recordings()}/` (the latest as `run.rrd`).")
+    st.caption(
+        "The policy drives the robot closed loop at 3 Hz on the current scenario: each step it predicts 8 "
+        "waypoints from the on-board view, the four ceiling views, its goal and the instruction, and the 5th "
+        "waypoint is executed. The viewer shows the ceiling views, the on-board view, the plan view with the "
+        "A* path, the executed path and the predicted waypoints (5th in magenta), and time series. Every "
+        f"rollout is also saved to `{common.recordings()}/` (the latest as `run.rrd`)."
+    )
     st.markdown(f"Scenario `{common.display_name(sc)}`: {ed.summary(sc)}")
     names = common.policies(sc.task)
     if not names:
         st.error(f"no shipped checkpoint for the {sc.task} task")
         return
     c1, c2, c3, c4 = st.columns([2, 2, 1.5, 1.5])
-    ckpt = c1.selectbox("Checkpoint", names, common.default_checkpoint(sc.task, names), key=f"ckpt_{sc.task}",
-                        help="`infravla checkpoints` says what each one is")
+    ckpt = c1.selectbox(
+        "Checkpoint",
+        names,
+        common.default_checkpoint(sc.task, names),
+        key=f"ckpt_{sc.task}",
+        help="`infravla checkpoints` says what each one is",
+    )
     others = ["none"] + [n for n in names if n != ckpt]
-    other = c2.selectbox("Compare with (side by side)", others, 0, key=f"cmp_{sc.task}",
-                         help="e.g. the baseline without cameras next to InfraVLA, on the same scenario")
-    max_steps = c3.slider("Max decision steps", 10, 400, 150 if sc.task == "semantic" else 300, 10, key="max_steps",
-                          help="3 steps per second of robot time")
-    attr = c4.slider("Attribution every N steps", 0, 30, 0, 1, key="attr_every",
-                     help="integrated gradients over the tokens, logged into the recording (about 1 s each; 0 = off)")
+    other = c2.selectbox(
+        "Compare with (side by side)",
+        others,
+        0,
+        key=f"cmp_{sc.task}",
+        help="e.g. the baseline without cameras next to InfraVLA, on the same scenario",
+    )
+    max_steps = c3.slider(
+        "Max decision steps",
+        10,
+        400,
+        150 if sc.task == "semantic" else 300,
+        10,
+        key="max_steps",
+        help="3 steps per second of robot time",
+    )
+    attr = c4.slider(
+        "Attribution every N steps",
+        0,
+        30,
+        0,
+        1,
+        key="attr_every",
+        help="integrated gradients over the tokens, logged into the recording (about 1 s each; 0 = off)",
+    )
     job = st.session_state.get("job")
     running = job is not None and not job.done
     b1, b2, _ = st.columns([1, 1, 4])

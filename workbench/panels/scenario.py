@@ -1,4 +1,5 @@
 """Scenario editor: the form, load / save / sample / test set, the plan view and the 3D scene (viser)."""
+
 from __future__ import annotations
 
 import math
@@ -14,7 +15,10 @@ from infravla.tasks import generators as gen
 from infravla.tasks.scenario import Scenario, ScenarioError, default_instruction
 
 SEED_MAX = 2**31 - 1
-SPLITS = {"semantic": ("test", "ood", "anystart", "synonyms", "synonyms-blind", "phrasing", "phrasing-blind"), "spatial": ("test", "ood", "anystart")}
+SPLITS = {
+    "semantic": ("test", "ood", "anystart", "synonyms", "synonyms-blind", "phrasing", "phrasing-blind"),
+    "spatial": ("test", "ood", "anystart"),
+}
 
 
 def _k(name: str) -> str:
@@ -50,19 +54,30 @@ def _errors(owner: str) -> None:
 def _sources(sc: Scenario) -> None:
     with st.expander("Load, save, sample or pick a test scenario", expanded=False):
         c1, c2, c3 = st.columns([1, 2, 1])
-        split = c1.selectbox("Test split", SPLITS[sc.task], key="src_split",
-                             help="the fixed evaluation scenarios of `infravla eval --split`")
+        split = c1.selectbox(
+            "Test split",
+            SPLITS[sc.task],
+            key="src_split",
+            help="the fixed evaluation scenarios of `infravla eval --split`",
+        )
         name = c2.selectbox("Test scenario", common.testset_names(sc.task, split), key=f"src_name_{sc.task}_{split}")
         if c3.button("Use it", key="src_use", help="replace the current scenario with this test scenario"):
             common.set_scenario(common.testset_scenario(sc.task, split, name))
             st.rerun()
         c1, c2 = st.columns([1, 1])
-        seed = c1.number_input("Seed", value=0, step=1, key="src_seed",
-                               help=f"the same seed always draws the same scenario (0 to {SEED_MAX})")
+        seed = c1.number_input(
+            "Seed",
+            value=0,
+            step=1,
+            key="src_seed",
+            help=f"the same seed always draws the same scenario (0 to {SEED_MAX})",
+        )
         bad_seed = not 0 <= seed <= SEED_MAX
         if bad_seed:
             c1.error(f"seed {seed}: must lie in [0, {SEED_MAX}]", icon="⚠️")
-        if c2.button("Sample a random scenario", key="src_sample", help="drawn like the training data", disabled=bad_seed):
+        if c2.button(
+            "Sample a random scenario", key="src_sample", help="drawn like the training data", disabled=bad_seed
+        ):
             common.set_scenario(sample_scenario(sc.task, int(seed)))
             st.rerun()
         up = st.file_uploader("Load a scenario JSON (docs/scenario.md)", type=["json"], key="src_upload")
@@ -76,22 +91,49 @@ def _sources(sc: Scenario) -> None:
                 st.session_state["load_error"] = f"{up.name}: {e}"
         if st.session_state.get("load_error"):
             st.error(st.session_state["load_error"], icon="⚠️")
-        st.download_button("Save the scenario as JSON", sc.to_json() + "\n", file_name=f"{common.file_stem(sc)}.json",
-                           mime="application/json", key="src_save")
+        st.download_button(
+            "Save the scenario as JSON",
+            sc.to_json() + "\n",
+            file_name=f"{common.file_stem(sc)}.json",
+            mime="application/json",
+            key="src_save",
+        )
 
 
 def _pose_inputs(label: str, pose, key: str, yaw: bool = True) -> dict:
     c1, c2, c3 = st.columns(3)
     # no min / max on the fields: an out-of-range value reaches the scenario check, whose reason is shown as
     # text next to the field (a limited number box only turns red with the reason on hover)
-    x = c1.number_input(f"{label} x (m, east)", value=float(pose.x), step=0.5, key=_k(f"{key}_x"), on_change=_touch, args=(key,),
-                        help=f"{fp.X_MIN:g} to {fp.X_MAX:g}")
-    y = c2.number_input(f"{label} y (m, north)", value=float(pose.y), step=0.5, key=_k(f"{key}_y"), on_change=_touch, args=(key,),
-                        help=f"{fp.Y_MIN:g} to {fp.Y_MAX:g}")
+    x = c1.number_input(
+        f"{label} x (m, east)",
+        value=float(pose.x),
+        step=0.5,
+        key=_k(f"{key}_x"),
+        on_change=_touch,
+        args=(key,),
+        help=f"{fp.X_MIN:g} to {fp.X_MAX:g}",
+    )
+    y = c2.number_input(
+        f"{label} y (m, north)",
+        value=float(pose.y),
+        step=0.5,
+        key=_k(f"{key}_y"),
+        on_change=_touch,
+        args=(key,),
+        help=f"{fp.Y_MIN:g} to {fp.Y_MAX:g}",
+    )
     out = {"x": round(x, 3), "y": round(y, 3), "yaw": float(pose.yaw)}
     if yaw:
-        deg = c3.slider(f"{label} heading (deg, 0 = east)", -180, 180, int(round(math.degrees(pose.yaw))), 5, key=_k(f"{key}_yaw"),
-                        on_change=_touch, args=(key,))
+        deg = c3.slider(
+            f"{label} heading (deg, 0 = east)",
+            -180,
+            180,
+            int(round(math.degrees(pose.yaw))),
+            5,
+            key=_k(f"{key}_yaw"),
+            on_change=_touch,
+            args=(key,),
+        )
         out["yaw"] = round(math.radians(deg), 4)
     return out if key in _touched() else pose.to_dict()
 
@@ -105,35 +147,97 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
         aisle0, along0, off0 = ed.object_slot(o.x, o.y) if o else (ed.ELSEWHERE, 0.0, 0.0)
         c1, c2, c3, c4 = st.columns([1.6, 2, 2, 1.3])  # the aisle box wide enough for "elsewhere"
         choices = list(fp.AISLE_NAMES) + [ed.ELSEWHERE]
-        aisle = c1.selectbox(geo.OBJECT_NAMES[kind], choices, choices.index(aisle0), key=_k(f"obj_{kind}_aisle"), on_change=_touch, args=(kind,),
-                             help="the aisle it stands in (or 'elsewhere' for a free x, y)")
+        aisle = c1.selectbox(
+            geo.OBJECT_NAMES[kind],
+            choices,
+            choices.index(aisle0),
+            key=_k(f"obj_{kind}_aisle"),
+            on_change=_touch,
+            args=(kind,),
+            help="the aisle it stands in (or 'elsewhere' for a free x, y)",
+        )
         same = aisle == aisle0
         if aisle == ed.ELSEWHERE:
-            along = c2.number_input("x (m)", value=float(o.x if o else 0.0), step=0.5, key=_k(f"obj_{kind}_x"), on_change=_touch, args=(kind,),
-                                    help=f"{fp.X_MIN:g} to {fp.X_MAX:g}")
-            off = c3.number_input("y (m)", value=float(o.y if o else 0.0), step=0.5, key=_k(f"obj_{kind}_y"), on_change=_touch, args=(kind,),
-                                  help=f"{fp.Y_MIN:g} to {fp.Y_MAX:g}")
+            along = c2.number_input(
+                "x (m)",
+                value=float(o.x if o else 0.0),
+                step=0.5,
+                key=_k(f"obj_{kind}_x"),
+                on_change=_touch,
+                args=(kind,),
+                help=f"{fp.X_MIN:g} to {fp.X_MAX:g}",
+            )
+            off = c3.number_input(
+                "y (m)",
+                value=float(o.y if o else 0.0),
+                step=0.5,
+                key=_k(f"obj_{kind}_y"),
+                on_change=_touch,
+                args=(kind,),
+                help=f"{fp.Y_MIN:g} to {fp.Y_MAX:g}",
+            )
         else:
             # a different aisle than the scenario's starts in its outer half (where the task places objects)
             default_along = along0 if same else (0.25 * length if aisle[0] == "W" else 0.75 * length)
-            along = c2.slider("along the aisle (m from its west end)", 0.0, round(length, 2), round(float(default_along), 2), 0.1,
-                              key=_k(f"obj_{kind}_along_{aisle}"), on_change=_touch, args=(kind,))
-            off = c3.slider("north of the centre line (m)", -ed.MAX_OFFSET_M, ed.MAX_OFFSET_M,
-                            round(float(off0 if same else 0.0), 2), 0.05, key=_k(f"obj_{kind}_off_{aisle}"), on_change=_touch, args=(kind,))
-        yaw = c4.slider("yaw (deg)", -180, 180, int(round(math.degrees(o.yaw if o else 0.0))), 5, key=_k(f"obj_{kind}_yaw"), on_change=_touch, args=(kind,))
+            along = c2.slider(
+                "along the aisle (m from its west end)",
+                0.0,
+                round(length, 2),
+                round(float(default_along), 2),
+                0.1,
+                key=_k(f"obj_{kind}_along_{aisle}"),
+                on_change=_touch,
+                args=(kind,),
+            )
+            off = c3.slider(
+                "north of the centre line (m)",
+                -ed.MAX_OFFSET_M,
+                ed.MAX_OFFSET_M,
+                round(float(off0 if same else 0.0), 2),
+                0.05,
+                key=_k(f"obj_{kind}_off_{aisle}"),
+                on_change=_touch,
+                args=(kind,),
+            )
+        yaw = c4.slider(
+            "yaw (deg)",
+            -180,
+            180,
+            int(round(math.degrees(o.yaw if o else 0.0))),
+            5,
+            key=_k(f"obj_{kind}_yaw"),
+            on_change=_touch,
+            args=(kind,),
+        )
         placements[kind] = (aisle, along, off, math.radians(yaw))
         _errors(f"object:{kind}")
     touched = _touched()
     doc = ed.with_objects(doc, placements)
     placed = {o["kind"]: o for o in doc["objects"]}
     order = [o.kind for o in b.objects] + [k for k in placed if k not in {o.kind for o in b.objects}]
-    doc["objects"] = [placed[k] if k in touched or k not in {o.kind for o in b.objects}
-                      else next(o.to_dict() for o in b.objects if o.kind == k) for k in order]
+    doc["objects"] = [
+        placed[k]
+        if k in touched or k not in {o.kind for o in b.objects}
+        else next(o.to_dict() for o in b.objects if o.kind == k)
+        for k in order
+    ]
     st.markdown("**Goal**: the object to reach and the instruction the robot is given.")
     c1, c2 = st.columns([1, 2])
-    target = c1.selectbox("Target object", geo.OBJECT_KINDS, geo.OBJECT_KINDS.index(b.target),
-                          format_func=geo.OBJECT_NAMES.get, key=_k("target"), on_change=_target_changed)
-    text = c2.text_input("Instruction (free text: try a synonym, paper Table III)", b.instruction, key=_k("instruction"), on_change=_touch, args=("instruction",))
+    target = c1.selectbox(
+        "Target object",
+        geo.OBJECT_KINDS,
+        geo.OBJECT_KINDS.index(b.target),
+        format_func=geo.OBJECT_NAMES.get,
+        key=_k("target"),
+        on_change=_target_changed,
+    )
+    text = c2.text_input(
+        "Instruction (free text: try a synonym, paper Table III)",
+        b.instruction,
+        key=_k("instruction"),
+        on_change=_touch,
+        args=("instruction",),
+    )
     _errors("target")
     _errors("instruction")
     st.markdown("**Start** (the paper's semantic start is the hall's centre, facing east)")
@@ -160,10 +264,21 @@ def _spatial_form(b: Scenario, doc: dict) -> dict:
         lo, hi = ed.blocker_limits(aisle)
         far = gen.blocker_x_range(aisle)
         c1, c2 = st.columns([1, 3])
-        on = c1.checkbox(f"{aisle} blocked", aisle in current, key=_k(f"blk_{aisle}_on"), on_change=_touch, args=(aisle,))
-        x = c2.slider(f"{aisle} barrier x (m)", round(lo, 2), round(hi, 2), round(float(current.get(aisle, (far[0] + far[1]) / 2)), 2),
-                      0.1, key=_k(f"blk_{aisle}_x"), disabled=not on, on_change=_touch, args=(aisle,),
-                      help=f"the task places blockers in the far third, x in [{far[0]:.1f}, {far[1]:.1f}], out of the on-board camera's reach")
+        on = c1.checkbox(
+            f"{aisle} blocked", aisle in current, key=_k(f"blk_{aisle}_on"), on_change=_touch, args=(aisle,)
+        )
+        x = c2.slider(
+            f"{aisle} barrier x (m)",
+            round(lo, 2),
+            round(hi, 2),
+            round(float(current.get(aisle, (far[0] + far[1]) / 2)), 2),
+            0.1,
+            key=_k(f"blk_{aisle}_x"),
+            disabled=not on,
+            on_change=_touch,
+            args=(aisle,),
+            help=f"the task places blockers in the far third, x in [{far[0]:.1f}, {far[1]:.1f}], out of the on-board camera's reach",
+        )
         if on:
             blocked[aisle] = x if aisle in _touched() or aisle not in current else current[aisle]
         _errors(f"blocker:{aisle}")
@@ -194,13 +309,23 @@ def _sync_from_3d() -> None:
 def render() -> None:
     sc = common.scenario()
     st.header("Scenario")
-    st.caption("What the robot faces: the objects (semantic task) or the blocked aisles (spatial task), the start and "
-               "the goal. Every change is checked at once; an invalid one is explained next to its field and the "
-               "last valid scenario is kept. Edits here and drags in the 3D scene are the same scenario.")
-    st.info("**Next:** edit the scene below or pick a test scenario (*Load, save, sample or pick a test scenario*), "
-            "then open **Rollout** in the sidebar and press **Run**.", icon="👉")
-    task = st.segmented_control("Task", ["semantic", "spatial"], default=sc.task, key=_k("task"),
-                                help="semantic: reach a named object; spatial: reach a goal around blocked aisles")
+    st.caption(
+        "What the robot faces: the objects (semantic task) or the blocked aisles (spatial task), the start and "
+        "the goal. Every change is checked at once; an invalid one is explained next to its field and the "
+        "last valid scenario is kept. Edits here and drags in the 3D scene are the same scenario."
+    )
+    st.info(
+        "**Next:** edit the scene below or pick a test scenario (*Load, save, sample or pick a test scenario*), "
+        "then open **Rollout** in the sidebar and press **Run**.",
+        icon="👉",
+    )
+    task = st.segmented_control(
+        "Task",
+        ["semantic", "spatial"],
+        default=sc.task,
+        key=_k("task"),
+        help="semantic: reach a named object; spatial: reach a goal around blocked aisles",
+    )
     if task and task != sc.task:
         common.set_scenario(common.default_scenario(task))
         st.rerun()
@@ -235,8 +360,10 @@ def render() -> None:
         sc = common.scenario()
         st.markdown(f"**Plan view**: {ed.summary(sc)}. Orange: the A* supervisor's path.")
         st.image(_plan_png(sc.to_json()), width="stretch")
-        st.markdown("**3D scene**: drag the gizmos to move objects, blockers (along their aisle), the start or the goal; "
-                    "click the floor to set the goal (spatial) or an object to make it the target (semantic).")
+        st.markdown(
+            "**3D scene**: drag the gizmos to move objects, blockers (along their aisle), the start or the goal; "
+            "click the floor to set the goal (spatial) or an object to make it the target (semantic)."
+        )
         try:
             st.iframe(common.scene_editor().url, height=460)
         except Exception as e:

@@ -1,4 +1,5 @@
 """Counterfactual swap: give the policy one rollout's robot and the other rollout's ceiling views."""
+
 from __future__ import annotations
 
 import common
@@ -39,10 +40,12 @@ def plan_image(own, other, res: dict, k: int):
 
     t = res["steps"][k]
     pose = own.poses[t]
-    paths = [(waypoints_world(pose, res["label_own"][k]), (40, 160, 40)),
-             (waypoints_world(pose, res["label_other"][k]), (200, 120, 0)),
-             (waypoints_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
-             (waypoints_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200))]
+    paths = [
+        (waypoints_world(pose, res["label_own"][k]), (40, 160, 40)),
+        (waypoints_world(pose, res["label_other"][k]), (200, 120, 0)),
+        (waypoints_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
+        (waypoints_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200)),
+    ]
     return plan_view(own.scenario, executed=own.poses[: t + 1], extra_paths=[(p, c[::-1]) for p, c in paths])
 
 
@@ -50,23 +53,37 @@ def render() -> None:
     sc = common.scenario()
     task = sc.task
     st.header("Counterfactual swap")
-    st.caption("A counterfactual pair: two rollouts from the same start whose scenes differ only in what the ceiling "
-               "cameras show, so their routes split (the paper's §IV-C). Give the policy rollout A's robot (on-board "
-               "view, pose, goal, instruction) but B's ceiling views. A policy that reads the cameras follows B's way; "
-               "a copycat follows its own on-board view (A's way). The swap score is the share of steps that follow "
-               "the cameras; `infravla probe` computes it over the whole probe set.")
+    st.caption(
+        "A counterfactual pair: two rollouts from the same start whose scenes differ only in what the ceiling "
+        "cameras show, so their routes split (the paper's §IV-C). Give the policy rollout A's robot (on-board "
+        "view, pose, goal, instruction) but B's ceiling views. A policy that reads the cameras follows B's way; "
+        "a copycat follows its own on-board view (A's way). The swap score is the share of steps that follow "
+        "the cameras; `infravla probe` computes it over the whole probe set."
+    )
     names = common.policies(task, cctv_only=True)
     if not names:
         st.error(f"no shipped {task} checkpoint with ceiling cameras")
         return
     ckpt = st.selectbox("Checkpoint", names, common.default_checkpoint(task, names), key=f"swap_ckpt_{task}")
     ds, pairs = probe_data(task)
-    labels = [f"pair {i}: A = {_traj(task, a).scenario.name}, B = {_traj(task, b).scenario.name}" for i, (a, b) in enumerate(pairs[:40])]
+    labels = [
+        f"pair {i}: A = {_traj(task, a).scenario.name}, B = {_traj(task, b).scenario.name}"
+        for i, (a, b) in enumerate(pairs[:40])
+    ]
     # a row of its own: the two scenario names are long and a narrower box cuts them off
-    pi = st.selectbox(f"Counterfactual pair ({task} probe set)", range(len(labels)), format_func=labels.__getitem__, key=f"pair_{task}")
+    pi = st.selectbox(
+        f"Counterfactual pair ({task} probe set)",
+        range(len(labels)),
+        format_func=labels.__getitem__,
+        key=f"pair_{task}",
+    )
     a, b = pairs[pi]
-    direction = st.radio("Which robot, whose cameras", ["A's robot with B's ceiling views", "B's robot with A's ceiling views"],
-                         horizontal=True, key="swap_dir")
+    direction = st.radio(
+        "Which robot, whose cameras",
+        ["A's robot with B's ceiling views", "B's robot with A's ceiling views"],
+        horizontal=True,
+        key="swap_dir",
+    )
     own_i, other_i = (a, b) if direction.startswith("A") else (b, a)
     letters = ("A", "B") if direction.startswith("A") else ("B", "A")
     own, other = _traj(task, own_i), _traj(task, other_i)
@@ -77,27 +94,40 @@ def render() -> None:
     votes = res["votes"]
     cams = sum(v["follows"] == "cctv" for v in votes)
     c1, c2, c3 = st.columns(3)
-    c1.metric("swap score (this direction)", f"{cams / len(votes):.2f}" if votes else "n/a",
-              help="share of decisive steps whose prediction is closer to the swapped views' label")
+    c1.metric(
+        "swap score (this direction)",
+        f"{cams / len(votes):.2f}" if votes else "n/a",
+        help="share of decisive steps whose prediction is closer to the swapped views' label",
+    )
     c2.metric("decisive steps", len(votes), help="steps where the two labels differ by at least 0.25 m")
-    c3.metric("before the routes split", sum(v["before_split"] for v in votes),
-              help="A and B still stand at the same pose: the ceiling views are the only input that differs")
+    c3.metric(
+        "before the routes split",
+        sum(v["before_split"] for v in votes),
+        help="A and B still stand at the same pose: the ceiling views are the only input that differs",
+    )
     k = st.slider("Snippet step", 0, len(res["steps"]) - 1, 0, key=f"swap_step_{ckpt}_{pi}_{own_i}")
-    st.image(plan_image(own, other, res, k), width="stretch",
-             caption="green: the robot's own label; orange: the swapped scene's label; grey: prediction with its own "
-                     "ceiling views; magenta: prediction with the swapped views; red: the path so far")
+    st.image(
+        plan_image(own, other, res, k),
+        width="stretch",
+        caption="green: the robot's own label; orange: the swapped scene's label; grey: prediction with its own "
+        "ceiling views; magenta: prediction with the swapped views; red: the path so far",
+    )
     t = res["steps"][k]
     vote = next((v for v in votes if v["t"] == t), None)
     if vote is None:
         st.caption("at this step the two labels nearly agree: no evidence either way")
     else:
-        st.markdown(f"Step {t}: the prediction with the swapped views follows **{'the cameras (B)' if vote['follows'] == 'cctv' else 'its own on-board view (A)'}** "
-                    f"(distance to own label {vote['dist_own_m']:.2f} m, to the swapped label {vote['dist_swapped_m']:.2f} m).")
+        st.markdown(
+            f"Step {t}: the prediction with the swapped views follows **{'the cameras (B)' if vote['follows'] == 'cctv' else 'its own on-board view (A)'}** "
+            f"(distance to own label {vote['dist_own_m']:.2f} m, to the swapped label {vote['dist_swapped_m']:.2f} m)."
+        )
     with st.expander("every step"):
         st.dataframe(votes, width="stretch")
     st.subheader("Closed loop")
-    st.caption(f"Drive {letters[0]}'s scenario while the policy sees {letters[1]}'s scene (rendered with the robot where "
-               "it really is), streamed to the viewer and saved like any rollout. The outcome says whose way it went.")
+    st.caption(
+        f"Drive {letters[0]}'s scenario while the policy sees {letters[1]}'s scene (rendered with the robot where "
+        "it really is), streamed to the viewer and saved like any rollout. The outcome says whose way it went."
+    )
     if st.button(f"Drive {letters[0]} with {letters[1]}'s cameras", key="swap_drive"):
         from panels.rollout import start_job
 
@@ -126,10 +156,12 @@ def _from_recording() -> None:
     from infravla.viz.plan import plan_view
 
     st.subheader("Along the last rollout")
-    st.caption("Replay the last rollout's recorded poses and, at each, predict with its own ceiling views and "
-               "with the views of a counterfactual scene (semantic: the named object trades places with one "
-               "in another quarter of the hall; spatial: each blocker moves to the other aisle of its row). "
-               "Where the two predictions part, the views decide; where they agree, the cameras are ignored.")
+    st.caption(
+        "Replay the last rollout's recorded poses and, at each, predict with its own ceiling views and "
+        "with the views of a counterfactual scene (semantic: the named object trades places with one "
+        "in another quarter of the hall; spatial: each blocker moves to the other aisle of its row). "
+        "Where the two predictions part, the views decide; where they agree, the cameras are ignored."
+    )
     last = st.session_state.get("last_rollout")
     if not last or last["states"][0].record is None:
         st.info("Run a rollout on the Rollout page first.")
@@ -146,16 +178,23 @@ def _from_recording() -> None:
         return
     poses = tuple(tuple(float(v) for v in p) for p in rec.poses[:-1])
     res = _along(spec.checkpoint, rec.scenario.to_json(), other.to_json(), poses)
-    st.markdown(f"Rollout: **{spec.label}**; counterfactual: `{other.name}`. Mean gap between the two predictions: "
-                f"**{float(np.mean(res['gap_m'])):.2f} m**.")
+    st.markdown(
+        f"Rollout: **{spec.label}**; counterfactual: `{other.name}`. Mean gap between the two predictions: "
+        f"**{float(np.mean(res['gap_m'])):.2f} m**."
+    )
     st.line_chart({"gap between own-view and swapped-view predictions (m)": res["gap_m"]}, x_label="step", height=180)
     k = st.slider("Step of the rollout", 0, len(poses) - 1, 0, key="along_step")
     pose = rec.poses[k]
-    paths = [(waypoints_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
-             (waypoints_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200))]
-    st.image(plan_view(rec.scenario, executed=rec.poses[: k + 1], extra_paths=[(p, c[::-1]) for p, c in paths]),
-             width="stretch", caption="grey: prediction with the rollout's own ceiling views; magenta: with the "
-                                      "counterfactual's; red: the path so far")
+    paths = [
+        (waypoints_world(pose, res["pred_own"][k][:, :2]), (160, 160, 160)),
+        (waypoints_world(pose, res["pred_swapped"][k][:, :2]), (200, 0, 200)),
+    ]
+    st.image(
+        plan_view(rec.scenario, executed=rec.poses[: k + 1], extra_paths=[(p, c[::-1]) for p, c in paths]),
+        width="stretch",
+        caption="grey: prediction with the rollout's own ceiling views; magenta: with the "
+        "counterfactual's; red: the path so far",
+    )
 
 
 def _closed_loop_progress() -> None:
@@ -171,7 +210,10 @@ def _closed_loop_progress() -> None:
 
         follows = swap_follows(pair[0], pair[1], state.record)
         (st.success if state.record.success else st.warning)(
-            describe_outcome(state.record, swap=pair, follows=follows, letters=st.session_state.get("swap_letters", ("A", "B"))))
+            describe_outcome(
+                state.record, swap=pair, follows=follows, letters=st.session_state.get("swap_letters", ("A", "B"))
+            )
+        )
         if state.saved and state.saved.path:
             st.caption(f"saved: `{state.saved.path}`")
     elif state.error:
