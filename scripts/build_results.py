@@ -40,6 +40,7 @@ class Col:
     header: str
     metric: tuple[str, ...]  # path inside a run's dict, e.g. ("sr",) or ("seen", "sr")
     kind: str = "pct"
+    optional: bool = False  # a run without this metric shows "not run" instead of stopping the build
 
 
 @dataclass(frozen=True)
@@ -515,6 +516,43 @@ TABLES: tuple[Table, ...] = (
     ),
 )
 
+GEN = "semantic_general.json"
+NB_GEN = "2026-12-18-generalisation.md"
+TABLES = TABLES + (
+    Table(
+        "generalisation",
+        "Generalisation: instructions as people type them, any start pose (not in the paper)",
+        "The held-out splits of issue 36, one pass each: `phrasing` (16 phrasings of ours x 12 rollouts), "
+        "`phrasing-blind` (24 phrasings written by someone who saw neither the code nor the training phrasings), "
+        "`anystart` (48 starts beside shelf ends, beside walls and anywhere, half facing away from the goal), "
+        "`synonyms` (Table III's words); `test` as in Table II. The paper names fixed start poses as a limitation.",
+        "infravla eval --checkpoint CKPT --split SPLIT [--max-steps 150] --json FILE, then "
+        "python scripts/add_result.py docs/results/semantic_general.json RUN.SPLIT FILE",
+        "paper",
+        tuple(
+            Col(header, (split, "sr"), optional=True)
+            for header, split in (
+                ("phrasing", "phrasing"),
+                ("phrasing-blind", "phrasing-blind"),
+                ("anystart", "anystart"),
+                ("synonyms", "synonyms"),
+                ("test", "test"),
+            )
+        ),
+        (
+            Row(
+                "shipped-stage2",
+                "the paper's recipe, stage 2 (`semantic-stage2`)",
+                GEN,
+                ("shipped_stage2",),
+                "-",
+                "infravla train --config semantic-stage2 --out runs/semantic-stage2",
+                NB_GEN,
+            ),
+        ),
+    ),
+)
+
 # The README's one table: (table id, row id, the columns shown beside the paper's figure)
 README_ROWS = (
     ("table-ii", "baseline", ("SR", "clearance")),
@@ -545,9 +583,19 @@ def lookup(data: dict, path, where: str):
     return node
 
 
+def has(data: dict, path) -> bool:
+    for part in path:
+        if not isinstance(data, dict) or part not in data:
+            return False
+        data = data[part]
+    return True
+
+
 def cell(row: Row, col: Col, cache: dict) -> str:
     data = load(row.file, cache)
     runs = [lookup(data, k, f"{row.file}") for k in row.keys]
+    if col.optional and any(not has(run, col.metric) for run in runs):
+        return "not run"
     values = [lookup(run, col.metric, f"{row.file} {k}") for run, k in zip(runs, row.keys)]
     if col.kind == "int":
         shown = []
