@@ -138,7 +138,7 @@ BENCHES["visibility"] = bench_visibility
 def rollout_observations(env, n: int, scenario_index: int = 0) -> list:
     """Up to ``n`` observations of the supervisor driving a test scenario of ``env``'s task (what a policy
     sees in closed loop: the robot is all that moves in the ceiling views)."""
-    from infravla.eval.rollout import PlanFollower, waypoint_to_command
+    from infravla.eval.rollout import PlanFollower, policy_command
     from infravla.tasks import generators as gen
 
     sc = gen.testset(env.task, "test")[scenario_index]
@@ -147,7 +147,7 @@ def rollout_observations(env, n: int, scenario_index: int = 0) -> list:
     for _ in range(n):
         stream.append(obs)
         wp = follower(obs)
-        obs, _, term, trunc, _ = env.step(list(waypoint_to_command(float(wp[4, 0]), float(wp[4, 1]), 5 / 3)))
+        obs, _, term, trunc, _ = env.step(list(policy_command(wp)))
         if term or trunc:
             break
     return stream
@@ -159,7 +159,7 @@ def bench_policy(repeats: int = 30) -> dict:
     closed-loop decision step (render + policy + control); training steps per second at batch 30."""
     import torch
 
-    from infravla.eval.rollout import EXECUTED_WAYPOINT, waypoint_to_command
+    from infravla.eval.rollout import policy_command
     from infravla.policy.configuration_infravla import InfraVLAConfig
     from infravla.policy.inputs import PolicyRunner
     from infravla.policy.modeling_infravla import InfraVLAPolicy, waypoint_loss, wrap_lora
@@ -221,7 +221,7 @@ def bench_policy(repeats: int = 30) -> dict:
     for _ in range(repeats):
         t = time.perf_counter()
         wp = runner(obs)
-        v, w = waypoint_to_command(float(wp[EXECUTED_WAYPOINT - 1, 0]), float(wp[EXECUTED_WAYPOINT - 1, 1]), 5 / 3)
+        v, w = policy_command(wp)
         obs, _, term, trunc, _ = env.step([max(v, 0.2), w])
         ts.append(time.perf_counter() - t)
         if term or trunc:

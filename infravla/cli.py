@@ -314,7 +314,7 @@ def cmd_mine_recovery(a) -> int:
     cfg = RecoveryConfig(d_r=a.d_r, eps_on=a.eps_on, k=a.k, seed=a.seed, route_errors_only=a.route_errors_only)
     from infravla.sim.env import WarehouseEnv
 
-    env = WarehouseEnv(task, SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size))
+    env = WarehouseEnv(task, SimConfig.for_policy(model.cfg))
     try:
         r = mine(PolicyRunner(model), a.data, a.out, cfg, env=env, progress=not a.quiet)
     except RuntimeError as e:
@@ -398,7 +398,7 @@ def cmd_eval(a) -> int:
     from infravla.sim.config import SimConfig
     from infravla.sim.env import WarehouseEnv  # (imports pybullet, which prints a line: after the checks)
 
-    env = WarehouseEnv(task, SimConfig(cctv_size=cfg.cctv_size, onboard_size=cfg.onboard_size), max_steps=a.max_steps)
+    env = WarehouseEnv(task, SimConfig.for_policy(cfg), max_steps=a.max_steps)
     runner = PolicyRunner(model)
     from tqdm import tqdm
 

@@ -40,6 +40,16 @@ def waypoint_to_command(x: float, y: float, horizon_s: float) -> tuple[float, fl
     return clip_command(v, v * kappa)
 
 
+EXECUTED_HORIZON_S = EXECUTED_WAYPOINT / fp.DECISION_HZ  # the executed waypoint lies this far ahead in time
+
+
+def policy_command(waypoints) -> tuple[float, float]:
+    """The wheel command of one decision step: the policy's 5th waypoint through the inverse unicycle model,
+    clipped (the controller of every closed loop here: rollouts, benchmarks)."""
+    x, y = np.asarray(waypoints, dtype=np.float64)[EXECUTED_WAYPOINT - 1, :2]
+    return waypoint_to_command(float(x), float(y), EXECUTED_HORIZON_S)
+
+
 @dataclass
 class Step:
     """One decision step as the rollout loop saw it. Step 0 is the reset (no prediction yet); step t > 0
@@ -113,7 +123,6 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_st
     obs, info = env.reset(options={"scenario": scenario})
     if on_step is not None:
         on_step(Step(0, obs, None, None, tuple(env.pose), info))
-    horizon_s = EXECUTED_WAYPOINT / fp.DECISION_HZ
     poses, preds, cmds = [tuple(env.pose)], [], []
     shelf = info["shelf_clearance_m"]
     max_steps = max_steps or env.max_steps
@@ -124,8 +133,7 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_st
             break
         seen = obs
         wp = np.asarray(policy(obs), dtype=np.float64)
-        x, y = wp[EXECUTED_WAYPOINT - 1, :2]
-        v, w = waypoint_to_command(float(x), float(y), horizon_s)
+        v, w = policy_command(wp)
         obs, _, term, trunc, info = env.step(np.array([v, w]))
         preds.append(wp)
         cmds.append((v, w))

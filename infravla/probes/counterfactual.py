@@ -335,7 +335,7 @@ def closed_loop_swap(
 
     if not model.cfg.use_cctv:
         return {"uses_cctv_input": False, "closed_loop_swap_score": None, "rollouts": []}
-    sim = sim or SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size)
+    sim = sim or SimConfig.for_policy(model.cfg)
     runner = PolicyRunner(model)
     env = WarehouseEnv(pairs[0][0].task, sim, max_steps=max_steps)
     records = []
@@ -410,7 +410,7 @@ def swap_along(model, scenario: Scenario, other: Scenario, poses: np.ndarray, si
 
     if not model.cfg.use_cctv:
         raise ProbeError("the policy has no CCTV input: there is nothing to swap")
-    sim = sim or SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size)
+    sim = sim or SimConfig.for_policy(model.cfg)
     own_w, other_w = Warehouse(sim), Warehouse(sim)
     try:
         own_w.load(scenario)

@@ -101,7 +101,7 @@ def run_probes(
     t0 = time.perf_counter()
     if data is None:
         cfg = model.cfg
-        data = probe_set(task, SimConfig(cctv_size=cfg.cctv_size, onboard_size=cfg.onboard_size), progress=progress)
+        data = probe_set(task, SimConfig.for_policy(cfg), progress=progress)
     ds = Dataset(data)
     if ds.task != task:
         raise ProbeError(f"{data} is a {ds.task} dataset, not {task}")

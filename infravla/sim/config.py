@@ -44,6 +44,12 @@ class SimConfig:
             self.onboard_far_m > 0.05, "sim.onboard_far_m", self.onboard_far_m, "must be beyond the near plane (0.05 m)"
         )
 
+    @classmethod
+    def for_policy(cls, policy_cfg) -> SimConfig:
+        """The settings that render what a policy reads: its ceiling and on-board image sizes (any object
+        with ``cctv_size`` and ``onboard_size``, e.g. an ``InfraVLAConfig``), the other settings default."""
+        return cls(cctv_size=policy_cfg.cctv_size, onboard_size=policy_cfg.onboard_size)
+
     def to_dict(self) -> dict:
         return asdict(self)
 

@@ -33,6 +33,7 @@ import numpy as np
 from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.errors import UserError
+from infravla.eval.outcome import describe_outcome
 from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
 from infravla.tasks.scenario import Scenario
 from infravla.viz.processes import rerun_cli
@@ -327,15 +328,10 @@ class RolloutRecorder:
             warnings.warn(f"rerun flush did not finish in {timeout_s:.0f} s: {e}", RuntimeWarning, stacklevel=2)
 
     def log_outcome(self, record) -> None:
-        d = outcome(record)
-        lines = [
-            f"**{'success' if d['success'] else 'stopped' if d['stopped'] else 'collision' if d['collision'] else 'failure'}**"
-            f" after {d['steps']} steps ({d['steps'] / fp.DECISION_HZ:.1f} s)",
-            f"- closest distance to a shelf: {d['shelf_clearance_m']:.2f} m",
-            f"- aisles taken: {', '.join(d['aisles']) or 'none'}; A*: {', '.join(d['astar_aisles']) or 'none'}"
-            f" ({'same route' if d['same_route'] else 'different route'})",
-        ]
-        self.rec.log("outcome", self.rr.TextDocument("\n".join(lines), media_type="text/markdown"))
+        """The outcome in the same words as the workbench (``eval.outcome.describe_outcome``), and the shelf
+        clearance the words leave out."""
+        text = describe_outcome(record) + f"\n\nClosest distance to a shelf: {record.shelf_clearance_m:.2f} m."
+        self.rec.log("outcome", self.rr.TextDocument(text, media_type="text/markdown"))
 
     def close(self) -> Saved:
         """Flush, finish the file under its real name and copy it to ``latest``."""
@@ -462,7 +458,7 @@ def record_rollout(
 
     own_env = env is None
     if own_env:
-        env = WarehouseEnv(scenario.task, SimConfig(cctv_size=model.cfg.cctv_size, onboard_size=model.cfg.onboard_size))
+        env = WarehouseEnv(scenario.task, SimConfig.for_policy(model.cfg))
     try:
         recorder = RolloutRecorder(
             scenario,
