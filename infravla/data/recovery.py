@@ -128,8 +128,7 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
     for ti in order:
         if kept >= cfg.k:
             break
-        tr = ds.trajectories[int(ti)]
-        g = ds._file(tr["scene"])[f"traj_{tr['traj']}"]
+        g = ds.trajectory(int(ti))
         scenario = Scenario.from_json(g.attrs["scenario"])
         demo = g["pose"][()].astype(np.float64)
         inside = np.flatnonzero(g["snippet"][()])

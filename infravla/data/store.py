@@ -39,6 +39,7 @@ import h5py
 import numpy as np
 
 from infravla.errors import UserError, read_json, show
+from infravla.tasks.scenario import Scenario
 
 FORMAT = "infravla.dataset/1"
 META = "dataset.json"
@@ -260,6 +261,15 @@ class Dataset:
 
     def trajectory_poses(self, scene: int, traj: int) -> np.ndarray:
         return self._file(scene)[f"traj_{traj}"]["pose"][()]
+
+    def trajectory(self, index: int) -> h5py.Group:
+        """The stored group of trajectory ``index`` (an entry of ``trajectories``): its frames and attributes."""
+        tr = self.trajectories[index]
+        return self._file(tr["scene"])[f"traj_{tr['traj']}"]
+
+    def trajectory_scenario(self, index: int) -> Scenario:
+        """The scenario trajectory ``index`` was recorded in."""
+        return Scenario.from_json(self.trajectory(index).attrs["scenario"])
 
     def close(self) -> None:
         for f in self._open.values():

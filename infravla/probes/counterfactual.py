@@ -50,8 +50,7 @@ class Traj:
 
     @classmethod
     def load(cls, ds: Dataset, index: int) -> Traj:
-        tr = ds.trajectories[index]
-        g = ds._file(tr["scene"])[f"traj_{tr['traj']}"]
+        g = ds.trajectory(index)
         return cls(
             Scenario.from_json(g.attrs["scenario"]),
             g["pose"][()].astype(np.float64),
@@ -89,7 +88,7 @@ def counterfactual_pairs(ds: Dataset, max_pairs: int | None = None, seed: int = 
     else:
         info = []
         for i, tr in enumerate(ds.trajectories):
-            sc = Scenario.from_json(ds._file(tr["scene"])[f"traj_{tr['traj']}"].attrs["scenario"])
+            sc = ds.trajectory_scenario(i)
             o = sc.target_object()
             aisle = next((n for n, a in fp.AISLES.items() if a.contains(o.x, o.y)), None)
             info.append((tr["scene"], sc.target, aisle, tr["snippet_frames"] > 0))

@@ -117,11 +117,9 @@ def run_probes(
     # (a policy built for fewer cameras than the warehouse has cannot drive it: frame probes only)
     if closed_loop and model.cfg.use_cctv and model.cfg.n_cctv == len(fp.CAMERA_NAMES):
         from infravla.probes.counterfactual import closed_loop_swap, counterfactual_pairs
-        from infravla.tasks.scenario import Scenario
 
         def scen(i):
-            tr = ds.trajectories[i]
-            return Scenario.from_json(ds._file(tr["scene"])[f"traj_{tr['traj']}"].attrs["scenario"])
+            return ds.trajectory_scenario(i)
 
         pairs = counterfactual_pairs(ds, closed_loop)
         closed = closed_loop_swap(model, [(scen(a), scen(b)) for a, b in pairs], progress=progress)
