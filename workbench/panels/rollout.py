@@ -122,6 +122,10 @@ def render() -> None:
         key="attr_every",
         help="integrated gradients over the tokens, logged into the recording (about 1 s each; 0 = off)",
     )
+    if attr:  # the cost beside the option: 0.73 s per attributed frame measured by `infravla bench probes`
+        c4.caption(
+            f"adds about {0.73 * (max_steps // attr + 1):.0f} s over {max_steps} steps (0.73 s per attributed step)"
+        )
     job = st.session_state.get("job")
     running = job is not None and not job.done
     b1, b2, _ = st.columns([1, 1, 4])
