@@ -143,3 +143,14 @@ def to_robot_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
     dx, dy = points[..., 0] - pose[0], points[..., 1] - pose[1]
     dyaw = points[..., 2] - pose[2]
     return np.stack([c * dx + s * dy, -s * dx + c * dy, np.cos(dyaw), np.sin(dyaw)], -1)
+
+
+def shape_words(label: str) -> str:
+    """A shape's label ("object:traffic_cone", "blocker:EN", "shelf:E-north") as words for a message:
+    "the traffic cone", "the blocker in EN"; shelves keep their label, as the floor plan names them."""
+    kind, _, which = label.partition(":")
+    if kind == "object":
+        return f"the {OBJECT_NAMES.get(which, which)}"
+    if kind == "blocker":
+        return f"the blocker in {which}"
+    return label or "a wall"

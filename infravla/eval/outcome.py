@@ -28,18 +28,6 @@ def scenario_label(scenario) -> str:
     return scenario.name or f"an unnamed {scenario.task} scenario"
 
 
-def _thing(label: str) -> str:
-    """A shape label ("shelf:WN", "object:box", "blocker:EN") as words."""
-    kind, _, which = label.partition(":")
-    if kind == "object":
-        return f"the {geo.OBJECT_NAMES.get(which, which)}"
-    if kind == "blocker":
-        return f"the blocker in {which}"
-    if kind == "shelf":
-        return f"shelf {which}"
-    return label or "an obstacle"
-
-
 def collided_with(scenario, pose) -> str:
     """What a rollout that ended in a collision at ``pose`` (its last free pose) ran into, in words."""
     x, y = float(pose[0]), float(pose[1])
@@ -51,7 +39,7 @@ def collided_with(scenario, pose) -> str:
             best, d_best = sh, d
     if d_best > fp.ROBOT_RADIUS + COLLISION_REACH_M:
         return "an obstacle"
-    return "the hall's wall" if best is None else _thing(best.label)
+    return "the hall's wall" if best is None else geo.shape_words(best.label)
 
 
 def _blocker_owner(thing: str, a, b, letters=("A", "B")) -> str:

@@ -229,19 +229,9 @@ def _check_robot_pose(p: Pose2D, obstacles: geo.Obstacles, where: str) -> None:
         near = min(obstacles.shapes, key=lambda s: float(s.distance(p.x, p.y)))
         raise ScenarioError(
             where,
-            f"({p.x:.2f}, {p.y:.2f}) is inside an obstacle: {d:.2f} m from {_named(near.label)}, "
+            f"({p.x:.2f}, {p.y:.2f}) is inside an obstacle: {d:.2f} m from {geo.shape_words(near.label)}, "
             f"less than the robot radius {fp.ROBOT_RADIUS} m",
         )
-
-
-def _named(label: str) -> str:
-    """A shape's label ("shelf:WN", "object:traffic_cone", "blocker:EN") as words for a message."""
-    kind, _, which = label.partition(":")
-    if kind == "object":
-        return f"the {geo.OBJECT_NAMES.get(which, which)}"
-    if kind == "blocker":
-        return f"the blocker in aisle {which}"
-    return label or "a wall"  # shelves keep their label ("shelf:E-north"), as the floor plan names them
 
 
 def _boundary_points(sh: geo.Shape, n: int = 24) -> np.ndarray:
