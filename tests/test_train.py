@@ -95,12 +95,10 @@ def test_training_aliases_are_disjoint_from_the_synonym_test_split():
     assert not set(blind) & (test_words | set(train_words))
 
 
-def test_instruction_aliases_replace_only_canonical_instructions_by_their_own_objects_aliases():
-    from infravla.policy import language
+def _instruction_batch():
+    """Four canonical instructions, a pose goal (no instruction) and a custom text, as a batch."""
     from infravla.tasks.scenario import default_instruction
-    from infravla.train.aliases import TRAINING_ALIASES, AliasTable
 
-    table = AliasTable()
     kinds = ["box", "forklift", "traffic_cone", "barrel", None, "custom"]
     rows = [
         instruction_features(default_instruction(k))
@@ -108,7 +106,15 @@ def test_instruction_aliases_replace_only_canonical_instructions_by_their_own_ob
         else instruction_features("go to the shelf" if k else None)
         for k in kinds
     ]
-    lang = torch.from_numpy(np.stack(rows))
+    return kinds, torch.from_numpy(np.stack(rows))
+
+
+def test_instruction_aliases_replace_only_canonical_instructions_by_their_own_objects_aliases():
+    from infravla.policy import language
+    from infravla.train.aliases import TRAINING_ALIASES, AliasTable
+
+    table = AliasTable()
+    kinds, lang = _instruction_batch()
     assert table.kind_of(lang).tolist()[4:] == [-1, -1]
     out = table.apply(lang, 1.0, np.random.default_rng(3))
     assert torch.equal(out, table.apply(lang, 1.0, np.random.default_rng(3)))
@@ -159,18 +165,10 @@ def test_phrasing_splits_are_the_test_scenes_with_every_phrasing_3_times_per_obj
 
 def test_instruction_phrasings_replace_canonical_instructions_by_a_training_phrasing_of_the_same_object():
     from infravla.policy import language
-    from infravla.tasks.scenario import default_instruction
     from infravla.train.aliases import PhrasingTable
 
     table = PhrasingTable()
-    kinds = ["box", "forklift", "traffic_cone", "barrel", None, "custom"]
-    rows = [
-        instruction_features(default_instruction(k))
-        if k not in (None, "custom")
-        else instruction_features("go to the shelf" if k else None)
-        for k in kinds
-    ]
-    lang = torch.from_numpy(np.stack(rows))
+    kinds, lang = _instruction_batch()
     out = table.apply(lang, 1.0, 0.0, np.random.default_rng(3))
     assert torch.equal(out, table.apply(lang, 1.0, 0.0, np.random.default_rng(3)))
     assert torch.equal(out[4:], lang[4:])  # pose goal and custom text untouched
