@@ -549,6 +549,16 @@ TABLES = TABLES + (
                 "infravla train --config semantic-stage2 --out runs/semantic-stage2",
                 NB_GEN,
             ),
+            Row(
+                "frombase-stage1",
+                "mixed starts + training phrasings, stage 1 from the base, 3000 steps (a failed try)",
+                GEN,
+                ("frombase_stage1_s0",),
+                "-",
+                "infravla train --config semantic-stage1-general --out runs/semantic-stage1-general-frombase "
+                "--set init=base --set steps=3000",
+                NB_GEN,
+            ),
         ),
     ),
 )
