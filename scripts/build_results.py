@@ -559,6 +559,15 @@ TABLES = TABLES + (
                 "--set init=base --set steps=3000",
                 NB_GEN,
             ),
+            Row(
+                "continued-stage1",
+                "the same data, the shipped stage 1 continued 2000 steps (`semantic-stage1-general`, not shipped)",
+                GEN,
+                ("continued_stage1_s0",),
+                "-",
+                "infravla train --config semantic-stage1-general --out runs/semantic-stage1-general-s0",
+                NB_GEN,
+            ),
         ),
     ),
 )
