@@ -129,8 +129,8 @@ def learning_curve_figure(
 
 
 def plot_learning_curve(curve: Sequence[Mapping], path: str | Path, title: str = "fine-tuning learning curve") -> Path:
-    """:func:`learning_curve_figure` saved as a PNG (800 x 450 px) at ``path``; takes what
-    ``infravla.train.finetune.plot_curve(curve, path)`` takes. Returns the path."""
+    """:func:`learning_curve_figure` saved as a PNG (800 x 450 px) at ``path``; ``curve`` is the list of
+    records ``infravla train`` keeps (step, loss, val_loss, val_snippet_loss). Returns the path."""
     return save_figure(learning_curve_figure(curve, title), path)
 
 

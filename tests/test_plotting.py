@@ -39,7 +39,7 @@ def test_ema_on_a_known_series():
 
 def test_learning_curve_png(tmp_path):
     path = tmp_path / "curve.png"
-    assert P.plot_learning_curve(_curve(), path) == path  # what finetune.plot_curve(curve, path) takes
+    assert P.plot_learning_curve(_curve(), path) == path  # what infravla train draws its curve with
     assert cv2.imread(str(path)).shape == (450, 800, 3)
     assert _colours(path) > 20
     assert not [p for p in tmp_path.iterdir() if p.name != "curve.png"]  # no temporary file left

@@ -24,7 +24,6 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from infravla import floorplan as fp
 from infravla.data import store
 from infravla.data.demos import HORIZON, run_supervisor
 from infravla.data.snippets import SNIPPET_RULES, snippet_masks
@@ -201,7 +200,7 @@ def _any_start_spatial(cfg: DatagenConfig, index: int, goal, xs, order, name: st
     """A spatial scene from a start anywhere: drawn clear of every aisle's blocker, and redrawn (same
     stream) until its blocking patterns give at least two A* routes, so the scene still has a pair."""
     rng = gen.rng_for(cfg.seed, index, stream=4)
-    every = gen.spatial_scenario(goal, goal, fp.AISLE_NAMES, xs, name).obstacles()
+    every = gen.every_blocker_obstacles(xs)
     for _ in range(100):
         start = gen.any_start(rng, every, _start_kind(cfg, index))
         scenarios, plans, _ = _distinct_routes(cfg, start, goal, xs, order, name)

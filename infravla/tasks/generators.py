@@ -149,6 +149,12 @@ def spatial_scenario(start: Pose2D, goal: Pose2D, pattern, xs, name: str, seed: 
     return Scenario("spatial", start, (), spatial_blockers(tuple(pattern), xs), None, None, goal, name, seed)
 
 
+def every_blocker_obstacles(xs: dict[str, float]) -> geo.Obstacles:
+    """The obstacles with a blocker in every aisle (at ``xs``): a start clear of them is free whatever the
+    blocking pattern (the any-start scenes and the ``anystart`` split draw from it)."""
+    return Scenario("spatial", Pose2D(0.0, 0.0, 0.0), blockers=spatial_blockers(fp.AISLE_NAMES, xs)).obstacles()
+
+
 def pattern_name(pattern) -> str:
     return "+".join(pattern) if pattern else "none"
 
@@ -210,6 +216,11 @@ SPATIAL_TEST_STARTS_Y = (-4.0, 0.0, 4.0)
 SPATIAL_TEST_GOALS_Y = (-4.0, 0.0, 4.0)
 
 
+def _test_scenes() -> list[tuple[PlacedObject, ...]]:
+    """The objects of the 13 semantic test scenes (the ``test`` split; ``phrasing`` and ``anystart`` reuse them)."""
+    return [semantic_scene(rng_for(TEST_SEED, i, stream=7)) for i in range(N_SEMANTIC_TEST_SCENES)]
+
+
 def _word_split(words_of: dict[str, tuple[str, ...]], tag: str, reps: int, stream: int) -> list[Scenario]:
     """Each word as "move toward the {word}", ``reps`` rollouts with the named object in each aisle."""
     out = []
@@ -239,8 +250,7 @@ def semantic_testset(split: str = "test") -> list[Scenario]:
     ``phrasing`` / ``phrasing-blind``: 16 / 24 held-out phrasings x 12 (three test scenes' 4 targets)."""
     if split == "test":
         out = []
-        for i in range(N_SEMANTIC_TEST_SCENES):
-            objs = semantic_scene(rng_for(TEST_SEED, i, stream=7))
+        for i, objs in enumerate(_test_scenes()):
             out += semantic_scenarios(objs, f"semantic-test-{i:03d}", TEST_SEED)
         return out
     if split == "ood":
@@ -255,7 +265,7 @@ def semantic_testset(split: str = "test") -> list[Scenario]:
         return _word_split(BLIND_SYNONYMS, "synblind", reps=1, stream=12)
     if split in PHRASING_SPLITS:
         # Phrasing p: the 4 scenarios of test scenes 3p, 3p+1, 3p+2 (mod 13), 12 rollouts, 3 per object.
-        scenes = [semantic_scene(rng_for(TEST_SEED, i, stream=7)) for i in range(N_SEMANTIC_TEST_SCENES)]
+        scenes = _test_scenes()
         out = []
         for p, template in enumerate(PHRASING_SPLITS[split]):
             for j in range(3):
@@ -303,7 +313,7 @@ def anystart_scenarios(task: str) -> list[tuple[Scenario, str]]:
     the east end area as in the test set."""
     out = []
     if task == "semantic":
-        scenes = [semantic_scene(rng_for(TEST_SEED, i, stream=7)) for i in range(N_SEMANTIC_TEST_SCENES)]
+        scenes = _test_scenes()
         for j in range(N_ANYSTART):
             objs = scenes[j // 4 % N_SEMANTIC_TEST_SCENES]
             base = semantic_scenarios(objs, f"semantic-anystart-{j:03d}", TEST_SEED)[j % 4]
@@ -314,24 +324,16 @@ def anystart_scenarios(task: str) -> list[tuple[Scenario, str]]:
             out.append((base.with_start(start), kind))
         return out
     if task == "spatial":
-        west, east = fp.OPEN_AREAS["west"], fp.OPEN_AREAS["east"]
+        east = fp.OPEN_AREAS["east"]
         xs = {a: round(float(np.mean(blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
-        every = Scenario(
-            "spatial",
-            Pose2D(west.center[0], 0.0, 0.0),
-            (),
-            spatial_blockers(fp.AISLE_NAMES, xs),
-            None,
-            None,
-            Pose2D(east.center[0], 0.0, 0.0),
-        )
+        every = every_blocker_obstacles(xs)
         for j in range(N_ANYSTART):
             pattern = PATTERNS[1 + j % 8]
             goal = Pose2D(east.center[0], SPATIAL_TEST_GOALS_Y[j // 8 % 3], 0.0)
             kind = START_KINDS[j % 3]
             rng = rng_for(TEST_SEED, j, stream=11)
             # clear of every aisle's blocker, so the start is free whatever the pattern
-            start = any_start(rng, every.obstacles(), kind, (goal.x, goal.y) if j % 2 == 0 else None)
+            start = any_start(rng, every, kind, (goal.x, goal.y) if j % 2 == 0 else None)
             name = f"spatial-anystart-{j:03d}-{pattern_name(pattern)}"
             out.append((spatial_scenario(start, goal, pattern, xs, name, TEST_SEED), kind))
         return out

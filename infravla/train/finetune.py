@@ -454,8 +454,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
             x = (*x[:2], aliases.apply(x[2], cfg.instruction_aliases, step_rng), *x[3:])
         if cfg.instruction_noise > 0:
             x = (*x[:2], noisy_instructions(x[2], cfg.instruction_noise, step_rng), *x[3:])
+        lr = learning_rate(cfg, step)
         for g in opt.param_groups:
-            g["lr"] = learning_rate(cfg, step)
+            g["lr"] = lr
         model.train()
         pred = model(*x)
         b = len(idx)
@@ -469,11 +470,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         if val_batcher is not None and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps):
             rec.update(_validate(model, val_batcher, val_idx, cfg.smooth_weight))
         curve.append(rec)
-        scalars.log(**rec, lr=learning_rate(cfg, step))
+        scalars.log(**rec, lr=lr)
         bar.set_postfix(loss=f"{rec['loss']:.4f}")
         if (step + 1) % cfg.save_every == 0 and step + 1 < cfg.steps:
             _save_resume(out, step + 1, model, opt, curve)
-            plot_curve(curve, out / "curve.png")  # the picture so far
+            plot_learning_curve(curve, out / "curve.png")  # the picture so far
     scalars.close()
     base = model.base_model.model if cfg.lora else model
     if cfg.lora:  # the adapters alone, in peft's own format, before save_policy merges them
@@ -481,7 +482,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     task = None if cfg.goals == "base" else ds.task  # the base policy is pretrained for both tasks
     save_policy(model, out / "policy", meta={"task": task, "train": asdict(cfg), "steps": cfg.steps})
     (out / "curve.json").write_text(json.dumps(curve) + "\n")
-    plot_curve(curve, out / "curve.png")
+    plot_learning_curve(curve, out / "curve.png")
     return {
         "out": str(out),
         "steps": cfg.steps,
@@ -536,8 +537,3 @@ def _validate(model, batcher: FrameBatcher, idx, smooth_weight) -> dict:
         out["val_snippet_loss"] = round(float(losses[snips].mean()), 5)
         out["snippet_to_overall"] = round(float(losses[snips].mean() / max(losses.mean(), 1e-9)), 3)
     return out
-
-
-def plot_curve(curve: list[dict], path: Path) -> Path:
-    """The learning curve as a picture: raw and smoothed train loss, validation losses, log scale."""
-    return plot_learning_curve(curve, path)
