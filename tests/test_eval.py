@@ -82,3 +82,17 @@ def test_repeated_metrics_give_each_pass_and_the_spread():
     assert m["rollouts"] == 4 and m["sr"] == 0.75 and m["sr_per_repeat"] == [1.0, 0.5]
     assert m["sr_std"] == pytest.approx(0.3536, abs=1e-4) and m["repeats"] == 2
     assert "sr_per_repeat" not in repeated_metrics(recs, 1)
+
+
+def test_describe_instruction_says_what_a_grounding_policy_is_told():
+    from infravla.eval.outcome import describe_instruction
+
+    voc = ("move toward the barrel", "move toward the box", "move toward the forklift", "move toward the traffic cone")
+    line, other = describe_instruction("Could you head over to the BOX, please?", voc, "box")
+    assert "hears it as “move toward the box”" in line and not other
+    assert describe_instruction("move toward the box", voc, "box") == (
+        "the policy was trained on this instruction: “move toward the box”",
+        False,
+    )
+    assert describe_instruction("go to the barrel", voc, "box")[1]  # another object than the target
+    assert describe_instruction("  ", voc, "box")[1]

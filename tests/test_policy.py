@@ -364,3 +364,36 @@ def test_cctv_relevance_head_is_the_shipped_alignment_and_round_trips(tmp_path):
     x = batch()
     with torch.no_grad():
         assert torch.allclose(loaded(*x), model.eval()(*x), atol=1e-6)
+
+
+VOCAB = ("move toward the barrel", "move toward the box", "move toward the forklift", "move toward the traffic cone")
+
+
+def test_instruction_vocabulary_grounds_a_phrasing_to_the_instruction_it_names():
+    """With a vocabulary, at inference "could you go to the box?" gives the policy exactly the tokens of
+    "move toward the box"; a missing instruction stays missing; in training mode nothing is replaced."""
+    from infravla.policy import language
+
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, instruction_vocabulary=VOCAB)).eval()
+    ob, goal, _, cctv = batch(b=3)
+    texts = ["could you go to the box?", "move toward the box", "HEAD FOR THE FORKLIFT"]
+    lang = torch.from_numpy(language.embed(texts))
+    lang[2] = 0  # the third sample has no instruction
+    grounded = m.ground(lang)
+    assert torch.equal(grounded[0], torch.from_numpy(language.embed("move toward the box")))
+    assert torch.equal(grounded[1], lang[1]) and torch.equal(grounded[2], torch.zeros(384))
+    with torch.no_grad():
+        a, b = m(ob, goal, lang, cctv), m(ob, goal, grounded, cctv)
+    assert torch.equal(a, b)
+    assert not torch.equal(m.train().ground(lang), grounded)  # training keeps the phrasing's embedding
+    plain = InfraVLAPolicy(InfraVLAConfig(**SMALL)).eval()
+    assert torch.equal(plain.ground(lang), lang)  # no vocabulary: the paper's layout, untouched
+    assert language.nearest("could you go to the box?", VOCAB)[0] == "move toward the box"
+
+
+@pytest.mark.parametrize("bad", [("",), ("go", "go"), ("go", 3)])
+def test_instruction_vocabulary_rejects_blank_repeated_or_non_text(bad):
+    from infravla.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="instruction_vocabulary"):
+        InfraVLAConfig(**SMALL, instruction_vocabulary=bad)

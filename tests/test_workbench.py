@@ -111,7 +111,7 @@ def test_a_rollout_runs_streams_and_is_saved(at, tmp_path):
     at.selectbox(key="cmp_semantic").set_value("semantic-baseline").run()  # side by side with the baseline
     at.button(key="run").click().run()
     job = at.session_state["job"]
-    assert [r.checkpoint for r in job.runs] == ["semantic-stage1", "semantic-baseline"]
+    assert [r.checkpoint for r in job.runs] == ["semantic-stage2", "semantic-baseline"]
     deadline = time.monotonic() + 180
     while not job.done and time.monotonic() < deadline:
         time.sleep(0.3)
@@ -122,7 +122,7 @@ def test_a_rollout_runs_streams_and_is_saved(at, tmp_path):
     for latest in (rec / "run.rrd", rec / "run-compare.rrd"):
         verify_recording(latest)
         assert {"/cctv/SE", "/plan/waypoints", "/plan/astar"} <= recording_entities(latest)
-    assert len(list(rec.glob("*-semantic-stage1-*.rrd"))) == 1 and len(list(rec.glob("*-semantic-baseline-*.rrd"))) == 1
+    assert len(list(rec.glob("*-semantic-stage2-*.rrd"))) == 1 and len(list(rec.glob("*-semantic-baseline-*.rrd"))) == 1
     assert sum("after 12 steps" in w.value for w in list(at.warning) + list(at.success)) == 2
     # the attribution view offers the rollout's steps and logs one into its recording
     at.sidebar.radio(key="page").set_value("Attribution").run()
@@ -130,7 +130,7 @@ def test_a_rollout_runs_streams_and_is_saved(at, tmp_path):
     at.slider(key="attr_step").set_value(4).run()
     at.button(key="attr_log").click().run()
     assert not at.exception
-    side = next(rec.glob("*-semantic-stage1-*.attribution.rrd"))
+    side = next(rec.glob("*-semantic-stage2-*.attribution.rrd"))
     verify_recording(side)
     assert {"/attribution/heatmaps", "/attribution/shares/cctv_NW"} <= recording_entities(side)
     # the swap view replays the rollout's poses with a counterfactual scene's views
@@ -290,6 +290,17 @@ def test_choosing_a_target_rewrites_a_default_instruction_only(at):
     at.selectbox(key=_key(at, "target")).set_value("forklift").run()
     assert at.text_input(key=_key(at, "instruction")).value == "go to the carton"  # typed: left alone
     assert at.session_state["scenario"].instruction == "go to the carton"
+
+
+def test_a_typed_instruction_shows_what_the_default_policy_hears(at):
+    """The default semantic checkpoint grounds a typed instruction to one it was trained on: the page says
+    which, and warns when that is not the target object."""
+    at.selectbox(key=_key(at, "target")).set_value("box").run()
+    at.text_input(key=_key(at, "instruction")).set_value("could you please go to the box?").run()
+    assert any("hears it as “move toward the box”" in c.value for c in at.caption)
+    assert not any("head elsewhere" in w.value for w in at.warning)
+    at.text_input(key=_key(at, "instruction")).set_value("drive to the forklift").run()
+    assert any("“move toward the forklift”" in w.value and "not the box" in w.value for w in at.warning)
 
 
 def test_an_edited_scenario_is_named_as_such(at):

@@ -11,11 +11,12 @@ from pathlib import Path
 
 import streamlit as st
 
+from infravla import geometry as geo
 from infravla.policy.checkpoint import shipped_policies
 from infravla.tasks import generators as gen
 from infravla.tasks.scenario import Scenario
 
-DEFAULTS = {"semantic": ("semantic-stage1",), "spatial": ("spatial-stage2", "spatial-stage1")}
+DEFAULTS = {"semantic": ("semantic-stage2", "semantic-stage1"), "spatial": ("spatial-stage2", "spatial-stage1")}
 
 
 def options() -> argparse.Namespace:
@@ -33,6 +34,31 @@ def recordings() -> Path:
 
 def policies(task: str, cctv_only: bool = False) -> list[str]:
     return [r["name"] for r in shipped_policies() if r["task"] == task and (r["use_cctv"] or not cctv_only)]
+
+
+def vocabulary(name: str) -> list[str]:
+    """The instructions checkpoint ``name`` was trained on and grounds typed ones to (empty: none)."""
+    return next((r["instruction_vocabulary"] for r in shipped_policies() if r["name"] == name), [])
+
+
+@st.cache_data(show_spinner=False)
+def heard_as(name: str, text: str, target: str) -> tuple[str, bool] | None:
+    """``describe_instruction`` for checkpoint ``name``, or None when it takes instructions as they are."""
+    from infravla.eval.outcome import describe_instruction
+
+    voc = vocabulary(name)
+    return describe_instruction(text, voc, target) if voc else None
+
+
+def show_heard_as(where, name: str, text: str, target: str) -> None:
+    """Under an instruction: what ``name`` makes of it, as a warning when that is another object."""
+    heard = heard_as(name, text, target)
+    if heard is not None:
+        line, other = heard
+        if other:
+            where.warning(f"`{name}`: {line}, not the {geo.OBJECT_NAMES.get(target, target)}: it will head elsewhere")
+        else:
+            where.caption(f"`{name}`: {line}")
 
 
 def default_checkpoint(task: str, names: list[str]) -> int:

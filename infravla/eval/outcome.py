@@ -142,3 +142,18 @@ def _whose_way(f: dict, a, record, A: str = "A", B: str = "B") -> str:
         elif on_a and not on_b and not record.success:
             who += f" in full, though it was on {A}'s route when it ended: it was following its own on-board view"
     return f"{where}; {own}, {theirs}: {who}."
+
+
+def describe_instruction(text: str, vocabulary, target: str) -> tuple[str, bool]:
+    """What a policy with ``instruction_vocabulary`` makes of a typed instruction, as one line, and whether
+    that is not the scenario's ``target`` object (the robot will head for something else)."""
+    from infravla.policy import language
+    from infravla.tasks.scenario import default_instruction
+
+    if not text.strip():
+        return "no instruction: the policy is told nothing about the target", True
+    heard, cos = language.nearest(text, vocabulary)
+    if heard == text:
+        return f"the policy was trained on this instruction: “{heard}”", heard != default_instruction(target)
+    line = f"the policy hears it as “{heard}”, the nearest of the {len(vocabulary)} instructions it knows (cosine {cos:.2f})"
+    return line, heard != default_instruction(target)

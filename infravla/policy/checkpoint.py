@@ -122,6 +122,7 @@ def shipped_policies() -> list[dict]:
                     "name": d.name,
                     "task": meta.get("task"),
                     "use_cctv": bool(doc.get("policy", {}).get("use_cctv")),
+                    "instruction_vocabulary": list(doc.get("policy", {}).get("instruction_vocabulary", [])),
                     "about": meta.get("description") or meta.get("train", {}).get("about", ""),
                 }
             )

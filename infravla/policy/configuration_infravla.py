@@ -78,6 +78,12 @@ class InfraVLAConfig:
     # instruction reaches the policy only as each CCTV cell's relevance: the policy cannot fit the
     # training names as points, and an unseen word cannot reach the driving (docs/results.md, Synonyms).
     instruction_in_backbone: bool = True
+    # Not in the paper: the instructions the policy was trained to follow (e.g. "move toward the box").
+    # When given, at inference each instruction's MiniLM embedding is replaced by that of the nearest one
+    # of these (cosine), so "could you go to the box?" reaches the backbone as the token the policy knows;
+    # training keeps the embeddings it is given (a canonical instruction is its own nearest, so training
+    # and the canonical evaluations are unchanged). Empty: the embedding goes in as it is (the paper).
+    instruction_vocabulary: tuple[str, ...] = ()
     # LoRA fine-tuning (paper: rank 16, alpha 8, all linear layers)
     lora_rank: int = 16
     lora_alpha: int = 8
@@ -102,6 +108,17 @@ class InfraVLAConfig:
         require(0 < self.mlp_ratio <= 64, "mlp_ratio", self.mlp_ratio, "must lie in (0, 64]")
         require(abs(self.similarity_gain) <= 1e3, "similarity_gain", self.similarity_gain, "must lie in [-1000, 1000]")
         require(0 <= self.lora_dropout < 1, "lora_dropout", self.lora_dropout, "must be a probability in [0, 1)")
+        self.instruction_vocabulary = tuple(self.instruction_vocabulary)
+        for i, t in enumerate(self.instruction_vocabulary):
+            require(
+                isinstance(t, str) and t.strip() != "", f"instruction_vocabulary[{i}]", t, "must be a non-empty string"
+            )
+        require(
+            len(set(self.instruction_vocabulary)) == len(self.instruction_vocabulary),
+            "instruction_vocabulary",
+            list(self.instruction_vocabulary),
+            "lists an instruction twice",
+        )
         check_types(self.vision, "vision.")
         for name in ("width", "text_dim"):
             v = getattr(self.vision, name)

@@ -48,3 +48,14 @@ def embed(texts: list[str] | str) -> np.ndarray:
             _cache[t] = v.astype(np.float32)
     out = np.stack([_cache[t] for t in items])
     return out[0] if single else out
+
+
+def nearest(text: str, vocabulary) -> tuple[str, float]:
+    """The instruction of ``vocabulary`` whose embedding is nearest ``text``'s, and their cosine: what a
+    policy with that ``instruction_vocabulary`` is told (``InfraVLAPolicy.ground``)."""
+    voc = list(vocabulary)
+    if not voc:
+        raise ValueError("nearest: the vocabulary is empty")
+    sim = embed(voc) @ embed(text)
+    i = int(np.argmax(sim))
+    return voc[i], float(sim[i])

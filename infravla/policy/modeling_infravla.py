@@ -141,6 +141,23 @@ class InfraVLAPolicy(nn.Module):
             similarity_init(self.blocks[0].attn, cfg.similarity_gain)
         if cfg.use_cctv:
             self.add_cctv()
+        self._vocabulary = None  # (instructions, (V, 384) embeddings), computed on first use
+
+    # --- language ------------------------------------------------------------------------
+    def ground(self, lang: torch.Tensor) -> torch.Tensor:
+        """(B, 384) instruction embeddings -> the same, each replaced by the embedding of the nearest
+        instruction of ``cfg.instruction_vocabulary`` (cosine) at inference; rows without an instruction
+        (zeros) stay zero. In training mode, or without a vocabulary, ``lang`` is returned as it is."""
+        voc = self.cfg.instruction_vocabulary
+        if not voc or self.training:
+            return lang
+        if self._vocabulary is None or self._vocabulary[0] != voc:
+            from infravla.policy import language
+
+            self._vocabulary = (voc, torch.from_numpy(language.embed(list(voc))))
+        v = self._vocabulary[1].to(lang)
+        nearest = v[(lang @ v.T).argmax(1)]
+        return torch.where(lang.norm(dim=-1, keepdim=True) > 0, nearest, lang)
 
     # --- InfraVLA's extension ---------------------------------------------------------------
     def add_cctv(self) -> None:
@@ -195,6 +212,7 @@ class InfraVLAPolicy(nn.Module):
         """Each modality's tokens (B, n_k, d), in sequence order (arguments as ``embed_tokens``)."""
         cfg = self.cfg
         b = onboard.shape[0]
+        lang = self.ground(lang)
         instr = lang
         if not cfg.instruction_in_backbone:
             if not (cfg.use_cctv and cfg.cctv_relevance):

@@ -304,6 +304,7 @@ class FrameBatcher:
 # Fields a fine-tuning config may set on top of an initial checkpoint: how the CCTV branch is added
 # (Table VI switches) and how LoRA adapts it. Anything else would change the pretrained weights' shapes.
 EXTENSION_FIELDS = {
+    "instruction_vocabulary",  # inference-time grounding only: no weights
     "cctv_tokens_per_view",
     "shared_cctv_encoder",
     "cctv_first",
@@ -333,7 +334,7 @@ def _apply_extension_switches(model, overrides: dict) -> None:
         if clash:
             raise ValueError(f"the initial checkpoint already has its CCTV branch: {clash} cannot change")
     for k, v in overrides.items():
-        setattr(model.cfg, k, v)
+        setattr(model.cfg, k, tuple(v) if isinstance(v, list) else v)
 
 
 def build_policy(cfg: TrainConfig):

@@ -33,7 +33,7 @@ import numpy as np
 from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.errors import UserError
-from infravla.eval.outcome import describe_outcome
+from infravla.eval.outcome import describe_instruction, describe_outcome
 from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
 from infravla.tasks.scenario import Scenario
 from infravla.viz.processes import rerun_cli
@@ -243,6 +243,9 @@ class RolloutRecorder:
             if sc.task == "semantic"
             else f"goal ({sc.goal.x:.1f}, {sc.goal.y:.1f}), blocked: {', '.join(sc.blocked_aisles) or 'none'}"
         )
+        voc = getattr(getattr(self.model, "cfg", None), "instruction_vocabulary", ())
+        if sc.task == "semantic" and voc:  # what the policy makes of a typed instruction
+            desc += "; " + describe_instruction(sc.instruction or "", voc, sc.target)[0]
         rec.log(
             "scenario",
             rr.TextDocument(desc + "\n\n```json\n" + sc.to_json() + "\n```", media_type="text/markdown"),

@@ -96,6 +96,8 @@ def render() -> None:
         key=f"ckpt_{sc.task}",
         help="`infravla checkpoints` says what each one is",
     )
+    if sc.task == "semantic":
+        common.show_heard_as(c1, ckpt, sc.instruction or "", sc.target)
     others = ["none"] + [n for n in names if n != ckpt]
     other = c2.selectbox(
         "Compare with (side by side)",

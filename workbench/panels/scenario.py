@@ -240,6 +240,7 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
     )
     _errors("target")
     _errors("instruction")
+    common.show_heard_as(st, common.DEFAULTS["semantic"][0], text, target)
     st.markdown("**Start** (the paper's semantic start is the hall's centre, facing east)")
     start = _pose_inputs("start", b.start, "start")
     _errors("start")
