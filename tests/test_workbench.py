@@ -336,3 +336,78 @@ def test_plan_view_labels_are_readable_when_the_image_is_shown_in_a_column():
     for line in plan.legend_lines(sc):  # and every legend line fits the image's width
         (w, _), _ = cv2.getTextSize(line, plan.FONT, plan.LEGEND_SCALE, 2)
         assert w < img.shape[1]
+
+
+# --- state that persists, one rollout at a time, results to take away (issue 37) -----------------------
+def test_an_edit_survives_a_page_switch_and_a_reload(at, tmp_path):
+    at.number_input(key=_key(at, "start_y")).set_value(0.5).run()
+    edited = at.session_state["scenario"]
+    assert edited.start.y == 0.5 and edited.name.startswith("edited from ")
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    at.selectbox(key="ckpt_semantic").set_value("semantic-stage1").run()
+    at.sidebar.radio(key="page").set_value("Scenario").run()
+    assert at.session_state["scenario"] == edited  # coming back kept the edit (it used to reset the form)
+    assert at.number_input(key=_key(at, "start_y")).value == 0.5
+    sid = at.query_params["session"]
+    # a reload: a new script session with the same URL
+    again = AppTest.from_file(APP, default_timeout=180)
+    again.query_params["session"] = sid
+    again.run()
+    assert not again.exception, again.exception
+    assert again.session_state["scenario"] == edited
+    again.sidebar.radio(key="page").set_value("Rollout").run()
+    assert again.selectbox(key="ckpt_semantic").value == "semantic-stage1"  # the chosen checkpoint too
+    # another tab (no id in its URL) starts from the defaults
+    other = _app(tmp_path)
+    assert other.query_params["session"] != sid and other.session_state["scenario"] != edited
+
+
+def test_a_session_id_from_the_url_never_names_another_path(tmp_path):
+    from infravla.viz.session import load_session, save_session
+
+    save_session(tmp_path, "0123456789abcdef", {"x": 1})
+    assert load_session(tmp_path, "0123456789abcdef") == {"x": 1}
+    assert load_session(tmp_path, "../../etc/passwd") is None
+    (tmp_path / ".sessions" / "fedcba9876543210.json").write_bytes(b"\xff[[[")
+    assert load_session(tmp_path, "fedcba9876543210") is None  # unreadable: the defaults, not a crash
+    with pytest.raises(ValueError):
+        save_session(tmp_path, "../x", {})
+
+
+def test_a_finished_rollout_is_in_the_history_with_its_downloads(at, tmp_path):
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    at.slider(key="max_steps").set_value(10).run()
+    at.button(key="run").click().run()
+    job = at.session_state["job"]
+    assert at.sidebar.button(key="stop_sidebar")  # the running rollout can be stopped from the sidebar
+    assert job.wait(180)
+    at.run()
+    assert not at.exception, at.exception
+    labels = {b.label for b in at.get("download_button")}
+    assert {"Recording (.rrd)", "Record (JSON)", "Plan view (PNG)"} <= labels
+    from infravla.viz.session import read_history
+
+    (entry,) = read_history(tmp_path / "recordings")
+    assert entry["checkpoint"] == "semantic-stage2" and entry["steps"] == job.states[0].record.steps <= 10
+    assert entry["recording"] == str(job.states[0].saved.path) and Path(entry["recording"]).exists()
+    assert f"after {entry['steps']} steps" in entry["outcome"]
+    assert any("Earlier rollouts (1)" in e.label for e in at.expander)
+
+
+def test_one_rollout_at_a_time_across_pages(at):
+    """While a rollout runs, the swap page cannot start another, and Stop ends it within a step or two."""
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    at.slider(key="max_steps").set_value(150).run()
+    at.button(key="run").click().run()
+    job = at.session_state["job"]
+    at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
+    assert not at.exception, at.exception
+    assert at.button(key="swap_drive").disabled
+    while job.states[0].step < 3 and not job.done:
+        time.sleep(0.05)
+    at.sidebar.button(key="stop_sidebar").click().run()
+    stopped_at = job.states[0].step
+    assert job.wait(60)
+    assert job.states[0].record.extra.get("stopped") and job.states[0].record.steps <= stopped_at + 2
+    at.run()
+    assert not at.button(key="swap_drive").disabled

@@ -35,9 +35,15 @@ with st.sidebar:
     )
     page = st.radio("View", list(PAGES), key="page", captions=[d for _, d in PAGES.values()])
     sc = common.scenario()
+    if page == "Scenario" and st.session_state.get("last_page", "Scenario") != "Scenario":
+        # Streamlit dropped the form's widgets while another page showed: rebuild them from the current
+        # scenario, not the one the form was first built from, so coming back keeps every edit.
+        common.set_scenario(sc)
+    st.session_state["last_page"] = page
     st.divider()
     st.markdown(f"**Current scenario**: `{sc.name or sc.task}`")
     st.caption(summary(sc))
+    st.fragment(common.running_status, run_every=1.0 if common.running() else None)()
     st.caption(f"Recordings: `{common.recordings()}/` · servers on `{common.options().host}`")
     address = st.get_option("server.address")
     if address not in ("127.0.0.1", "localhost", "::1") and common.options().host == "127.0.0.1":

@@ -14,7 +14,8 @@ import streamlit as st
 from infravla import geometry as geo
 from infravla.policy.checkpoint import shipped_policies
 from infravla.tasks import generators as gen
-from infravla.tasks.scenario import Scenario
+from infravla.tasks.scenario import Scenario, ScenarioError
+from infravla.viz.session import SESSION_ID, load_session, new_session_id, save_session
 
 DEFAULTS = {"semantic": ("semantic-stage2", "semantic-stage1"), "spatial": ("spatial-stage2", "spatial-stage1")}
 
@@ -111,9 +112,110 @@ def default_scenario(task: str) -> Scenario:
     return gen.testset(task, "test")[0]
 
 
+# --- what a browser tab keeps across page switches and reloads (infravla.viz.session) -----------------
+def session_id() -> str:
+    """This tab's id, kept in the URL (``?session=...``) so that a reload finds its saved state."""
+    if "session_id" not in st.session_state:
+        sid = st.query_params.get("session", "")
+        if not SESSION_ID.fullmatch(sid):
+            sid = new_session_id()
+        st.query_params["session"] = sid
+        st.session_state["session_id"] = sid
+    return st.session_state["session_id"]
+
+
+@st.cache_resource
+def _jobs() -> dict:
+    """Session id -> the rollout job it started last, so a reloaded tab re-attaches to a running one."""
+    return {}
+
+
+def current_job():
+    """The tab's rollout job (running or finished), re-attached after a reload; None before the first."""
+    job = st.session_state.get("job")
+    if job is None:
+        job = _jobs().get(session_id())
+        if job is not None:
+            st.session_state["job"] = job
+            st.session_state["job_reported"] = False
+    return job
+
+
+def register_job(job) -> None:
+    st.session_state["job"] = job
+    _jobs()[session_id()] = job
+
+
+def stop_job() -> None:
+    """A button's ``on_click``: runs before the script, so the rollout thread sees it at its next step."""
+    job = current_job()
+    if job is not None:
+        job.stop.set()
+
+
+def running_status() -> None:
+    """The sidebar's line about the tab's rollout: what runs, how far, and a Stop button, on every page."""
+    job = current_job()
+    if job is None or job.done:
+        return
+    labels = ", ".join(f"{spec.label} (step {state.step})" for spec, state in zip(job.runs, job.states))
+    st.info(f"Running: {labels}")
+    st.button("Stop the rollout", key="stop_sidebar", on_click=stop_job)
+
+
+def running() -> bool:
+    job = current_job()
+    return job is not None and not job.done
+
+
+def _persist() -> None:
+    state = {
+        "scenario": st.session_state["scenario"].to_dict(),
+        "base": st.session_state.get("base", st.session_state["scenario"]).to_dict(),
+        "choices": st.session_state.get("choices", {}),
+    }
+    try:
+        save_session(recordings(), session_id(), state)
+    except OSError as e:  # an unwritable recordings folder: the tab still works, it only forgets on reload
+        st.session_state["persist_error"] = str(e)
+
+
+def _restore() -> tuple[Scenario, Scenario] | None:
+    """The tab's saved scenario and form original, or None (nothing saved, or not a valid scenario)."""
+    state = load_session(recordings(), session_id())
+    if not state:
+        return None
+    try:
+        sc = Scenario.from_dict(state["scenario"])
+        original = Scenario.from_dict(state.get("base", state["scenario"]))
+    except (KeyError, TypeError, ValueError, ScenarioError):
+        return None
+    choices = state.get("choices")
+    if isinstance(choices, dict):
+        st.session_state["choices"] = {str(k): v for k, v in choices.items() if isinstance(v, str)}
+    return sc, original
+
+
+def remembered(key: str, options: list[str], default: int) -> int:
+    """The index of the option this tab chose last for ``key`` (it outlives the widget), else ``default``."""
+    v = st.session_state.get("choices", {}).get(key)
+    return options.index(v) if v in options else default
+
+
+def remember(key: str) -> None:
+    """``on_change`` of a remembered selectbox: keep its value beyond the widget's life, on disk too."""
+    st.session_state.setdefault("choices", {})[key] = st.session_state[key]
+    _persist()
+
+
 def scenario() -> Scenario:
     if "scenario" not in st.session_state:
-        set_scenario(default_scenario("semantic"))
+        restored = _restore()
+        if restored is not None:
+            set_scenario(restored[0])
+            st.session_state["base"] = restored[1]
+        else:
+            set_scenario(default_scenario("semantic"))
     return st.session_state["scenario"]
 
 
@@ -124,6 +226,7 @@ def set_scenario(sc: Scenario, external: bool = True) -> None:
     if external:
         st.session_state["rev"] = st.session_state.get("rev", 0) + 1
         st.session_state["base"] = sc
+    _persist()
     try:
         scene_editor().set_scenario(sc)
     except Exception as e:  # the 3D view is a convenience; the form works without it

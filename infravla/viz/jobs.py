@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from infravla.tasks.scenario import Scenario
+from infravla.viz.session import append_history, history_entry
 
 _EXECUTOR: concurrent.futures.ThreadPoolExecutor | None = None
 _EXECUTOR_LOCK = threading.Lock()
@@ -86,9 +87,16 @@ class RolloutJob:
     """One rollout per ``RunSpec``, each in its own thread (two checkpoints side by side on one scenario)."""
 
     def __init__(
-        self, runs: list[RunSpec], max_steps: int = 150, attribution_every: int = 0, pool: EnvPool | None = None
+        self,
+        runs: list[RunSpec],
+        max_steps: int = 150,
+        attribution_every: int = 0,
+        pool: EnvPool | None = None,
+        history: str | Path | None = None,
     ):
+        """``history``: a folder whose ``history.jsonl`` gets one line per finished run (``viz.session``)."""
         self.runs = runs
+        self.history = Path(history) if history is not None else None
         self.max_steps = max_steps
         self.attribution_every = attribution_every
         self.pool = pool or EnvPool()
@@ -144,4 +152,9 @@ class RolloutJob:
         finally:
             self.pool.release(key, env)
             st.seconds = time.perf_counter() - self.started
+            if self.history is not None:  # before ``done``, so a page that sees it done finds the line
+                try:
+                    append_history(self.history, history_entry(spec, st, self.max_steps))
+                except Exception:  # the history is a convenience: never lose the rollout over it
+                    traceback.print_exc()
             st.done = True

@@ -141,3 +141,21 @@ def render_scenario(scenario: Scenario, out_dir: str | Path, world=None) -> list
     written.append(out / "plan.png")
     save_png(written[-1], plan_view(scenario, astar_path=pl.path))
     return written
+
+
+def png_bytes(rgb: np.ndarray, scale: int = 1) -> bytes:
+    """An RGB image as PNG file bytes (for downloads)."""
+    img = rgb[..., ::-1]
+    if scale != 1:
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise ValueError("could not encode the image as PNG")
+    return buf.tobytes()
+
+
+def rollout_plan(record) -> np.ndarray:
+    """A rollout's plan view: the scene, A*'s path and the path the robot drove."""
+    from infravla.supervisor.planner import plan as make_plan
+
+    return plan_view(record.scenario, astar_path=make_plan(record.scenario).path, executed=record.poses)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import common
 import streamlit as st
@@ -32,8 +33,14 @@ def start_job(names: list[str], sc, max_steps: int, attribution_every: int, swap
                 checkpoint=name,
             )
         )
-    job = RolloutJob(runs, max_steps=max_steps, attribution_every=attribution_every, pool=common.env_pool()).start()
-    st.session_state["job"] = job
+    job = RolloutJob(
+        runs,
+        max_steps=max_steps,
+        attribution_every=attribution_every,
+        pool=common.env_pool(),
+        history=common.recordings(),
+    ).start()
+    common.register_job(job)
     return job
 
 
@@ -53,11 +60,80 @@ def show_outcome(state, spec) -> None:
     st.metric("closest to a shelf", f"{rec.shelf_clearance_m:.2f} m")
     if state.saved and state.saved.path:
         st.caption(f"saved: `{state.saved.path}` (replay: `rerun {state.saved.latest or state.saved.path}`)")
+    downloads(state, spec)
+
+
+def downloads(state, spec) -> None:
+    """The rollout to take away: its recording, its record as JSON, its plan view as PNG."""
+    import json
+
+    from infravla.viz.plan import png_bytes, rollout_plan
+    from infravla.viz.session import rollout_export
+
+    job = common.current_job()
+    stem = state.saved.path.stem if state.saved and state.saved.path else common.file_stem(spec.scenario)
+    key = f"{stem}-{id(state)}"
+    c1, c2, c3 = st.columns(3)
+    if state.saved and state.saved.path and state.saved.path.exists():
+        c1.download_button(
+            "Recording (.rrd)",
+            state.saved.path.read_bytes(),
+            f"{stem}.rrd",
+            "application/octet-stream",
+            key=f"dl_rrd_{key}",
+        )
+    doc = rollout_export(spec, state, job.max_steps if job is not None else state.step)
+    c2.download_button(
+        "Record (JSON)", json.dumps(doc, indent=2), f"{stem}.json", "application/json", key=f"dl_json_{key}"
+    )
+    c3.download_button(
+        "Plan view (PNG)", png_bytes(rollout_plan(state.record)), f"{stem}.png", "image/png", key=f"dl_png_{key}"
+    )
+
+
+def history() -> None:
+    """Every rollout this workbench has run (any page, any tab), newest first, each one's recording on offer."""
+    from infravla.viz.session import read_history
+
+    rows = read_history(common.recordings())
+    with st.expander(f"Earlier rollouts ({len(rows)})", expanded=False):
+        if not rows:
+            st.caption("none yet: each finished rollout is listed here, with its recording")
+            return
+        st.dataframe(
+            [
+                {
+                    "time": r.get("time"),
+                    "checkpoint": r.get("checkpoint"),
+                    "scenario": r.get("scenario") + (f" seeing {r['swap_with']}" if r.get("swap_with") else ""),
+                    "outcome": "success" if r.get("success") else "failure",
+                    "steps": r.get("steps"),
+                    "recording": r.get("recording"),
+                }
+                for r in rows
+            ],
+            width="stretch",
+            hide_index=True,
+        )
+        pick = st.selectbox(
+            "Open an earlier rollout",
+            range(len(rows)),
+            format_func=lambda i: f"{rows[i].get('time')} · {rows[i].get('checkpoint')} on {rows[i].get('scenario')}",
+            key="history_pick",
+        )
+        r = rows[pick]
+        st.markdown(r.get("outcome", ""))
+        path = Path(r["recording"]) if r.get("recording") else None
+        if path is not None and path.exists():
+            st.download_button("Its recording (.rrd)", path.read_bytes(), path.name, key=f"dl_hist_{pick}")
+            st.caption(f"replay: `rerun {path}`")
+        else:
+            st.caption("its recording is no longer on disk")
 
 
 def progress() -> None:
     """Polled every half second while a job runs (the worker threads never call Streamlit)."""
-    job = st.session_state.get("job")
+    job = common.current_job()
     if job is None:
         st.info("Press **Run** to start a rollout; it streams into the viewer as it runs.")
         return
@@ -92,9 +168,11 @@ def render() -> None:
     ckpt = c1.selectbox(
         "Checkpoint",
         names,
-        common.default_checkpoint(sc.task, names),
+        common.remembered(f"ckpt_{sc.task}", names, common.default_checkpoint(sc.task, names)),
         key=f"ckpt_{sc.task}",
         help="`infravla checkpoints` says what each one is",
+        on_change=common.remember,
+        args=(f"ckpt_{sc.task}",),
     )
     if sc.task == "semantic":
         common.show_heard_as(c1, ckpt, sc.instruction or "", sc.target)
@@ -102,8 +180,10 @@ def render() -> None:
     other = c2.selectbox(
         "Compare with (side by side)",
         others,
-        0,
+        common.remembered(f"cmp_{sc.task}", others, 0),
         key=f"cmp_{sc.task}",
+        on_change=common.remember,
+        args=(f"cmp_{sc.task}",),
         help="e.g. the baseline without cameras next to InfraVLA, on the same scenario",
     )
     max_steps = c3.slider(
@@ -128,18 +208,18 @@ def render() -> None:
         c4.caption(
             f"adds about {0.73 * (max_steps // attr + 1):.0f} s over {max_steps} steps (0.73 s per attributed step)"
         )
-    job = st.session_state.get("job")
+    job = common.current_job()
     running = job is not None and not job.done
     b1, b2, _ = st.columns([1, 1, 4])
     if b1.button("Run", type="primary", disabled=running, key="run"):
         st.session_state["job_reported"] = False
         start_job([ckpt] + ([other] if other != "none" else []), sc, max_steps, attr)
         st.rerun()
-    if b2.button("Stop", disabled=not running, key="stop"):
-        job.stop.set()
+    b2.button("Stop", disabled=not running, key="stop", on_click=common.stop_job)
     n = len(job.runs) if job is not None else (2 if other != "none" else 1)
     cols = st.columns(n)
     for i, col in enumerate(cols):
         with col:
             st.iframe(common.viewer(i).url, height=720)
     st.fragment(progress, run_every=0.5 if running else None)()
+    history()

@@ -128,14 +128,17 @@ def render() -> None:
         f"Drive {letters[0]}'s scenario while the policy sees {letters[1]}'s scene (rendered with the robot where "
         "it really is), streamed to the viewer and saved like any rollout. The outcome says whose way it went."
     )
-    if st.button(f"Drive {letters[0]} with {letters[1]}'s cameras", key="swap_drive"):
+    busy = common.running()
+    if busy:
+        st.caption("A rollout is running (see the sidebar): one at a time per tab.")
+    if st.button(f"Drive {letters[0]} with {letters[1]}'s cameras", key="swap_drive", disabled=busy):
         from panels.rollout import start_job
 
         st.session_state["job_reported"] = False
         st.session_state["swap_pair"] = (own.scenario, other.scenario)
         st.session_state["swap_letters"] = letters
         start_job([ckpt], own.scenario, 150 if task == "semantic" else 300, 0, swap_with=other.scenario)
-    job = st.session_state.get("job")
+    job = common.current_job()
     st.iframe(common.viewer(0).url, height=640)
     st.fragment(_closed_loop_progress, run_every=0.5 if job is not None and not job.done else None)()
     _from_recording()
@@ -198,7 +201,7 @@ def _from_recording() -> None:
 
 
 def _closed_loop_progress() -> None:
-    job = st.session_state.get("job")
+    job = common.current_job()
     pair = st.session_state.get("swap_pair")
     if job is None or pair is None or job.runs[0].swap_with is None:
         return
