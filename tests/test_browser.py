@@ -69,6 +69,28 @@ def test_workbench_in_a_real_browser(tmp_path):
         browser.wait_js(
             "document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app to load"
         )
+        # an edit first: a sampled scenario replaces the default one (a reload must keep it, below)
+        first = browser.wait_js(
+            "(document.body.innerText.match(/Current scenario: (\\S+)/) || [])[1]", 60, "the scenario's name"
+        )
+        browser.wait_js(
+            """(() => { const s = [...document.querySelectorAll('summary, [data-testid="stExpander"] *')].find(
+                              e => e.innerText && e.innerText.trim().startsWith('Load, save, sample'));
+                           if (s) { s.click(); return true; } return false; })()""",
+            60,
+            "the scenario sources",
+        )
+        browser.wait_js(
+            """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Sample a random scenario');
+                           if (b) { b.click(); return true; } return false; })()""",
+            60,
+            "the sample button",
+        )
+        browser.wait_js(
+            f"(document.body.innerText.match(/Current scenario: (\\S+)/) || [])[1] !== {first!r}",
+            60,
+            "a sampled scenario",
+        )
         browser.wait_js(
             """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
                            if (l) { l.click(); return true; } return false; })()""",
@@ -110,6 +132,22 @@ def test_workbench_in_a_real_browser(tmp_path):
         latest = rec_dir / "run.rrd"
         verify_recording(latest)
         assert {"/cctv/NW", "/plan/waypoints", "/plan/shelves"} <= recording_entities(latest)
+        # results to take away, and a reload that keeps the tab's state (its id is in the URL)
+        browser.wait_js("document.body.innerText.includes('Record (JSON)')", 30, "the download buttons")
+        url = browser.js("location.href")
+        assert "session=" in url, url
+        name = browser.js("document.body.innerText.match(/Current scenario: (\\S+)/)[1]")
+        browser.send("Page.reload")
+        browser.wait_js("document.body && document.body.innerText.includes('Current scenario')", 90, "the reload")
+        assert browser.js("location.href") == url
+        browser.wait_js(f"document.body.innerText.includes('Current scenario: {name}')", 60, f"{name} after the reload")
+        browser.wait_js(
+            """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
+                           if (l) { l.click(); return true; } return false; })()""",
+            60,
+            "the Rollout page entry after the reload",
+        )
+        browser.wait_js("document.body.innerText.includes('Earlier rollouts (1)')", 60, "the run history")
     finally:
         if browser is not None:
             browser.close()
