@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from infravla.errors import ConfigError, UserError, check_writable_file
+from infravla.files import atomic_write
 
 
 class CLIError(UserError):
@@ -486,13 +487,7 @@ def cmd_rollout(a) -> int:
 def _write_atomic(out: Path, text: str) -> None:
     """Write ``text`` to ``out`` under a temporary name and rename it: a finished file or none."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial")
-    try:
-        tmp.write_text(text)
-        tmp.replace(out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write(out, text)
 
 
 def cmd_checkpoints(a) -> int:

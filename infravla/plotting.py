@@ -13,7 +13,6 @@ inches at ``DPI`` dots per inch, so its PNG is exactly ``(width * DPI) x (height
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -21,6 +20,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
+
+from infravla.files import atomic_path
 
 DPI = 100
 CURVE_SIZE = (8.0, 4.5)  # inches: 800 x 450 px
@@ -62,17 +63,9 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = DPI) -> Path:
     """Save ``fig`` as a PNG at ``path`` atomically: a reader sees the old file or the new one, never
     half of one, and a failed save leaves no temporary file behind (the error is raised)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_path(path) as tmp:
         FigureCanvasAgg(fig)  # the figure's own Agg canvas (figures made here already have one)
         fig.savefig(tmp, format="png", dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
     return path
 
 

@@ -12,15 +12,14 @@ word (``per_word``). An existing key is replaced; the file is rewritten atomical
 
 import argparse
 import json
-import os
 import re
 import sys
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from phrasing_table import per_phrasing  # noqa: E402
 
+from infravla.files import atomic_write  # noqa: E402
 from infravla.tasks.phrasings import PHRASING_SPLITS  # noqa: E402
 
 
@@ -53,10 +52,7 @@ def main(argv=None) -> int:
     for k in parents:
         node = node.setdefault(k, {})
     node[leaf] = summary(json.loads(Path(a.eval_json).read_text()))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(json.dumps(results, indent=1) + "\n")
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(results, indent=1) + "\n")
     print(f"{path}: {a.key} = SR {node[leaf].get('sr')}")
     return 0
 

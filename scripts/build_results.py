@@ -536,17 +536,38 @@ TABLES = TABLES + (
                 ("phrasing-blind", "phrasing-blind"),
                 ("anystart", "anystart"),
                 ("synonyms", "synonyms"),
+                ("synonyms-blind", "synonyms-blind"),
                 ("test", "test"),
             )
         ),
         (
             Row(
                 "shipped-stage2",
-                "the paper's recipe, stage 2 (`semantic-stage2`)",
+                "the paper's recipe, stage 2 (`semantic-stage2`); a typed instruction is grounded to the nearest "
+                "of the four it was trained on (`instruction_vocabulary`)",
                 GEN,
                 ("shipped_stage2",),
                 "-",
                 "infravla train --config semantic-stage2 --out runs/semantic-stage2",
+                NB_GEN,
+            ),
+            Row(
+                "shipped-stage1",
+                "the paper's recipe, stage 1 (`semantic-stage1`), grounded the same way",
+                GEN,
+                ("shipped_stage1",),
+                "-",
+                "infravla train --config semantic-stage1 --out runs/semantic-stage1",
+                NB_GEN,
+            ),
+            Row(
+                "ungrounded-stage2",
+                "the same `semantic-stage2` weights with `instruction_vocabulary: []` (the embedding as it is, "
+                "the paper's layout before grounding)",
+                GEN,
+                ("ungrounded_stage2",),
+                "-",
+                "a copy of the checkpoint folder with policy.instruction_vocabulary set to []",
                 NB_GEN,
             ),
             Row(

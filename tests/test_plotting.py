@@ -145,7 +145,7 @@ def test_plotting_imports_nothing_else_from_infravla():
         tree = ast.parse(f.read())
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
-    assert not [m for m in names if m.startswith("infravla")]
+    assert not [m for m in names if m.startswith("infravla") and m != "infravla.files"]  # the atomic write, a leaf
 
 
 def _attribution():

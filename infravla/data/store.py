@@ -39,6 +39,7 @@ import h5py
 import numpy as np
 
 from infravla.errors import UserError, read_json, show
+from infravla.files import atomic_write_json
 from infravla.tasks.scenario import Scenario
 
 FORMAT = "infravla.dataset/1"
@@ -88,9 +89,7 @@ def scene_filename(index: int) -> str:
 
 
 def write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    atomic_write_json(path, obj)
 
 
 def write_scene(root: Path, index: int, split: str, task: str, demos, pairs, pair_split, snippet_masks) -> Path:

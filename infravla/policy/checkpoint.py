@@ -7,10 +7,10 @@ and fails with a message that names the first mismatch, or the file that is corr
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from infravla.errors import UserError, read_json, show
+from infravla.files import atomic_path, atomic_write_json
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.modeling_infravla import InfraVLAPolicy
 
@@ -31,13 +31,10 @@ def save_policy(model: InfraVLAPolicy, out_dir: str | Path, meta: dict | None = 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    tmp_w = out / f".model.safetensors.{os.getpid()}.tmp"
-    save_file(state, str(tmp_w), metadata={"format": FORMAT})
     doc = {"format": FORMAT, "policy": model.cfg.to_dict(), "meta": meta or {}}
-    tmp_c = out / f".config.json.{os.getpid()}.tmp"
-    tmp_c.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp_w, out / "model.safetensors")
-    os.replace(tmp_c, out / "config.json")
+    with atomic_path(out / "model.safetensors") as tmp:
+        save_file(state, str(tmp), metadata={"format": FORMAT})
+    atomic_write_json(out / "config.json", doc)
     return out
 
 

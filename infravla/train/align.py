@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from infravla import floorplan as fp
 from infravla import geometry as geo
+from infravla.files import atomic_path
 from infravla.policy import language
 from infravla.policy.vision import PATCH, AlignmentHead, PatchEncoder, VisionConfig, images_to_tensor
 from infravla.tasks import generators as gen
@@ -239,9 +240,8 @@ def run(cfg: AlignConfig, out_dir: str | Path, progress: bool = True) -> dict:
     probe = naming_probe(enc, head, probe_views)
     state = {f"encoder.{k}": v.contiguous() for k, v in enc.state_dict().items()}
     state.update({f"align.{k}": v.contiguous() for k, v in head.state_dict().items()})
-    tmp = out / ".vision.safetensors.tmp"
-    save_file(state, str(tmp))
-    tmp.replace(out / "vision.safetensors")
+    with atomic_path(out / "vision.safetensors") as tmp:
+        save_file(state, str(tmp))
     report = {
         "config": {**asdict(cfg), "vision": cfg.vision.to_dict()},
         "seconds": round(time.perf_counter() - t0, 1),

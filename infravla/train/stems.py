@@ -20,6 +20,7 @@ import torch
 from tqdm import tqdm
 
 from infravla.data.store import Dataset
+from infravla.files import atomic_path
 
 
 def cache_dir() -> Path:
@@ -84,7 +85,6 @@ def encode_dataset(
             out[k][i : i + len(frames)] = v
     policy.train(was_training)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    save_file(out, str(tmp), metadata={"dataset": str(ds.root), "split": json.dumps(split)})
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(out, str(tmp), metadata={"dataset": str(ds.root), "split": json.dumps(split)})
     return out

@@ -34,6 +34,7 @@ from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.errors import UserError
 from infravla.eval.outcome import describe_instruction, describe_outcome
+from infravla.files import atomic_path
 from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
 from infravla.tasks.scenario import Scenario
 from infravla.viz.processes import rerun_cli
@@ -345,9 +346,8 @@ class RolloutRecorder:
         os.replace(self._tmp, self.save)
         latest = None
         if self.latest is not None and self.latest.resolve() != self.save.resolve():
-            tmp = self.latest.with_name(f".{self.latest.name}.{os.getpid()}.tmp")
-            shutil.copyfile(self.save, tmp)
-            os.replace(tmp, self.latest)
+            with atomic_path(self.latest) as tmp:
+                shutil.copyfile(self.save, tmp)
             latest = self.latest
         return Saved(self.save, latest or (self.save if self.latest else None))
 
