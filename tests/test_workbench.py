@@ -411,3 +411,10 @@ def test_one_rollout_at_a_time_across_pages(at):
     assert job.states[0].record.extra.get("stopped") and job.states[0].record.steps <= stopped_at + 2
     at.run()
     assert not at.button(key="swap_drive").disabled
+
+
+def test_the_swap_page_draws_both_scenes(at):
+    at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
+    assert not at.exception, at.exception
+    text = " ".join(str(im.proto) for im in at.get("image"))
+    assert "A's scene, the robot driven" in text and "B's scene, whose ceiling views the policy is shown" in text

@@ -26,6 +26,15 @@ def _traj(task: str, index: int):
     return Traj.load(probe_data(task)[0], index)
 
 
+@st.cache_data(show_spinner=False)
+def pair_labels(task: str, n: int = 40) -> list[str]:
+    """The first ``n`` pairs by their two scenarios' names (read from the store's attributes only: loading
+    every pair's frames to name them thrashed the trajectory cache, 5-6 s per slider move)."""
+    ds, pairs = probe_data(task)
+    name = lambda i: ds.trajectory_scenario(i).name  # noqa: E731
+    return [f"pair {i}: A = {name(a)}, B = {name(b)}" for i, (a, b) in enumerate(pairs[:n])]
+
+
 @st.cache_data(max_entries=32, show_spinner="running the swap ...")
 def swap(ckpt: str, task: str, own: int, other: int) -> dict:
     from infravla.probes.counterfactual import swap_steps
@@ -49,6 +58,15 @@ def plan_image(own, other, res: dict, k: int):
     return plan_view(own.scenario, executed=own.poses[: t + 1], extra_paths=[(p, c[::-1]) for p, c in paths])
 
 
+def other_scene_image(own, other, res: dict, k: int):
+    """The plan view of the scene whose ceiling views were swapped in, with its label at step k."""
+    from infravla.viz.plan import plan_view
+
+    t = res["steps"][k]
+    label = waypoints_world(own.poses[t], res["label_other"][k])
+    return plan_view(other.scenario, executed=other.poses[: t + 1], extra_paths=[(label, (0, 120, 200))])
+
+
 def render() -> None:
     sc = common.scenario()
     task = sc.task
@@ -66,10 +84,7 @@ def render() -> None:
         return
     ckpt = st.selectbox("Checkpoint", names, common.default_checkpoint(task, names), key=f"swap_ckpt_{task}")
     ds, pairs = probe_data(task)
-    labels = [
-        f"pair {i}: A = {_traj(task, a).scenario.name}, B = {_traj(task, b).scenario.name}"
-        for i, (a, b) in enumerate(pairs[:40])
-    ]
+    labels = pair_labels(task)
     # a row of its own: the two scenario names are long and a narrower box cuts them off
     pi = st.selectbox(
         f"Counterfactual pair ({task} probe set)",
@@ -106,11 +121,18 @@ def render() -> None:
         help="A and B still stand at the same pose: the ceiling views are the only input that differs",
     )
     k = st.slider("Snippet step", 0, len(res["steps"]) - 1, 0, key=f"swap_step_{ckpt}_{pi}_{own_i}")
-    st.image(
+    left, right = st.columns(2)
+    left.image(
         plan_image(own, other, res, k),
         width="stretch",
-        caption="green: the robot's own label; orange: the swapped scene's label; grey: prediction with its own "
-        "ceiling views; magenta: prediction with the swapped views; red: the path so far",
+        caption=f"{letters[0]}'s scene, the robot driven. Green: its own label; orange: the swapped scene's label; "
+        "grey: prediction with its own ceiling views; magenta: prediction with the swapped views; red: the path so far",
+    )
+    right.image(
+        other_scene_image(own, other, res, k),
+        width="stretch",
+        caption=f"{letters[1]}'s scene, whose ceiling views the policy is shown: orange, its label from the same "
+        f"step; red, {letters[1]}'s own path so far",
     )
     t = res["steps"][k]
     vote = next((v for v in votes if v["t"] == t), None)
