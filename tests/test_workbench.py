@@ -416,5 +416,5 @@ def test_one_rollout_at_a_time_across_pages(at):
 def test_the_swap_page_draws_both_scenes(at):
     at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
     assert not at.exception, at.exception
-    text = " ".join(str(im.proto) for im in at.get("image"))
+    text = " ".join(c.caption for im in at.get("image") for c in im.proto.imgs)
     assert "A's scene, the robot driven" in text and "B's scene, whose ceiling views the policy is shown" in text
