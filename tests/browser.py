@@ -61,12 +61,15 @@ class Browser:
             page = next(t for t in json.load(r) if t["type"] == "page")
         self.ws = connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=20)
         self._ids = itertools.count(1)
+        self.events: list[dict] = []  # CDP events seen while waiting for replies (Network.* once enabled)
 
     def send(self, method: str, **params):
         i = next(self._ids)
         self.ws.send(json.dumps({"id": i, "method": method, "params": params}))
         while True:
             msg = json.loads(self.ws.recv(timeout=60))
+            if "method" in msg:
+                self.events.append(msg)
             if msg.get("id") == i:
                 if "error" in msg:
                     raise RuntimeError(f"{method}: {msg['error']}")
@@ -90,6 +93,10 @@ class Browser:
         if clip:
             params["clip"] = {**clip, "scale": 1}
         return base64.b64decode(self.send("Page.captureScreenshot", **params)["data"])
+
+    def requested_urls(self) -> list[str]:
+        """Every URL the page (and its same-process iframes) asked for since ``Network.enable``."""
+        return [e["params"]["request"]["url"] for e in self.events if e["method"] == "Network.requestWillBeSent"]
 
     def close(self) -> None:
         try:

@@ -20,6 +20,7 @@ from infravla.viz.recording import recording_entities, verify_recording
 from infravla.viz.viewer import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
+LOCAL = ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:", "about:", "chrome-extension:")
 
 if chromium() is None:
     if os.environ.get("INFRAVLA_REQUIRE_BROWSER") == "1":
@@ -65,6 +66,7 @@ def test_workbench_in_a_real_browser(tmp_path):
         wait_http(f"http://127.0.0.1:{port}/_stcore/health", 60, "the workbench")
         browser = Browser(cdp)
         browser.send("Page.enable")
+        browser.send("Network.enable")
         browser.send("Page.navigate", url=f"http://127.0.0.1:{port}/")
         browser.wait_js(
             "document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app to load"
@@ -132,6 +134,9 @@ def test_workbench_in_a_real_browser(tmp_path):
         latest = rec_dir / "run.rrd"
         verify_recording(latest)
         assert {"/cctv/NW", "/plan/waypoints", "/plan/shelves"} <= recording_entities(latest)
+        # nothing the workbench or its embedded viewer loads comes from anywhere but this machine
+        away = [u for u in browser.requested_urls() if not u.startswith(LOCAL)]
+        assert not away, f"requests that left the machine: {sorted(set(away))[:10]}"
         # results to take away, and a reload that keeps the tab's state (its id is in the URL)
         browser.wait_js("document.body.innerText.includes('Record (JSON)')", 30, "the download buttons")
         url = browser.js("location.href")

@@ -117,3 +117,25 @@ def test_rollout_cli_writes_a_recording(tmp_path, capsys):
         main(["rollout", "--checkpoint", "semantic-stage1", "--scenario", str(f), "--save", str(bad), "--quiet"]) == 2
     )
     assert "semantic task" in capsys.readouterr().err and not bad.exists()
+
+
+def test_the_live_viewer_page_loads_nothing_from_another_host():
+    """The web viewer's own page links web fonts and an analytics script and its welcome screen fetches
+    an examples manifest from rerun.io; the workbench's viewer serves it without them (issue 37)."""
+    import re
+    import urllib.request
+
+    from infravla.viz.viewer import LiveViewer
+
+    v = LiveViewer()
+    try:
+        page = urllib.request.urlopen(v.url, timeout=30).read().decode()
+        assert "re_viewer" in page  # the viewer itself is there
+        assert not re.findall(r"(?:src|href)=\"(https?://[^\"]+)\"", page)
+        assert "manifest_url=" in v.url and "127.0.0.1" in v.url.split("manifest_url=")[1].replace("%3A", ":")
+        with urllib.request.urlopen(f"http://127.0.0.1:{v.web_port}/examples_manifest.json", timeout=10) as r:
+            assert r.read() == b"[]"
+        with urllib.request.urlopen(f"http://127.0.0.1:{v.web_port}/re_viewer.js", timeout=30) as r:
+            assert r.status == 200 and len(r.read()) > 10_000  # the viewer's files pass through
+    finally:
+        v.close()

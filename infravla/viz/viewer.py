@@ -11,11 +11,15 @@ from __future__ import annotations
 import atexit
 import os
 import queue
+import re
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+import urllib.error
+import urllib.request
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import quote
 
@@ -71,8 +75,70 @@ class ViewerError(UserError, RuntimeError):
     """The live viewer cannot start (a port in use, ...): a UserError, still a RuntimeError for old callers."""
 
 
+# What the web viewer's page would fetch from the internet: web fonts (the viewer draws its own with egui)
+# and an analytics script. The page is served through ``_LocalPage``, which drops these tags, so a
+# browser that opens the workbench sends nothing off this machine.
+_EXTERNAL_TAGS = re.compile(
+    r"<link[^>]*(?:fonts\.googleapis\.com|fonts\.gstatic\.com)[^>]*>|<script[^>]*src=\"https?://[^>]*>\s*</script>",
+    re.IGNORECASE,
+)
+_HOP_HEADERS = {"connection", "keep-alive", "transfer-encoding", "content-length"}
+
+
+def local_page(html: str) -> str:
+    """The web viewer's index page without the tags that load anything from another host."""
+    return _EXTERNAL_TAGS.sub("", html)
+
+
+class _LocalPage(ThreadingHTTPServer):
+    """The web viewer's files, passed through from ``rerun --serve-web`` (on ``upstream``), with the index
+    page made local (``local_page``) and an empty examples manifest, so the welcome screen fetches none."""
+
+    daemon_threads = True
+
+    def __init__(self, host: str, port: int, upstream: str):
+        self.upstream = upstream
+        super().__init__((host, port), _LocalPageHandler)
+
+
+class _LocalPageHandler(BaseHTTPRequestHandler):
+    def log_message(self, *args) -> None:  # quiet: the app's console is the user's
+        pass
+
+    def do_GET(self) -> None:
+        path = self.path.split("?", 1)[0]
+        if path == "/examples_manifest.json":
+            return self._send(200, "application/json", b"[]")
+        try:
+            with urllib.request.urlopen(self.server.upstream + self.path, timeout=30) as r:
+                if path in ("/", "/index.html"):
+                    return self._send(200, "text/html; charset=utf-8", local_page(r.read().decode()).encode())
+                self.send_response(r.status)
+                for k, v in r.headers.items():
+                    if k.lower() not in _HOP_HEADERS:
+                        self.send_header(k, v)
+                body = r.read()
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+        except urllib.error.HTTPError as e:
+            self._send(e.code, "text/plain", str(e).encode())
+        except (OSError, ValueError) as e:
+            self._send(502, "text/plain", f"the Rerun web viewer did not answer: {e}".encode())
+
+    def _send(self, code: int, ctype: str, body: bytes) -> None:
+        self.send_response(code)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+
 class LiveViewer:
-    """``rerun --serve-web`` bound to ``host``; SDKs stream to ``uri``, browsers open ``url``."""
+    """``rerun --serve-web`` bound to ``host``; SDKs stream to ``uri``, browsers open ``url``.
+
+    The browser gets the web viewer through a small pass-through server on ``web_port`` (``_LocalPage``),
+    which serves the viewer's files with nothing on its page that loads from another host."""
 
     def __init__(
         self,
@@ -87,6 +153,7 @@ class LiveViewer:
         self.public_host = public_host or (host if host != "0.0.0.0" else "127.0.0.1")
         self.grpc_port = grpc_port or free_port(host)
         self.web_port = web_port or free_port(host)
+        self._upstream_port = free_port("127.0.0.1")
         for p in (self.grpc_port, self.web_port):
             if port_in_use(host, p):  # the CLI would fail on a background thread; say it here
                 raise ViewerError(f"port {p} on {host} is already in use: pick another port")
@@ -101,7 +168,7 @@ class LiveViewer:
                 "--port",
                 str(self.grpc_port),
                 "--web-viewer-port",
-                str(self.web_port),
+                str(self._upstream_port),
                 "--server-memory-limit",
                 memory_limit,
             ],
@@ -113,11 +180,15 @@ class LiveViewer:
         )
         atexit.register(self.close)
         deadline = time.monotonic() + timeout_s
-        while not (port_in_use(host, self.grpc_port) and port_in_use(host, self.web_port)):
+        while not (port_in_use(host, self.grpc_port) and port_in_use(host, self._upstream_port)):
             if self.proc.poll() is not None or time.monotonic() > deadline:
                 self.close()
                 raise ViewerError(f"the Rerun viewer did not start: {Path(self._log.name).read_text()[-800:]}")
             time.sleep(0.1)
+        self._page = _LocalPage(
+            host, self.web_port, f"http://{host if host != '0.0.0.0' else '127.0.0.1'}:{self._upstream_port}"
+        )
+        threading.Thread(target=self._page.serve_forever, name="infravla-viewer-page", daemon=True).start()
 
     @property
     def uri(self) -> str:
@@ -127,7 +198,8 @@ class LiveViewer:
     @property
     def url(self) -> str:
         """The web viewer page, already connected to this server."""
-        return f"http://{self.public_host}:{self.web_port}/?url={quote(self.uri, safe='')}"
+        manifest = f"http://{self.public_host}:{self.web_port}/examples_manifest.json"
+        return f"http://{self.public_host}:{self.web_port}/?url={quote(self.uri, safe='')}&manifest_url={quote(manifest, safe='')}"
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -136,6 +208,11 @@ class LiveViewer:
         return rss_mb(self.proc.pid)
 
     def close(self) -> None:
+        page = getattr(self, "_page", None)
+        if page is not None:
+            self._page = None
+            page.shutdown()
+            page.server_close()
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
