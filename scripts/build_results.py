@@ -599,6 +599,7 @@ README_ROWS = (
     ("table-ii", "stage1", ("SR", "clearance")),
     ("table-ii", "stage2", ("SR", "clearance")),
     ("table-iii", "relevance2", ("SR",)),
+    ("generalisation", "shipped-stage2", ("phrasing", "phrasing-blind", "synonyms", "anystart")),
     ("table-iv", "s2-forklift", ("SR",)),
     ("table-v", "baseline", ("SR", "route share")),
     ("table-v", "stage1", ("SR", "route share")),
