@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from infravla.errors import ConfigError, UserError, check_writable_file
+from infravla.errors import ConfigError, UserError, check_output_dir, check_writable_file
 from infravla.files import atomic_write
 
 
@@ -26,12 +26,10 @@ def _at_least(value: int, lo: int, option: str) -> None:
 
 
 def _check_out_dir(path: str, option: str = "--out") -> None:
-    """An output folder: it, or its nearest existing parent, must be a folder (checked before the work)."""
-    p = Path(path)
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    if p.exists() and not p.is_dir():
-        raise CLIError(f"{option} {path}: {p} is a file, not a folder")
+    try:
+        check_output_dir(path, option)
+    except UserError as e:
+        raise CLIError(str(e)) from None
 
 
 def _option_error(e: ConfigError) -> CLIError:
@@ -221,7 +219,7 @@ def cmd_pretrain_vision(a) -> int:
 
 def cmd_binding_probe(a) -> int:
     from infravla.policy.vision import SHIPPED_VISION
-    from infravla.train.binding import BindingConfig, run
+    from infravla.train.binding import VARIANTS, BindingConfig, run
 
     vision = Path(a.vision) if a.vision else SHIPPED_VISION
     if not vision.exists():
@@ -234,13 +232,7 @@ def cmd_binding_probe(a) -> int:
         progress=not a.quiet,
     )
     summary = {"out": a.out, "seconds": r["seconds"]}
-    for name in (
-        "aligned_encoder",
-        "untrained_encoder",
-        "aligned_encoder_no_similarity_init",
-        "aligned_encoder_query_token",
-        "aligned_encoder_instructed_query_token",
-    ):
+    for name in VARIANTS:
         for key in (
             "test_accuracy",
             "synonym1_accuracy",

@@ -220,6 +220,23 @@ def read_json(path: str | Path, error: type[UserError] = UserError):
 
 
 # --- output paths -------------------------------------------------------------------------------
+def nearest_existing(path: str | Path) -> tuple[Path, list[Path]]:
+    """``path`` or its nearest ancestor that exists, and the missing folders below it (deepest first)."""
+    p, missing = Path(path), []
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    return p, missing
+
+
+def check_output_dir(path: str | Path, option: str = "--out") -> Path:
+    """An output folder (made by the writer later): it, or its nearest existing ancestor, must be a folder."""
+    anc, _ = nearest_existing(path)
+    if anc.exists() and not anc.is_dir():
+        raise UserError(f"{option} {path}: {anc} is a file, not a folder")
+    return Path(path)
+
+
 def check_writable_file(path: str | Path, option: str) -> Path:
     """Check, before any work starts, that a file can be written at ``path``: try it with an empty
     probe file next to it and remove the probe (and any folder made for it) again, so the check leaves
@@ -229,11 +246,7 @@ def check_writable_file(path: str | Path, option: str) -> Path:
         raise UserError(f"{option} {str(path)!r}: not a file name")
     if p.is_dir():
         raise UserError(f"{option} {p}: is a folder; give a file name")
-    made: list[Path] = []
-    anc = p.parent
-    while not anc.exists() and anc != anc.parent:
-        made.append(anc)
-        anc = anc.parent
+    anc, made = nearest_existing(p.parent)
     if not anc.is_dir():
         raise UserError(f"{option} {p}: {anc} is a file, not a folder")
     probe = None

@@ -72,17 +72,11 @@ def test_similarity_init_makes_attention_follow_token_similarity():
 
 
 def test_binding_probe_runs_end_to_end(tmp_path):
-    from infravla.train.binding import BindingConfig, run
+    from infravla.train.binding import VARIANTS, BindingConfig, run
 
     r = run(BindingConfig(train_scenes=4, test_scenes=2, steps=3, batch=4, d_model=32), tmp_path, progress=False)
     saved = json.loads((tmp_path / "binding_probe.json").read_text())
-    for name in (
-        "aligned_encoder",
-        "untrained_encoder",
-        "aligned_encoder_no_similarity_init",
-        "aligned_encoder_query_token",
-        "aligned_encoder_instructed_query_token",
-    ):
+    for name in VARIANTS:
         assert 0.0 <= saved[name]["test_accuracy"] <= 1.0 and saved[name]["curve"]
         assert 0.0 <= saved[name]["similarity_readout_accuracy"] <= 1.0
     assert r["config"]["steps"] == 3 and len(saved["aligned_encoder"]["curve"]) >= 1

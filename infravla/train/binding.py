@@ -38,6 +38,16 @@ from infravla.policy.vision import (
 )
 from infravla.tasks import generators as gen
 
+# The report's variants: the method, then one control for each of its two parts (encoder, attention
+# init) and the two query-token readouts.
+VARIANTS = (
+    "aligned_encoder",
+    "untrained_encoder",
+    "aligned_encoder_no_similarity_init",
+    "aligned_encoder_query_token",
+    "aligned_encoder_instructed_query_token",
+)
+
 
 @dataclass
 class BindingConfig:
@@ -205,13 +215,18 @@ def run(
     torch.manual_seed(cfg.seed)
     control = (PatchEncoder().eval(), AlignmentHead(VisionConfig()).eval())
     features = {"aligned": load_vision(vision_path), "untrained": control}
-    # The method, then one control for each of its two parts.
-    variants = (
-        ("aligned_encoder", "aligned", cfg),
-        ("untrained_encoder", "untrained", cfg),
-        ("aligned_encoder_no_similarity_init", "aligned", replace(cfg, similarity_init=False)),
-        ("aligned_encoder_query_token", "aligned", replace(cfg, readout="query")),
-        ("aligned_encoder_instructed_query_token", "aligned", replace(cfg, readout="instructed_query")),
+    variants = tuple(
+        zip(
+            VARIANTS,
+            ("aligned", "untrained", "aligned", "aligned", "aligned"),
+            (
+                cfg,
+                cfg,
+                replace(cfg, similarity_init=False),
+                replace(cfg, readout="query"),
+                replace(cfg, readout="instructed_query"),
+            ),
+        )
     )
     cache = {}
     for name, feat, vcfg in variants:
