@@ -1,6 +1,8 @@
 """Benchmarks: ``infravla bench NAME``. Each prints its figures; ``--json`` prints one JSON object.
 
-Ratios and rates are measured within one run (the machines are shared and noisy).
+Ratios and rates are measured within one run (the machines are shared and noisy). Each benchmark
+imports what it measures inside its function, deliberately: importing this module (the CLI does) loads
+none of torch, pybullet or Rerun.
 """
 
 from __future__ import annotations

@@ -3,6 +3,9 @@
 Every mistake a user can make raises an ``infravla.errors.UserError``; ``main`` prints it as one line,
 ``infravla: error: <message>``, and exits 2. Commands check their arguments and output paths before any
 work starts. Any other exception is a bug and keeps its traceback.
+
+Each command imports what it needs inside its function, deliberately: ``infravla --help`` and a bad
+option answer at once instead of first loading torch, pybullet and the sentence encoder.
 """
 
 from __future__ import annotations

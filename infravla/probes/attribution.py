@@ -20,6 +20,10 @@ import torch
 
 from infravla import floorplan as fp
 from infravla.eval.rollout import EXECUTED_WAYPOINT
+from infravla.plotting import Normalize, overlay_rgba, save_figure
+from infravla.plotting import attribution_figure as figure
+from infravla.policy.inputs import to_tensors
+from infravla.sim.config import SimConfig
 
 OUTPUTS = ("lateral5", "waypoints")
 SEGMENTS = (0.0, 1e-3, 1e-2, 1e-1, 1.0)  # the integration path's pieces (see ``attribute``)
@@ -69,8 +73,6 @@ def attribute(
 ) -> Attribution:
     """Attribute one frame's chosen output (numpy inputs of a batch of one) to its input tokens."""
     from captum.attr import IntegratedGradients
-
-    from infravla.policy.inputs import to_tensors
 
     model.eval()  # never no_grad: IG needs gradients; eval() turns dropout off
     x = to_tensors(onboard, goal, lang, cctv if model.cfg.use_cctv else None)
@@ -141,8 +143,6 @@ def heatmap_overlay(
     view shows through untinted."""
     import cv2
 
-    from infravla.plotting import Normalize, overlay_rgba
-
     h, w = image.shape[:2]
     top = vmax if vmax else max(float(token_map.max()), 1e-12)
     layer = overlay_rgba(token_map, Normalize(0.0, top), alpha=alpha)
@@ -182,7 +182,6 @@ def cctv_pixels(
     up, a square image of the field of view ``sim.cctv_fov_deg``; ``sim`` a
     :class:`infravla.sim.config.SimConfig`, the default one if None; ``size`` its ``cctv_size`` if None).
     Occlusion is not checked."""
-    from infravla.sim.config import SimConfig
 
     sim = sim or SimConfig()
     size = size or sim.cctv_size
@@ -219,7 +218,6 @@ def attribution_figure(
     alpha-blended over them, one colour scale for all and a colour bar; the robot marked where ``pose``
     ((x, y[, yaw]) in metres, world frame) is given (``sim``: the views' SimConfig, see :func:`cctv_pixels`).
     A matplotlib Figure."""
-    from infravla.plotting import attribution_figure as figure
 
     shares = token_share_maps(att)
     names = [n for n in camera_names if f"cctv/{n}" in shares]
@@ -250,6 +248,5 @@ def attribution_figure(
 
 def plot_attribution(cctv: np.ndarray, att: Attribution, path, pose=None, **kwargs):
     """:func:`attribution_figure` saved as a PNG at ``path`` (atomically). Returns the path."""
-    from infravla.plotting import save_figure
 
     return save_figure(attribution_figure(cctv, att, pose, **kwargs), path)

@@ -26,8 +26,15 @@ import torch
 from infravla import floorplan as fp
 from infravla.data.store import Dataset
 from infravla.errors import UserError
-from infravla.policy.inputs import goal_features, instruction_features
-from infravla.tasks.scenario import Scenario
+from infravla.eval.rollout import DECISION_MARGIN_M, rollout
+from infravla.policy.inputs import PolicyRunner, goal_features, instruction_features, policy_inputs, to_tensors
+from infravla.sim.config import SimConfig
+from infravla.sim.env import WarehouseEnv
+from infravla.sim.world import Warehouse
+from infravla.supervisor.planner import check_reachable, route_aisles
+from infravla.supervisor.planner import plan as make_plan
+from infravla.tasks.generators import blocker_x_range
+from infravla.tasks.scenario import Scenario, ScenarioError
 
 MIN_LABEL_GAP_M = 0.25  # mean (x, y) distance between the pair's labels below which a step is no evidence
 SAME_POSE_M, SAME_YAW_RAD = 0.05, 0.05  # A and B still at the same pose: the views are the only difference
@@ -111,7 +118,6 @@ def counterfactual_pairs(ds: Dataset, max_pairs: int | None = None, seed: int = 
 @torch.no_grad()
 def predict(model, onboard, goal, lang, cctv) -> np.ndarray:
     """Batched predictions (B, H, 4) from numpy inputs."""
-    from infravla.policy.inputs import to_tensors
 
     return model(*to_tensors(onboard, goal, lang, cctv if model.cfg.use_cctv else None)).numpy()
 
@@ -267,7 +273,6 @@ class SwappedViews:
     is in the real scene: closed-loop driving of scenario A while the policy sees B's cameras."""
 
     def __init__(self, env, other: Scenario):
-        from infravla.sim.world import Warehouse
 
         if other.task != env.task:
             raise ProbeError(f"cannot swap in a {other.task} scenario's views into a {env.task} rollout")
@@ -301,9 +306,6 @@ class SwappedViews:
 def swap_follows(a: Scenario, b: Scenario, rec) -> dict:
     """Whose way a rollout of A driven with B's views went: ``follows`` is "cctv" (B's A* route; semantic:
     the side of the hall where B's object stands), "onboard" (A's) or "neither"."""
-    from infravla.eval.rollout import DECISION_MARGIN_M
-    from infravla.supervisor.planner import plan as make_plan
-    from infravla.supervisor.planner import route_aisles
 
     if a.task == "semantic":
         own, theirs = (fp.hall_quarter(s.target_object().x, s.target_object().y) for s in (a, b))
@@ -326,11 +328,6 @@ def closed_loop_swap(
     in neither.
     """
     from tqdm import tqdm
-
-    from infravla.eval.rollout import rollout
-    from infravla.policy.inputs import PolicyRunner
-    from infravla.sim.config import SimConfig
-    from infravla.sim.env import WarehouseEnv
 
     if not model.cfg.use_cctv:
         return {"uses_cctv_input": False, "closed_loop_swap_score": None, "rollouts": []}
@@ -363,10 +360,6 @@ def counterfactual_of(scenario: Scenario) -> Scenario:
     evidence, so the right route differs. Semantic: the named object trades places with an object in
     another quarter of the hall; spatial: each blocker moves to the other aisle of its row (an open
     scenario gets its first route's aisle blocked). Raises ProbeError when no valid partner exists."""
-    from infravla.supervisor.planner import check_reachable, route_aisles
-    from infravla.supervisor.planner import plan as make_plan
-    from infravla.tasks.generators import blocker_x_range
-    from infravla.tasks.scenario import ScenarioError
 
     doc = scenario.to_dict()
     candidates = []
@@ -403,9 +396,6 @@ def swap_along(model, scenario: Scenario, other: Scenario, poses: np.ndarray, si
     """The swap along a recorded trajectory: at each pose, the prediction with the scenario's own ceiling
     views and with ``other``'s (rendered with the robot at that pose), and how far apart they are (mean
     metres over the horizon). A camera reader's two predictions part where the views disagree."""
-    from infravla.policy.inputs import policy_inputs
-    from infravla.sim.config import SimConfig
-    from infravla.sim.world import Warehouse
 
     if not model.cfg.use_cctv:
         raise ProbeError("the policy has no CCTV input: there is nothing to swap")

@@ -15,11 +15,26 @@ import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from statistics import NormalDist
 
 import numpy as np
 
+from infravla import floorplan as fp
+from infravla.data.datagen import DatagenConfig, generate
+from infravla.data.store import Dataset
 from infravla.errors import check_types, require
-from infravla.probes.counterfactual import ProbeError, ablation_probe, swap_probe
+from infravla.policy.checkpoint import load_policy
+from infravla.policy.inputs import goal_features, instruction_features
+from infravla.probes.attribution import attribute
+from infravla.probes.counterfactual import (
+    ProbeError,
+    ablation_probe,
+    closed_loop_swap,
+    counterfactual_pairs,
+    swap_probe,
+)
+from infravla.sim.config import SimConfig
+from infravla.tasks.scenario import Scenario
 
 PROBE_SEED = 4242
 PROBE_SCENES = {"semantic": 12, "spatial": 48}  # spatial: 1 pair per scene, about 3 votes before the split each
@@ -44,7 +59,6 @@ class Thresholds:
 
 def wilson_lower(successes: int, n: int, confidence: float) -> float:
     """One-sided lower Wilson bound of a binomial share."""
-    from statistics import NormalDist
 
     if n == 0:
         return 0.0
@@ -57,8 +71,6 @@ def wilson_lower(successes: int, n: int, confidence: float) -> float:
 
 def probe_set(task: str, sim=None, scenes: int | None = None, seed: int = PROBE_SEED, progress: bool = True) -> Path:
     """The task's probe dataset (generated on first use into the cache, then reused)."""
-    from infravla.data.datagen import DatagenConfig, generate
-    from infravla.sim.config import SimConfig
 
     if task not in PROBE_SCENES:
         raise ProbeError(f"unknown task {task!r} (semantic or spatial)")
@@ -90,9 +102,6 @@ def run_probes(
     closed_loop: int = 4,
     progress: bool = True,
 ) -> dict:
-    from infravla.data.store import Dataset
-    from infravla.policy.checkpoint import load_policy
-    from infravla.sim.config import SimConfig
 
     th = thresholds or Thresholds()
     model, meta = load_policy(checkpoint)
@@ -112,11 +121,9 @@ def run_probes(
     att = _attribution_summary(model, ds, attribution_frames) if model.cfg.use_cctv and attribution_frames else None
     t3 = time.perf_counter()
     closed = None
-    from infravla import floorplan as fp
 
     # (a policy built for fewer cameras than the warehouse has cannot drive it: frame probes only)
     if closed_loop and model.cfg.use_cctv and model.cfg.n_cctv == len(fp.CAMERA_NAMES):
-        from infravla.probes.counterfactual import closed_loop_swap, counterfactual_pairs
 
         def scen(i):
             return ds.trajectory_scenario(i)
@@ -149,9 +156,6 @@ def run_probes(
 
 def _attribution_summary(model, ds, n: int) -> dict:
     """Mean modality shares of the lateral offset of the executed waypoint over n snippet frames."""
-    from infravla.policy.inputs import goal_features, instruction_features
-    from infravla.probes.attribution import attribute
-    from infravla.tasks.scenario import Scenario
 
     snip = np.flatnonzero(ds.snippet)
     idx = snip[np.linspace(0, len(snip) - 1, min(n, len(snip))).astype(int)]

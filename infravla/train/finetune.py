@@ -26,13 +26,17 @@ from tqdm import tqdm
 from infravla.data.snippets import UPSAMPLED_SHARE
 from infravla.data.store import ConcatFrames, Dataset
 from infravla.errors import check_types, require
+from infravla.floorplan import wrap_angle
 from infravla.plotting import plot_learning_curve
 from infravla.policy.checkpoint import load_policy, save_policy
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.inputs import goal_features, instruction_features, to_tensors
 from infravla.policy.modeling_infravla import InfraVLAPolicy, waypoint_loss, wrap_lora
+from infravla.policy.vision import SHIPPED_VISION
 from infravla.tasks.scenario import Scenario
+from infravla.train.aliases import AliasTable, PhrasingTable
 from infravla.train.scalars import ScalarLog
+from infravla.train.stems import encode_dataset
 
 
 @dataclass
@@ -173,9 +177,6 @@ def object_in_view(
     scenario: Scenario, pose, fov_deg: float = 90.0, far_m: float = 10.0, margin_deg: float = 5.0
 ) -> bool:
     """Whether the named object's centre lies in the on-board camera's field of view with no shelf between."""
-    import math
-
-    from infravla.floorplan import wrap_angle
 
     if scenario.task != "semantic" or scenario.target is None:
         return False
@@ -344,14 +345,11 @@ def build_policy(cfg: TrainConfig):
         _apply_extension_switches(model, cfg.policy)
         if cfg.use_cctv and not model.cfg.use_cctv:
             model.add_cctv()
-            from infravla.policy.vision import SHIPPED_VISION
 
             model.load_relevance_head(SHIPPED_VISION)
     else:
         model = InfraVLAPolicy(InfraVLAConfig.from_dict({**cfg.policy, "use_cctv": cfg.use_cctv}))
         if cfg.vision_init:
-            from infravla.policy.vision import SHIPPED_VISION
-
             path = SHIPPED_VISION if cfg.vision_init == "shipped" else Path(cfg.vision_init)
             model.load_aligned_vision(path)
     if model.cfg.freeze_vision_stem:
@@ -416,8 +414,6 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     base_model = model.base_model.model if cfg.lora else model
     stems = None
     if base_model.cfg.freeze_vision_stem:
-        from infravla.train.stems import encode_dataset
-
         stems = [
             encode_dataset(base_model, p, "train" if i == 0 else None, use_cctv, progress=progress)
             for i, p in enumerate(parts)
@@ -429,12 +425,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     start, curve = _load_resume(out, model, opt)
     aliases = phrasings = None
     if cfg.instruction_phrasings > 0:
-        from infravla.train.aliases import PhrasingTable
-
         phrasings = PhrasingTable()
     elif cfg.instruction_aliases > 0:
-        from infravla.train.aliases import AliasTable
-
         aliases = AliasTable()
     val_idx = rng.choice(len(val), min(cfg.val_frames, len(val)), replace=False) if len(val) else None
     # Scalars where people watch training: `rerun runs/X/train.rrd` follows a run in progress (a resumed
@@ -497,8 +489,6 @@ def _val_batcher(policy, val: Dataset, use_cctv: bool, goals: str, progress: boo
     """Batches of a validation split, from the cached stem features when the policy's stem is frozen."""
     stems = None
     if policy.cfg.freeze_vision_stem:
-        from infravla.train.stems import encode_dataset
-
         stems = [encode_dataset(policy, val, "val", use_cctv, progress=progress)]
     return FrameBatcher(ConcatFrames([val]), use_cctv, goals, stems)
 

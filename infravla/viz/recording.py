@@ -24,6 +24,7 @@ import re
 import shutil
 import subprocess
 import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +35,15 @@ from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.errors import UserError
 from infravla.eval.outcome import describe_instruction, describe_outcome
+from infravla.eval.rollout import EXECUTED_WAYPOINT, rollout
 from infravla.files import atomic_path
+from infravla.plotting import figure_rgb
+from infravla.policy.inputs import PolicyRunner, policy_inputs
+from infravla.probes.attribution import attribute, attribution_figure
+from infravla.probes.counterfactual import SwappedViews
+from infravla.sim.config import SimConfig
+from infravla.sim.env import WarehouseEnv
+from infravla.supervisor.planner import plan as make_plan
 from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
 from infravla.tasks.scenario import Scenario
 from infravla.viz.processes import rerun_cli
@@ -182,7 +191,6 @@ class RolloutRecorder:
     # --- static geometry, logged once ---------------------------------------------------------
     def _log_static(self) -> None:
         rr, rec, sc = self.rr, self.rec, self.scenario
-        from infravla.supervisor.planner import plan as make_plan
 
         hall = _plan(
             [
@@ -279,7 +287,6 @@ class RolloutRecorder:
 
     def _log_prediction(self, t: int, seen: dict, wp: np.ndarray, command) -> None:
         rr, rec = self.rr, self.rec
-        from infravla.eval.rollout import EXECUTED_WAYPOINT
 
         self._time(t)
         pts = _plan(waypoints_world(seen["pose"], wp))
@@ -298,8 +305,6 @@ class RolloutRecorder:
 
     def log_attribution(self, t: int, seen: dict, output: str = "lateral5"):
         """Attribute step ``t``'s prediction over its tokens and log the shares and heat maps at ``t``."""
-        from infravla.policy.inputs import policy_inputs
-        from infravla.probes.attribution import attribute
 
         att = attribute(self.model, *policy_inputs(seen, self.model.cfg.use_cctv), output=output)
         self.attributions[t] = att
@@ -327,8 +332,6 @@ class RolloutRecorder:
         try:
             self.rec.flush(timeout_sec=timeout_s)
         except Exception as e:  # a slow or vanished live viewer must not end the rollout or lose the file
-            import warnings
-
             warnings.warn(f"rerun flush did not finish in {timeout_s:.0f} s: {e}", RuntimeWarning, stacklevel=2)
 
     def log_outcome(self, record) -> None:
@@ -379,8 +382,6 @@ def heatmap_grid(cctv: np.ndarray, att, pose=None) -> np.ndarray:
     floor plan), one colour scale for all with its colour bar (each token's share of |attribution|), each
     view's share in its title and the robot marked where ``pose`` is given: an RGB array for the viewer
     and the workbench (:func:`infravla.probes.attribution.attribution_figure`)."""
-    from infravla.plotting import figure_rgb
-    from infravla.probes.attribution import attribution_figure
 
     return figure_rgb(attribution_figure(cctv, att, pose, camera_names=CAMERAS, ncols=2))
 
@@ -454,10 +455,6 @@ def record_rollout(
     ``swap_with`` the policy drives ``scenario`` while seeing that scenario's ceiling views (the
     counterfactual swap, closed loop); the recording shows the views the policy saw.
     """
-    from infravla.eval.rollout import rollout
-    from infravla.policy.inputs import PolicyRunner
-    from infravla.sim.config import SimConfig
-    from infravla.sim.env import WarehouseEnv
 
     own_env = env is None
     if own_env:
@@ -478,8 +475,6 @@ def record_rollout(
         raise
     run_env = env
     if swap_with is not None:
-        from infravla.probes.counterfactual import SwappedViews
-
         run_env = SwappedViews(env, swap_with)
 
     def step(s):
