@@ -1,5 +1,7 @@
 """Rollouts as Rerun recordings: what a saved .rrd holds, live streaming, and no half-written files."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -139,3 +141,15 @@ def test_the_live_viewer_page_loads_nothing_from_another_host():
             assert r.status == 200 and len(r.read()) > 10_000  # the viewer's files pass through
     finally:
         v.close()
+
+
+def test_every_viewer_panel_names_its_checkpoint():
+    """Two viewers side by side each say whose rollout they show, in every panel (issue 37)."""
+    from infravla.viz.recording import blueprint
+
+    def views(c):  # every view in the blueprint's container tree
+        return [c] if hasattr(c, "origin") else [v for k in c.contents for v in views(k)]
+
+    root = blueprint("semantic-stage2 on semantic-test-000-barrel", tag="semantic-stage2").root_container
+    panels = [str(v.name) for v in views(root)]
+    assert len(panels) >= 7 and all(n.startswith("semantic-stage2 · ") for n in panels), panels

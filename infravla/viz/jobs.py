@@ -145,6 +145,7 @@ class RolloutJob:
                 env=env,
                 title=spec.label,
                 swap_with=spec.swap_with,
+                tag=spec.checkpoint,
             )
         except Exception as e:  # shown in the UI; the recorder has already removed its partial file
             st.error = f"{type(e).__name__}: {e}"

@@ -86,25 +86,29 @@ def waypoints_world(pose, wp: np.ndarray) -> np.ndarray:
     return np.stack([x + c * wp[:, 0] - s * wp[:, 1], y + s * wp[:, 0] + c * wp[:, 1]], 1)
 
 
-def blueprint(title: str = "rollout"):
-    """Four ceiling views and the on-board view on the left; plan view and time series on the right."""
+def blueprint(title: str = "rollout", tag: str | None = None):
+    """Four ceiling views and the on-board view on the left; plan view and time series on the right.
+
+    ``tag`` (the checkpoint's name) leads every panel's name, so each of two viewers side by side says
+    whose rollout it shows even where a panel is narrow; without one, ``title`` names the plan view."""
     import rerun.blueprint as rrb
 
-    cams = [rrb.Spatial2DView(origin=f"cctv/{n}", name=f"ceiling {n}") for n in CAMERAS]
+    lead = f"{tag} · " if tag else ""
+    cams = [rrb.Spatial2DView(origin=f"cctv/{n}", name=f"{lead}ceiling {n}") for n in CAMERAS]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Grid(*cams),
                 rrb.Horizontal(
-                    rrb.Spatial2DView(origin="robot/onboard", name="on-board"),
-                    rrb.Spatial2DView(origin="attribution/heatmaps", name="attribution over CCTV tokens"),
+                    rrb.Spatial2DView(origin="robot/onboard", name=f"{lead}on-board"),
+                    rrb.Spatial2DView(origin="attribution/heatmaps", name=f"{lead}attribution over CCTV tokens"),
                 ),
                 row_shares=[2, 1],
             ),
             rrb.Vertical(
-                rrb.Spatial2DView(origin="plan", name=f"plan view: {title}"),
-                rrb.TimeSeriesView(origin="metrics", name="speed, distance to goal, clearance"),
-                rrb.TimeSeriesView(origin="attribution/shares", name="attribution shares"),
+                rrb.Spatial2DView(origin="plan", name=f"{tag} · plan view" if tag else f"plan view: {title}"),
+                rrb.TimeSeriesView(origin="metrics", name=f"{lead}speed, distance to goal, clearance"),
+                rrb.TimeSeriesView(origin="attribution/shares", name=f"{lead}attribution shares"),
                 row_shares=[2, 1, 1],
             ),
             column_shares=[1, 1],
@@ -147,12 +151,14 @@ class RolloutRecorder:
         model=None,
         attribution_every: int = 0,
         latest: str | Path | None = None,
+        tag: str | None = None,
     ):
         import rerun as rr
 
         self.rr = rr
         self.scenario = scenario
         self.title = title or scenario.name or scenario.task
+        self.tag = tag
         self.model = model
         self.attribution_every = int(attribution_every)
         self.attributions: dict[int, object] = {}
@@ -178,7 +184,7 @@ class RolloutRecorder:
                 self.save.parent.mkdir(parents=True, exist_ok=True)
                 self._tmp = self.save.with_name(f".{self.save.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.tmp")
                 sinks.insert(0, rr.FileSink(str(self._tmp)))
-            self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.title))
+            self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.title, self.tag))
         except (RuntimeError, OSError) as e:
             self.rec = None
             if self._tmp is not None and self._tmp.exists():
@@ -447,13 +453,15 @@ def record_rollout(
     env=None,
     title: str | None = None,
     swap_with: Scenario | None = None,
+    tag: str | None = None,
 ):
     """Roll ``model`` out on ``scenario`` closed loop, logging every step into a new recording.
 
     Returns ``(RolloutRecord, Saved, recorder)``. ``on_step`` is called after the recorder with each
     ``Step`` (progress bars, the workbench's live state); ``env`` reuses a WarehouseEnv. With
     ``swap_with`` the policy drives ``scenario`` while seeing that scenario's ceiling views (the
-    counterfactual swap, closed loop); the recording shows the views the policy saw.
+    counterfactual swap, closed loop); the recording shows the views the policy saw. ``tag`` (the
+    checkpoint's name) leads every panel's name in the viewer.
     """
 
     own_env = env is None
@@ -468,6 +476,7 @@ def record_rollout(
             model=model,
             attribution_every=attribution_every,
             latest=latest,
+            tag=tag,
         )
     except BaseException:
         if own_env:
