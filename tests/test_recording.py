@@ -124,7 +124,6 @@ def test_rollout_cli_writes_a_recording(tmp_path, capsys):
 def test_the_live_viewer_page_loads_nothing_from_another_host():
     """The web viewer's own page links web fonts and an analytics script and its welcome screen fetches
     an examples manifest from rerun.io; the workbench's viewer serves it without them (issue 37)."""
-    import re
     import urllib.request
 
     from infravla.viz.viewer import LiveViewer
