@@ -424,3 +424,141 @@ def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spat
 
 
 BENCHES["workbench"] = bench_workbench
+
+
+def _viewer_colour_share(png: bytes) -> float:
+    """Share of a viewer screenshot's pixels in saturated colour: the viewer's own screens are grey, the
+    rollout's ceiling views and plan view carry the coloured objects, paths and waypoints."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    return float(((hsv[..., 1] > 80) & (hsv[..., 2] > 60)).mean())
+
+
+def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s: float = 240.0) -> dict:
+    """The workbench as a user meets it, in headless Chromium on this machine (software WebGL): the app
+    started as the README says, the Rollout page's Run pressed ``rollouts`` times (the first one cold:
+    it loads the checkpoint and builds the simulator). Per run, from the click:
+
+    - ``first_image_s``: until the embedded viewer first draws the rollout's camera frames (a screenshot of
+      its frame that differs from the one before the click and shows the scene's colours);
+    - ``done_s``: until the page lists the finished rollout (its outcome is shown at the same rerun);
+    - ``viewer_lag_s``: how long after that the viewer's picture keeps changing, i.e. how far behind the
+      rollout the viewer has fallen by its end (its latency at the last step, within the screenshot
+      interval);
+    - requests that left the machine (none expected).
+    """
+    import os
+    import subprocess
+    import sys
+
+    from infravla.errors import UserError
+    from infravla.viz.browser import Browser, chromium, wait_http
+    from infravla.viz.processes import free_port
+
+    app = Path(__file__).resolve().parents[1] / "workbench" / "app.py"
+    if not app.exists():
+        raise UserError(f"bench workbench-browser runs the app of a repository clone; {app} is missing")
+    if chromium() is None:
+        raise UserError("bench workbench-browser needs chromium (apt-get install -y chromium)")
+    tmp = Path(tempfile.mkdtemp(prefix="infravla-bench-browser-"))
+    port, cdp = free_port(), free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "streamlit", "run", str(app), "--server.headless", "true", "--server.port", str(port),
+         "--", "--recordings", str(tmp / "recordings")],
+        cwd=app.parent.parent,
+        env={**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    browser = None
+    runs = []
+    try:
+        wait_http(f"http://127.0.0.1:{port}/_stcore/health", 90, "the workbench")
+        browser = Browser(cdp)
+        browser.send("Page.enable")
+        browser.send("Network.enable")
+        t_open = time.perf_counter()
+        browser.send("Page.navigate", url=f"http://127.0.0.1:{port}/")
+        browser.wait_js("document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app")
+        page_s = time.perf_counter() - t_open
+        browser.wait_js(
+            """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
+                           if (l) { l.click(); return true; } return false; })()""",
+            60,
+            "the Rollout page",
+        )
+        rect_js = """(() => { const f = [...document.querySelectorAll('iframe')].find(e => e.src.includes('url=rerun'));
+                     if (!f) return null; f.scrollIntoView(); const r = f.getBoundingClientRect();
+                     return {x: r.x, y: r.y, width: r.width, height: r.height}; })()"""
+        click_run = """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Run' && !e.disabled);
+                           if (b) { b.click(); return true; } return false; })()"""
+        for i in range(rollouts):
+            rect = browser.wait_js(rect_js, 60, "the embedded viewer")
+            browser.wait_js(
+                "[...document.querySelectorAll('button')].some(e => e.innerText.trim() === 'Run' && !e.disabled)",
+                120,
+                "Run",
+            )
+            time.sleep(2.0)  # let the viewer settle on whatever it shows before the click
+            before = browser.screenshot(clip=browser.js(rect_js) or rect)
+            runs_js = "Number((document.body.innerText.match(/Earlier rollouts \\((\\d+)\\)/) || [0, 0])[1])"
+            n_before = browser.js(runs_js)
+            browser.js(click_run)
+            t0 = time.perf_counter()
+            first = done = None
+            last_png, last_change = before, None
+            deadline = t0 + timeout_s
+            while time.perf_counter() < deadline:
+                png = browser.screenshot(clip=browser.js(rect_js) or rect)
+                now = time.perf_counter() - t0
+                if png != last_png:
+                    last_png, last_change = png, now
+                if first is None and png != before and _viewer_colour_share(png) > 0.01:
+                    first = now
+                if done is None and browser.js(runs_js) > n_before:  # the history lists the finished run
+                    done = now
+                if done is not None and last_change is not None and now - max(last_change, done) > settle_s:
+                    break
+                time.sleep(0.2)
+            steps = browser.js("((document.body.innerText.match(/after (\\d+) steps/) || [])[1]) || null")
+            runs.append(
+                {
+                    "first_image_s": None if first is None else round(first, 2),
+                    "done_s": None if done is None else round(done, 2),
+                    "viewer_lag_s": None
+                    if done is None or last_change is None
+                    else round(max(0.0, last_change - done), 2),
+                    "steps": int(steps) if steps else None,
+                }
+            )
+        away = sorted(
+            {
+                u
+                for u in browser.requested_urls()
+                if not u.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:", "about:"))
+            }
+        )
+    finally:
+        if browser is not None:
+            browser.close()
+        proc.terminate()
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        shutil.rmtree(tmp, ignore_errors=True)
+    warm = runs[1:] or runs
+    return {
+        "machine": "this one, headless Chromium with software WebGL (SwiftShader)",
+        "page_load_s": round(page_s, 2),
+        "runs": runs,
+        "first_image_s_warm": warm[-1]["first_image_s"],
+        "viewer_lag_s_warm": warm[-1]["viewer_lag_s"],
+        "requests_off_machine": away,
+        "targets": "first image <= 3 s, viewer latency <= 2 s, no request off the machine",
+    }
+
+
+BENCHES["workbench-browser"] = bench_workbench_browser

@@ -14,8 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from browser import Browser, chromium, wait_http
 
+from infravla.viz.browser import Browser, chromium, wait_http
 from infravla.viz.recording import recording_entities, verify_recording
 from infravla.viz.viewer import free_port
 

@@ -1,6 +1,7 @@
-"""A minimal Chrome DevTools Protocol driver for the real-browser test (headless Debian chromium).
+"""A minimal Chrome DevTools Protocol driver (headless Debian chromium, ``apt-get install -y chromium``):
+the real-browser test and ``infravla bench workbench-browser`` drive the workbench with it.
 
-Flags from ../shared/notes/viewing.md: WebGPU crashes the Rerun viewer headless, WebGL on SwiftShader works.
+Headless, WebGPU crashes the Rerun viewer while WebGL on SwiftShader (software) works, hence the flags.
 """
 
 from __future__ import annotations
