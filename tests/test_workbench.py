@@ -418,3 +418,19 @@ def test_the_swap_page_draws_both_scenes(at):
     assert not at.exception, at.exception
     text = " ".join(c.caption for im in at.get("image") for c in im.proto.imgs)
     assert "A's scene, the robot driven" in text and "B's scene, whose ceiling views the policy is shown" in text
+
+
+def test_a_reload_re_attaches_to_the_running_rollout(at):
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    at.slider(key="max_steps").set_value(100).run()
+    at.button(key="run").click().run()
+    job = at.session_state["job"]
+    again = AppTest.from_file(APP, default_timeout=180)
+    again.query_params["session"] = at.query_params["session"]
+    again.run()
+    again.sidebar.radio(key="page").set_value("Rollout").run()
+    assert not again.exception, again.exception
+    assert again.session_state["job"] is job  # the same rollout, not a new one
+    assert again.button(key="run").disabled != job.done
+    job.stop.set()
+    assert job.wait(60)
