@@ -83,7 +83,12 @@ class Browser:
     def wait_js(self, expr: str, timeout: float, what: str):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            v = self.js(expr)
+            try:
+                v = self.js(expr)
+            except RuntimeError as e:  # the page is navigating (a reload): ask again once it has loaded
+                if "navigated" not in str(e) and "context" not in str(e).lower():
+                    raise
+                v = None
             if v:
                 return v
             time.sleep(0.5)
