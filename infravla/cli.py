@@ -748,7 +748,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.set_defaults(fn=cmd_checkpoints)
 
-    s = sub.add_parser("bench", help="run a benchmark: sim | datagen | visibility | policy | probes | workbench | workbench-browser")
+    s = sub.add_parser(
+        "bench", help="run a benchmark: sim | datagen | visibility | policy | probes | workbench | workbench-browser"
+    )
     s.add_argument("name")
     s.add_argument("--json", action="store_true")
     s.add_argument("--workers", type=int, default=2, help="datagen: worker processes")

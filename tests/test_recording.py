@@ -152,3 +152,24 @@ def test_every_viewer_panel_names_its_checkpoint():
     root = blueprint("semantic-stage2 on semantic-test-000-barrel", tag="semantic-stage2").root_container
     panels = [str(v.name) for v in views(root)]
     assert len(panels) >= 7 and all(n.startswith("semantic-stage2 · ") for n in panels), panels
+
+
+def test_the_viewer_serves_saved_recordings_by_file_name_only(tmp_path):
+    import urllib.error
+    import urllib.request
+
+    from infravla.viz.viewer import LiveViewer
+
+    (tmp_path / "a.rrd").write_bytes(b"RRF2 a recording")
+    (tmp_path / "notes.txt").write_text("not a recording")
+    v = LiveViewer()
+    try:
+        v.serve_recordings(tmp_path)
+        assert "recordings%2Fa.rrd" in v.replay_url(tmp_path / "a.rrd")
+        base = f"http://127.0.0.1:{v.web_port}/recordings/"
+        assert urllib.request.urlopen(base + "a.rrd", timeout=10).read() == b"RRF2 a recording"
+        for bad in ("notes.txt", "..%2F" + tmp_path.name + "%2Fa.rrd", ".a.rrd", "missing.rrd"):
+            with pytest.raises(urllib.error.HTTPError):
+                urllib.request.urlopen(base + bad, timeout=10)
+    finally:
+        v.close()

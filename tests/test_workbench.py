@@ -392,6 +392,16 @@ def test_a_finished_rollout_is_in_the_history_with_its_downloads(at, tmp_path):
     assert entry["recording"] == str(job.states[0].saved.path) and Path(entry["recording"]).exists()
     assert f"after {entry['steps']} steps" in entry["outcome"]
     assert any("Earlier rollouts (1)" in e.label for e in at.expander)
+    # an earlier rollout re-opens in a viewer, which fetches it from the viewer's own local server
+    at.toggle(key="history_open").set_value(True).run()
+    assert not at.exception, at.exception
+    frame = next(f for f in at.get("iframe") if "recordings%2F" in f.proto.src)
+    import urllib.parse
+    import urllib.request
+
+    rrd = urllib.parse.unquote(frame.proto.src.split("url=")[1].split("&")[0])
+    with urllib.request.urlopen(rrd, timeout=10) as r:
+        assert r.read() == Path(entry["recording"]).read_bytes()
 
 
 def test_one_rollout_at_a_time_across_pages(at):

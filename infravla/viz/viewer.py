@@ -18,6 +18,7 @@ import tempfile
 import threading
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -98,6 +99,7 @@ class _LocalPage(ThreadingHTTPServer):
 
     def __init__(self, host: str, port: int, upstream: str):
         self.upstream = upstream
+        self.recordings: Path | None = None  # .rrd files served under /recordings/ (``LiveViewer.replay_url``)
         super().__init__((host, port), _LocalPageHandler)
 
 
@@ -109,6 +111,8 @@ class _LocalPageHandler(BaseHTTPRequestHandler):
         path = self.path.split("?", 1)[0]
         if path == "/examples_manifest.json":
             return self._send(200, "application/json", b"[]")
+        if path.startswith("/recordings/"):
+            return self._recording(urllib.parse.unquote(path[len("/recordings/") :]))
         try:
             with urllib.request.urlopen(self.server.upstream + self.path, timeout=30) as r:
                 if path in ("/", "/index.html"):
@@ -125,6 +129,17 @@ class _LocalPageHandler(BaseHTTPRequestHandler):
             self._send(e.code, "text/plain", str(e).encode())
         except (OSError, ValueError) as e:
             self._send(502, "text/plain", f"the Rerun web viewer did not answer: {e}".encode())
+
+    def _recording(self, name: str) -> None:
+        """A saved rollout for the viewer to open: a plain ``.rrd`` file name in the recordings folder."""
+        root = self.server.recordings
+        if root is None or "/" in name or "\\" in name or name.startswith(".") or not name.endswith(".rrd"):
+            return self._send(404, "text/plain", b"no such recording")
+        try:
+            body = (root / name).read_bytes()
+        except OSError:
+            return self._send(404, "text/plain", b"no such recording")
+        self._send(200, "application/octet-stream", body)
 
     def _send(self, code: int, ctype: str, body: bytes) -> None:
         self.send_response(code)
@@ -200,6 +215,17 @@ class LiveViewer:
         """The web viewer page, already connected to this server."""
         manifest = f"http://{self.public_host}:{self.web_port}/examples_manifest.json"
         return f"http://{self.public_host}:{self.web_port}/?url={quote(self.uri, safe='')}&manifest_url={quote(manifest, safe='')}"
+
+    def serve_recordings(self, folder: str | Path) -> None:
+        """Let ``replay_url`` open the ``.rrd`` files of ``folder`` (file names only, nothing below it)."""
+        self._page.recordings = Path(folder).resolve()
+
+    def replay_url(self, recording: str | Path) -> str:
+        """A web viewer page that opens the saved recording (in the folder given to ``serve_recordings``)."""
+        base = f"http://{self.public_host}:{self.web_port}"
+        rrd = f"{base}/recordings/{quote(Path(recording).name)}"
+        manifest = f"{base}/examples_manifest.json"
+        return f"{base}/?url={quote(rrd, safe='')}&manifest_url={quote(manifest, safe='')}"
 
     def alive(self) -> bool:
         return self.proc.poll() is None

@@ -125,8 +125,13 @@ def history() -> None:
         st.markdown(r.get("outcome", ""))
         path = Path(r["recording"]) if r.get("recording") else None
         if path is not None and path.exists():
-            st.download_button("Its recording (.rrd)", path.read_bytes(), path.name, key=f"dl_hist_{pick}")
-            st.caption(f"replay: `rerun {path}`")
+            c1, c2 = st.columns([1, 3])
+            c1.download_button("Its recording (.rrd)", path.read_bytes(), path.name, key=f"dl_hist_{pick}")
+            c2.caption(f"replay: `rerun {path}`")
+            if st.toggle("Open it in a viewer here", key="history_open"):
+                v = common.viewer(0)
+                v.serve_recordings(common.recordings())
+                st.iframe(v.replay_url(path), height=640)
         else:
             st.caption("its recording is no longer on disk")
 
