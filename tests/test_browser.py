@@ -153,6 +153,35 @@ def test_workbench_in_a_real_browser(tmp_path):
             "the Rollout page entry after the reload",
         )
         browser.wait_js("document.body.innerText.includes('Earlier rollouts (1)')", 60, "the run history")
+        # Run pressed twice in a row starts one rollout; Stop ends it, and the page says so
+        browser.js(
+            """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Run' && !e.disabled);
+                         b.click(); b.click(); return true; })()"""
+        )
+        browser.wait_js(
+            "document.body.innerText.includes('Stop the rollout')", 90, "the running rollout in the sidebar"
+        )
+        browser.wait_js(
+            """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Stop the rollout');
+                           if (b) { b.click(); return true; } return false; })()""",
+            30,
+            "the sidebar's Stop",
+        )
+        browser.wait_js("document.body.innerText.includes('Stopped')", 120, "the stopped rollout's outcome")
+        browser.wait_js("document.body.innerText.includes('Earlier rollouts (2)')", 60, "the history of two rollouts")
+        time.sleep(3)
+        assert "Earlier rollouts (3)" not in browser.js("document.body.innerText")  # the second click did nothing
+        history = (rec_dir / "history.jsonl").read_text().splitlines()
+        assert len(history) == 2 and "Stopped" in history[-1]
+        # a page switch keeps the scenario
+        browser.wait_js(
+            """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Scenario'));
+                           if (l) { l.click(); return true; } return false; })()""",
+            60,
+            "the Scenario page entry",
+        )
+        browser.wait_js("document.body.innerText.includes('Target object')", 60, "the Scenario page")
+        assert f"Current scenario: {name}" in browser.js("document.body.innerText")
     finally:
         if browser is not None:
             browser.close()
