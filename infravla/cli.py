@@ -256,21 +256,17 @@ def _parse_value(text: str):
 
 
 def cmd_train(a) -> int:
+    from infravla.data.store import read_meta
+    from infravla.errors import config_from_dict
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.train.configs import config_path, resolve
     from infravla.train.finetune import TrainConfig, train
 
-    path = Path(a.config)
-    if not path.exists():
-        shipped = Path(__file__).resolve().parent / "configs" / f"{a.config}.json"
-        if not shipped.exists():
-            raise CLIError(f"--config {a.config!r}: no such file, nor a shipped config name")
-        path = shipped
-    from infravla.data.store import read_meta
-    from infravla.errors import config_from_dict, read_json
-    from infravla.policy.configuration_infravla import InfraVLAConfig
-
-    doc = read_json(path)
-    if not isinstance(doc, dict):
-        raise CLIError(f"{path}: must be a JSON object of training config fields, got {type(doc).__name__}")
+    try:
+        path = config_path(a.config)
+        doc = resolve(path)  # with its "extends" chain applied
+    except ConfigError as e:
+        raise CLIError(f"--config {e}") from None
     for item in a.set or []:  # dotted overrides, e.g. --set steps=200 --set policy.d_model=64
         key, eq, value = item.partition("=")
         if not eq or not key or "" in key.split("."):

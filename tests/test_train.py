@@ -546,10 +546,13 @@ def test_alias_scenarios_script_writes_loadable_scenarios_naming_training_aliase
 
 
 def test_every_shipped_config_parses_and_says_what_it_is():
+    from infravla.train.configs import resolve
+
     configs = sorted((Path(__file__).resolve().parents[1] / "infravla" / "configs").glob("*.json"))
     assert len(configs) >= 17  # a row per table of the paper (II, IV, V, VI, VII) and the base
     for path in configs:
-        cfg = TrainConfig.from_dict(json.loads(path.read_text()))  # unknown fields raise
+        assert "about" in json.loads(path.read_text()), f"{path.name}: says nothing about itself"
+        cfg = TrainConfig.from_dict(resolve(path))  # unknown fields raise
         assert cfg.about, f"{path.name}: no 'about'"
         assert cfg.data, f"{path.name}: no dataset"
         if cfg.recovery is not None:  # stage 2 needs the Table I shares of its three groups
@@ -711,3 +714,34 @@ def test_seed_summary_gives_the_mean_and_sample_std_and_names_a_missing_run():
     # figures are rounded half up, as the docs write them (float formatting would give 81.2 and 31.2)
     assert ss.fmt(0.8125, 100, 1) == "81.3" and ss.fmt(0.3125, 100, 1) == "31.3"
     assert ss.fmt(0.3646, 100, 1) == "36.5" and ss.fmt(1.0, 100, 1) == "100.0" and ss.fmt(1.172, 1, 2) == "1.17"
+
+
+def test_configs_that_extend_another_resolve_to_the_recipes_they_always_were():
+    """``extends`` took the repeated fields out of the shipped configs; each resolves to the fields it had
+    before (tests/data/resolved_configs.json; only the inference-only instruction_vocabulary was added to
+    the semantic configs that lacked it), so every recipe trains exactly as it did."""
+    from infravla.train.configs import SHIPPED, resolve
+
+    want = json.loads((Path(__file__).parent / "data" / "resolved_configs.json").read_text())
+    assert sorted(want) == sorted(p.stem for p in SHIPPED.glob("*.json"))
+    for name, doc in want.items():
+        assert resolve(name) == doc, name
+    assert sum(len(json.loads(p.read_text())) for p in SHIPPED.glob("*.json")) < 200  # from 384 fields
+
+
+def test_extends_merges_objects_rejects_cycles_and_names_the_file(tmp_path):
+    from infravla.errors import ConfigError
+    from infravla.train.configs import resolve
+
+    (tmp_path / "a.json").write_text(json.dumps({"about": "a", "steps": 5, "policy": {"d_model": 64, "n_layers": 2}}))
+    (tmp_path / "b.json").write_text(json.dumps({"about": "b", "extends": "a.json", "policy": {"n_layers": 3}}))
+    assert resolve(tmp_path / "b.json") == {"about": "b", "steps": 5, "policy": {"d_model": 64, "n_layers": 3}}
+    (tmp_path / "c.json").write_text(json.dumps({"extends": "d.json"}))
+    (tmp_path / "d.json").write_text(json.dumps({"extends": "c.json"}))
+    with pytest.raises(ConfigError, match="extends itself"):
+        resolve(tmp_path / "c.json")
+    (tmp_path / "e.json").write_text(json.dumps({"extends": "nowhere"}))
+    with pytest.raises(ConfigError, match="'nowhere': no such config file"):
+        resolve(tmp_path / "e.json")
+    r = cli("train", "--config", str(tmp_path / "e.json"), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and "nowhere" in r.stderr and not (tmp_path / "out").exists()
