@@ -34,6 +34,7 @@ with st.sidebar:
         "ceiling (CCTV) cameras. Find out whether a policy really looks at the cameras."
     )
     page = st.radio("View", list(PAGES), key="page", captions=[d for _, d in PAGES.values()])
+    common.warm_up()
     sc = common.scenario()
     if page == "Scenario" and st.session_state.get("last_page", "Scenario") != "Scenario":
         # Streamlit dropped the form's widgets while another page showed: rebuild them from the current

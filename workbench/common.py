@@ -7,6 +7,7 @@ import argparse
 import dataclasses
 import re
 import sys
+import threading
 from pathlib import Path
 
 import streamlit as st
@@ -90,6 +91,26 @@ def env_pool():
     from infravla.viz.jobs import EnvPool
 
     return EnvPool()
+
+
+@st.cache_resource
+def warm_up() -> threading.Thread:
+    """Once per app: load the sentence encoder and build one simulator per task in the background while
+    the user looks at the first page, so the first Run does not wait for them (``EnvPool.warm``)."""
+    pool = env_pool()
+
+    def work():
+        from infravla.policy import language
+        from infravla.policy.configuration_infravla import InfraVLAConfig
+
+        language.embed("move toward the box")
+        cfg = InfraVLAConfig()
+        for task in ("semantic", "spatial"):
+            pool.warm(task, cfg.cctv_size, cfg.onboard_size)
+
+    t = threading.Thread(target=work, name="infravla-warm-up", daemon=True)
+    t.start()
+    return t
 
 
 @st.cache_resource(show_spinner="starting the 3D scene ...")
