@@ -581,6 +581,16 @@ TABLES = TABLES + (
                 NB_GEN,
             ),
             Row(
+                "anystart-continued",
+                "mixed starts, canonical instructions: `semantic-stage2` continued 2500 steps, snippets at a quarter "
+                "(`semantic-anystart`, not shipped)",
+                GEN,
+                ("anystart_stage1_s0",),
+                "-",
+                "infravla train --config semantic-anystart --out runs/semantic-anystart",
+                NB_GEN,
+            ),
+            Row(
                 "continued-stage1",
                 "the same data, the shipped stage 1 continued 2000 steps (`semantic-stage1-general`, not shipped)",
                 GEN,
