@@ -483,35 +483,23 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
         browser.send("Page.navigate", url=f"http://127.0.0.1:{port}/")
         browser.wait_js("document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app")
         page_s = time.perf_counter() - t_open
-        browser.wait_js(
-            """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
-                           if (l) { l.click(); return true; } return false; })()""",
-            60,
-            "the Rollout page",
-        )
-        rect_js = """(() => { const f = [...document.querySelectorAll('iframe')].find(e => e.src.includes('url=rerun'));
-                     if (!f) return null; f.scrollIntoView(); const r = f.getBoundingClientRect();
-                     return {x: r.x, y: r.y, width: r.width, height: r.height}; })()"""
-        click_run = """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Run' && !e.disabled);
-                           if (b) { b.click(); return true; } return false; })()"""
+        browser.click("label", "Rollout", prefix=True)
+        run_button = browser.find_js("button", "Run", enabled=True)
         for i in range(rollouts):
-            rect = browser.wait_js(rect_js, 60, "the embedded viewer")
-            browser.wait_js(
-                "[...document.querySelectorAll('button')].some(e => e.innerText.trim() === 'Run' && !e.disabled)",
-                120,
-                "Run",
-            )
+            browser.wait_js(f"Boolean({run_button})", 120, "Run")
+            browser.wait_js("Boolean(document.querySelector('iframe'))", 60, "the embedded viewer")
+            rect = browser.viewer_rect()
             time.sleep(2.0)  # let the viewer settle on whatever it shows before the click
-            before = browser.screenshot(clip=browser.js(rect_js) or rect)
+            before = browser.screenshot(clip=browser.viewer_rect() or rect)
             runs_js = "Number((document.body.innerText.match(/Earlier rollouts \\((\\d+)\\)/) || [0, 0])[1])"
             n_before = browser.js(runs_js)
-            browser.js(click_run)
+            browser.js(f"{run_button}.click()")
             t0 = time.perf_counter()
             first = done = None
             last_png, last_change = before, None
             deadline = t0 + timeout_s
             while time.perf_counter() < deadline:
-                png = browser.screenshot(clip=browser.js(rect_js) or rect)
+                png = browser.screenshot(clip=browser.viewer_rect() or rect)
                 now = time.perf_counter() - t0
                 if png != last_png:
                     last_png, last_change = png, now

@@ -75,45 +75,25 @@ def test_workbench_in_a_real_browser(tmp_path):
         first = browser.wait_js(
             "(document.body.innerText.match(/Current scenario: (\\S+)/) || [])[1]", 60, "the scenario's name"
         )
-        browser.wait_js(
-            """(() => { const s = [...document.querySelectorAll('summary, [data-testid="stExpander"] *')].find(
-                              e => e.innerText && e.innerText.trim().startsWith('Load, save, sample'));
-                           if (s) { s.click(); return true; } return false; })()""",
-            60,
-            "the scenario sources",
-        )
-        browser.wait_js(
-            """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Sample a random scenario');
-                           if (b) { b.click(); return true; } return false; })()""",
-            60,
-            "the sample button",
-        )
+        browser.click('summary, [data-testid="stExpander"] *', "Load, save, sample", prefix=True)
+        browser.click("button", "Sample a random scenario")
         browser.wait_js(
             f"(document.body.innerText.match(/Current scenario: (\\S+)/) || [])[1] !== {first!r}",
             60,
             "a sampled scenario",
         )
-        browser.wait_js(
-            """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
-                           if (l) { l.click(); return true; } return false; })()""",
-            60,
-            "the Rollout page entry",
-        )
-        browser.wait_js(
-            """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Run' && !e.disabled);
-                           if (b) { b.click(); return true; } return false; })()""",
-            90,
-            "the Run button",
-        )
-        rect_js = """(() => { const f = [...document.querySelectorAll('iframe')].find(e => e.src.includes('url=rerun'));
-                     if (!f) return null; f.scrollIntoView(); const r = f.getBoundingClientRect();
-                     return {x: r.x, y: r.y, width: r.width, height: r.height}; })()"""
-        rect = browser.wait_js(rect_js, 60, "the embedded Rerun viewer")
+        browser.click("label", "Rollout", prefix=True)
+        browser.click("button", "Run", timeout=90, enabled=True)
+        rect, deadline = None, time.monotonic() + 60
+        while rect is None and time.monotonic() < deadline:
+            rect = browser.viewer_rect()
+            time.sleep(0.5)
+        assert rect is not None, "the embedded Rerun viewer never appeared"
         browser.wait_js("document.body.innerText.includes('step ')", 60, "the rollout to start")
         bright, png = 0.0, b""
         deadline = time.monotonic() + 150  # software WebGL: the JPEG panels can take 10-25 s to appear
         while time.monotonic() < deadline:
-            rect = browser.js(rect_js) or rect
+            rect = browser.viewer_rect() or rect
             png = browser.screenshot(clip=rect)
             bright = _viewer_shows_frames(png)
             if bright > 0.01:
@@ -146,27 +126,16 @@ def test_workbench_in_a_real_browser(tmp_path):
         browser.wait_js("document.body && document.body.innerText.includes('Current scenario')", 90, "the reload")
         assert browser.js("location.href") == url
         browser.wait_js(f"document.body.innerText.includes('Current scenario: {name}')", 60, f"{name} after the reload")
-        browser.wait_js(
-            """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Rollout'));
-                           if (l) { l.click(); return true; } return false; })()""",
-            60,
-            "the Rollout page entry after the reload",
-        )
+        browser.click("label", "Rollout", prefix=True)
         browser.wait_js("document.body.innerText.includes('Earlier rollouts (1)')", 60, "the run history")
         # Run pressed twice in a row starts one rollout; Stop ends it, and the page says so
         browser.js(
-            """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Run' && !e.disabled);
-                         b.click(); b.click(); return true; })()"""
+            f"(() => {{ const b = {browser.find_js('button', 'Run', enabled=True)}; b.click(); b.click(); return true; }})()"
         )
         browser.wait_js(
             "document.body.innerText.includes('Stop the rollout')", 90, "the running rollout in the sidebar"
         )
-        browser.wait_js(
-            """(() => { const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === 'Stop the rollout');
-                           if (b) { b.click(); return true; } return false; })()""",
-            30,
-            "the sidebar's Stop",
-        )
+        browser.click("button", "Stop the rollout", timeout=30)
         browser.wait_js("document.body.innerText.includes('Stopped')", 120, "the stopped rollout's outcome")
         browser.wait_js("document.body.innerText.includes('Earlier rollouts (2)')", 60, "the history of two rollouts")
         time.sleep(3)
@@ -174,12 +143,7 @@ def test_workbench_in_a_real_browser(tmp_path):
         history = (rec_dir / "history.jsonl").read_text().splitlines()
         assert len(history) == 2 and "Stopped" in history[-1]
         # a page switch keeps the scenario
-        browser.wait_js(
-            """(() => { const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim().startsWith('Scenario'));
-                           if (l) { l.click(); return true; } return false; })()""",
-            60,
-            "the Scenario page entry",
-        )
+        browser.click("label", "Scenario", prefix=True)
         browser.wait_js("document.body.innerText.includes('Target object')", 60, "the Scenario page")
         assert f"Current scenario: {name}" in browser.js("document.body.innerText")
     finally:

@@ -94,6 +94,29 @@ class Browser:
             time.sleep(0.5)
         raise TimeoutError(f"waited {timeout:.0f} s for {what}")
 
+    @staticmethod
+    def find_js(selector: str, text: str, prefix: bool = False, enabled: bool = False) -> str:
+        """A JS expression: the first element matching ``selector`` whose text is ``text`` (or starts with it)."""
+        test = f"e.innerText.trim().startsWith({text!r})" if prefix else f"e.innerText.trim() === {text!r}"
+        if enabled:
+            test += " && !e.disabled"
+        return f"[...document.querySelectorAll({selector!r})].find(e => e.innerText && {test})"
+
+    def click(self, selector: str, text: str, timeout: float = 60, prefix: bool = False, enabled: bool = False):
+        """Wait for that element (``find_js``) and click it: a page entry, a button, an expander."""
+        found = self.find_js(selector, text, prefix, enabled)
+        self.wait_js(
+            f"(() => {{ const e = {found}; if (e) {{ e.click(); return true; }} return false; }})()", timeout, text
+        )
+
+    def viewer_rect(self) -> dict | None:
+        """The embedded Rerun viewer's frame, scrolled into view: its rectangle for ``screenshot(clip=...)``."""
+        return self.js(
+            """(() => { const f = [...document.querySelectorAll('iframe')].find(e => e.src.includes('url=rerun'));
+                        if (!f) return null; f.scrollIntoView(); const r = f.getBoundingClientRect();
+                        return {x: r.x, y: r.y, width: r.width, height: r.height}; })()"""
+        )
+
     def screenshot(self, clip: dict | None = None) -> bytes:
         params = {"format": "png"}
         if clip:
