@@ -525,7 +525,9 @@ TABLES = TABLES + (
         "The held-out splits of issue 36, one pass each: `phrasing` (16 phrasings of ours x 12 rollouts), "
         "`phrasing-blind` (24 phrasings written by someone who saw neither the code nor the training phrasings), "
         "`anystart` (48 starts beside shelf ends, beside walls and anywhere, half facing away from the goal), "
-        "`synonyms` (Table III's words); `test` as in Table II. The paper names fixed start poses as a limitation.",
+        "`synonyms` (Table III's words); `test` as in Table II. The paper names fixed start poses as a limitation. "
+        "Semantic rows unless the row says spatial (its `anystart` split: 48 starts the same way, the test "
+        "set's blocking patterns).",
         "infravla eval --checkpoint CKPT --split SPLIT [--max-steps 150] --json FILE, then "
         "python scripts/add_result.py docs/results/semantic_general.json RUN.SPLIT FILE",
         "paper",
@@ -578,6 +580,15 @@ TABLES = TABLES + (
                 "-",
                 "infravla train --config semantic-stage1-general --out runs/semantic-stage1-general-frombase "
                 "--set init=base --set steps=3000",
+                NB_GEN,
+            ),
+            Row(
+                "spatial-stage2",
+                "spatial task: the paper's recipe, stage 2 (`spatial-stage2`; its anystart route share 50 %)",
+                GEN,
+                ("spatial_stage2",),
+                "-",
+                "infravla train --config spatial-stage2 --out runs/spatial-stage2",
                 NB_GEN,
             ),
             Row(
