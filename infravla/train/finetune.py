@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ from tqdm import tqdm
 from infravla.data.snippets import UPSAMPLED_SHARE
 from infravla.data.store import ConcatFrames, Dataset
 from infravla.errors import check_types, require
+from infravla.files import atomic_path
 from infravla.floorplan import wrap_angle
 from infravla.plotting import plot_learning_curve
 from infravla.policy.checkpoint import load_policy, save_policy
@@ -365,13 +365,11 @@ def _save_resume(out: Path, step: int, model, opt, curve) -> None:
     for i, st in osd["state"].items():
         for key, v in st.items():
             tensors[f"opt.{i}.{key}"] = torch.as_tensor(v).detach().contiguous()
-    tmp = out / f".resume.safetensors.{os.getpid()}.tmp"
-    save_file(tensors, str(tmp))
     meta = {"step": step, "param_groups": osd["param_groups"], "curve": curve}
-    tmpj = out / f".resume.json.{os.getpid()}.tmp"
-    tmpj.write_text(json.dumps(meta))
-    os.replace(tmp, out / "resume.safetensors")
-    os.replace(tmpj, out / "resume.json")
+    # both written before either replaces its file, so the pair changes together (as near as renames allow)
+    with atomic_path(out / "resume.safetensors") as tw, atomic_path(out / "resume.json") as tj:
+        save_file(tensors, str(tw))
+        tj.write_text(json.dumps(meta))
 
 
 def _load_resume(out: Path, model, opt) -> tuple[int, list]:
