@@ -602,6 +602,16 @@ TABLES = TABLES + (
                 NB_GEN,
             ),
             Row(
+                "anystart-stage2",
+                "the same, then the paper's stage 2 on it (recovery mined on the mixed starts, K = 48, 500 steps; "
+                "`semantic-stage2-anystart`, not shipped)",
+                GEN,
+                ("anystart_stage2_s0",),
+                "-",
+                "infravla train --config semantic-stage2-anystart --out runs/semantic-stage2-anystart",
+                NB_GEN,
+            ),
+            Row(
                 "continued-stage1",
                 "the same data, the shipped stage 1 continued 2000 steps (`semantic-stage1-general`, not shipped)",
                 GEN,
