@@ -426,16 +426,6 @@ def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spat
 BENCHES["workbench"] = bench_workbench
 
 
-def _viewer_colour_share(png: bytes) -> float:
-    """Share of a viewer screenshot's pixels in saturated colour: the viewer's own screens are grey, the
-    rollout's ceiling views and plan view carry the coloured objects, paths and waypoints."""
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-    return float(((hsv[..., 1] > 80) & (hsv[..., 2] > 60)).mean())
-
-
 def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s: float = 240.0) -> dict:
     """The workbench as a user meets it, in headless Chromium on this machine (software WebGL): the app
     started as the README says, the Rollout page's Run pressed ``rollouts`` times (the first one cold:
@@ -449,29 +439,19 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
       interval);
     - requests that left the machine (none expected).
     """
-    import os
     import subprocess
-    import sys
 
     from infravla.errors import UserError
-    from infravla.viz.browser import Browser, chromium, wait_http
+    from infravla.viz.browser import APP, Browser, chromium, colour_share, start_workbench, wait_http
     from infravla.viz.processes import free_port
 
-    app = Path(__file__).resolve().parents[1] / "workbench" / "app.py"
-    if not app.exists():
-        raise UserError(f"bench workbench-browser runs the app of a repository clone; {app} is missing")
+    if not APP.exists():
+        raise UserError(f"bench workbench-browser runs the app of a repository clone; {APP} is missing")
     if chromium() is None:
         raise UserError("bench workbench-browser needs chromium (apt-get install -y chromium)")
     tmp = Path(tempfile.mkdtemp(prefix="infravla-bench-browser-"))
     port, cdp = free_port(), free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "streamlit", "run", str(app), "--server.headless", "true", "--server.port", str(port),
-         "--", "--recordings", str(tmp / "recordings")],
-        cwd=app.parent.parent,
-        env={**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+    proc = start_workbench(port, tmp / "recordings", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     browser = None
     runs = []
     try:
@@ -488,9 +468,9 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
         for i in range(rollouts):
             browser.wait_js(f"Boolean({run_button})", 120, "Run")
             browser.wait_js("Boolean(document.querySelector('iframe'))", 60, "the embedded viewer")
-            rect = browser.viewer_rect()
             time.sleep(2.0)  # let the viewer settle on whatever it shows before the click
-            before = browser.screenshot(clip=browser.viewer_rect() or rect)
+            rect = browser.viewer_rect()
+            before = browser.screenshot(clip=rect)
             runs_js = "Number((document.body.innerText.match(/Earlier rollouts \\((\\d+)\\)/) || [0, 0])[1])"
             n_before = browser.js(runs_js)
             browser.js(f"{run_button}.click()")
@@ -503,7 +483,7 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
                 now = time.perf_counter() - t0
                 if png != last_png:
                     last_png, last_change = png, now
-                if first is None and png != before and _viewer_colour_share(png) > 0.01:
+                if first is None and png != before and colour_share(png) > 0.01:
                     first = now
                 if done is None and browser.js(runs_js) > n_before:  # the history lists the finished run
                     done = now
@@ -521,13 +501,7 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
                     "steps": int(steps) if steps else None,
                 }
             )
-        away = sorted(
-            {
-                u
-                for u in browser.requested_urls()
-                if not u.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:", "about:"))
-            }
-        )
+        away = browser.off_machine()
     finally:
         if browser is not None:
             browser.close()

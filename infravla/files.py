@@ -34,6 +34,11 @@ def atomic_write(path: str | Path, data: str | bytes) -> Path:
     return Path(path)
 
 
+def json_text(obj, indent: int | None = 2) -> str:
+    """``obj`` as the JSON files here are written: sorted keys, a final newline."""
+    return json.dumps(obj, indent=indent, sort_keys=True) + "\n"
+
+
 def atomic_write_json(path: str | Path, obj, indent: int | None = 2) -> Path:
-    """``obj`` as JSON (sorted keys, a final newline), written atomically."""
-    return atomic_write(path, json.dumps(obj, indent=indent, sort_keys=True) + "\n")
+    """``obj`` as JSON (``json_text``), written atomically."""
+    return atomic_write(path, json_text(obj, indent))

@@ -7,20 +7,14 @@ INFRAVLA_REQUIRE_BROWSER=1 (CI sets it), where a missing browser is a failure.
 
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 
-from infravla.viz.browser import Browser, chromium, wait_http
+from infravla.viz.browser import Browser, chromium, colour_share, start_workbench, wait_http
 from infravla.viz.recording import recording_entities, verify_recording
 from infravla.viz.viewer import free_port
-
-ROOT = Path(__file__).resolve().parents[1]
-LOCAL = ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:", "about:", "chrome-extension:")
 
 if chromium() is None:
     if os.environ.get("INFRAVLA_REQUIRE_BROWSER") == "1":
@@ -28,39 +22,10 @@ if chromium() is None:
     pytest.skip("no chromium installed (apt-get install -y chromium)", allow_module_level=True)
 
 
-def _viewer_shows_frames(png: bytes) -> float:
-    """Share of the viewer's pixels in saturated colour. The viewer's own screens (welcome, waiting) are
-    grey; the rollout's ceiling views and plan view carry the coloured objects, paths and waypoints."""
-    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-    return float(((hsv[..., 1] > 80) & (hsv[..., 2] > 60)).mean())
-
-
 def test_workbench_in_a_real_browser(tmp_path):
     port, cdp = free_port(), free_port()
     rec_dir = tmp_path / "recordings"
-    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")}
-    app = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "streamlit",
-            "run",
-            "workbench/app.py",
-            "--server.headless",
-            "true",
-            "--server.port",
-            str(port),
-            "--",
-            "--recordings",
-            str(rec_dir),
-        ],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
+    app = start_workbench(port, rec_dir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     browser = None
     try:
         wait_http(f"http://127.0.0.1:{port}/_stcore/health", 60, "the workbench")
@@ -95,7 +60,7 @@ def test_workbench_in_a_real_browser(tmp_path):
         while time.monotonic() < deadline:
             rect = browser.viewer_rect() or rect
             png = browser.screenshot(clip=rect)
-            bright = _viewer_shows_frames(png)
+            bright = colour_share(png)
             if bright > 0.01:
                 break
             time.sleep(1.0)
@@ -115,8 +80,8 @@ def test_workbench_in_a_real_browser(tmp_path):
         verify_recording(latest)
         assert {"/cctv/NW", "/plan/waypoints", "/plan/shelves"} <= recording_entities(latest)
         # nothing the workbench or its embedded viewer loads comes from anywhere but this machine
-        away = [u for u in browser.requested_urls() if not u.startswith(LOCAL)]
-        assert not away, f"requests that left the machine: {sorted(set(away))[:10]}"
+        away = browser.off_machine()
+        assert not away, f"requests that left the machine: {away[:10]}"
         # results to take away, and a reload that keeps the tab's state (its id is in the URL)
         browser.wait_js("document.body.innerText.includes('Record (JSON)')", 30, "the download buttons")
         url = browser.js("location.href")

@@ -27,6 +27,7 @@ from tqdm import tqdm
 from infravla.data import store
 from infravla.data.demos import HORIZON, run_supervisor
 from infravla.data.snippets import SNIPPET_RULES, snippet_masks
+from infravla.files import atomic_write_json
 from infravla.sim.config import SimConfig
 from infravla.supervisor.planner import plan, route_aisles
 from infravla.tasks import generators as gen
@@ -265,7 +266,7 @@ def prepare(cfg: DatagenConfig, root: Path) -> list[int]:
                 f"{root} holds a dataset made with other settings ({shown}); use another --out or delete it"
             )
     else:
-        store.write_json_atomic(meta_path, meta)
+        atomic_write_json(meta_path, meta)
     shutil.rmtree(root / store.PARTIAL, ignore_errors=True)  # leftovers of a killed run
     (root / store.SCENES).mkdir(exist_ok=True)
     done = {p.name for p in (root / store.SCENES).glob("scene_*.h5")}

@@ -34,6 +34,7 @@ from infravla.data import store
 from infravla.data.demos import Demonstration, run_supervisor, waypoint_labels
 from infravla.data.store import Dataset
 from infravla.errors import check_types, require
+from infravla.files import atomic_write_json
 from infravla.supervisor.planner import route_aisles
 from infravla.tasks.scenario import Pose2D, Scenario, ScenarioError
 
@@ -187,7 +188,7 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
         "trajectories": stats,
         "sim": ds.meta.get("sim"),
     }
-    store.write_json_atomic(tmp / store.META, meta)
+    atomic_write_json(tmp / store.META, meta)
     (tmp / store.PARTIAL).mkdir(exist_ok=True)
     shutil.rmtree(tmp / store.PARTIAL)
     tmp.rename(out)

@@ -39,7 +39,6 @@ import h5py
 import numpy as np
 
 from infravla.errors import UserError, read_json, show
-from infravla.files import atomic_write_json
 from infravla.tasks.scenario import Scenario
 
 FORMAT = "infravla.dataset/1"
@@ -86,10 +85,6 @@ def read_meta(root: str | Path) -> dict:
 
 def scene_filename(index: int) -> str:
     return f"scene_{index:05d}.h5"
-
-
-def write_json_atomic(path: Path, obj) -> None:
-    atomic_write_json(path, obj)
 
 
 def write_scene(root: Path, index: int, split: str, task: str, demos, pairs, pair_split, snippet_masks) -> Path:

@@ -152,8 +152,8 @@ def describe_instruction(text: str, vocabulary, target: str) -> tuple[str, bool]
 
     if not text.strip():
         return "no instruction: the policy is told nothing about the target", True
-    heard, cos = (text, 1.0) if text in vocabulary else language.nearest(text, vocabulary)
-    if heard == text:
-        return f"the policy was trained on this instruction: “{heard}”", heard != default_instruction(target)
+    if text in vocabulary:
+        return f"the policy was trained on this instruction: “{text}”", text != default_instruction(target)
+    heard, cos = language.nearest(text, vocabulary)
     line = f"the policy hears it as “{heard}”, the nearest of the {len(vocabulary)} instructions it knows (cosine {cos:.2f})"
     return line, heard != default_instruction(target)

@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 from infravla.errors import UserError, read_json, show
-from infravla.files import atomic_path, atomic_write_json
+from infravla.files import atomic_path, json_text
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.modeling_infravla import InfraVLAPolicy
 
@@ -32,9 +32,10 @@ def save_policy(model: InfraVLAPolicy, out_dir: str | Path, meta: dict | None = 
     out.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     doc = {"format": FORMAT, "policy": model.cfg.to_dict(), "meta": meta or {}}
-    with atomic_path(out / "model.safetensors") as tmp:
-        save_file(state, str(tmp), metadata={"format": FORMAT})
-    atomic_write_json(out / "config.json", doc)
+    # both written before either replaces its file, so weights and config change together
+    with atomic_path(out / "model.safetensors") as tw, atomic_path(out / "config.json") as tc:
+        save_file(state, str(tw), metadata={"format": FORMAT})
+        tc.write_text(json_text(doc))
     return out
 
 

@@ -9,11 +9,21 @@ from __future__ import annotations
 import base64
 import itertools
 import json
+import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 import urllib.request
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+APP = Path(__file__).resolve().parents[2] / "workbench" / "app.py"  # in a repository clone
+# Where a page's requests may go without leaving this machine.
+LOCAL = ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:", "about:", "chrome-extension:")
 
 FLAGS = [
     "--headless",
@@ -45,6 +55,26 @@ def wait_http(url: str, timeout: float, what: str) -> None:
             pass
         time.sleep(0.3)
     raise TimeoutError(f"{what} did not answer at {url} within {timeout:.0f} s")
+
+
+def start_workbench(port: int, recordings: str | Path, **popen) -> subprocess.Popen:
+    """``streamlit run workbench/app.py`` headless on ``port`` with its recordings in ``recordings``, as
+    the README starts it (from the clone's root); ``popen`` sets where its output goes."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "streamlit", "run", str(APP.relative_to(APP.parents[1])), "--server.headless", "true",
+         "--server.port", str(port), "--", "--recordings", str(recordings)],
+        cwd=APP.parents[1],
+        env={**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")},
+        **popen,
+    )  # fmt: skip
+
+
+def colour_share(png: bytes) -> float:
+    """Share of a screenshot's pixels in saturated colour. The viewer's own screens (welcome, waiting) are
+    grey; the rollout's ceiling views and plan view carry the coloured objects, paths and waypoints."""
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    return float(((hsv[..., 1] > 80) & (hsv[..., 2] > 60)).mean())
 
 
 class Browser:
@@ -126,6 +156,10 @@ class Browser:
     def requested_urls(self) -> list[str]:
         """Every URL the page (and its same-process iframes) asked for since ``Network.enable``."""
         return [e["params"]["request"]["url"] for e in self.events if e["method"] == "Network.requestWillBeSent"]
+
+    def off_machine(self) -> list[str]:
+        """The requested URLs (``requested_urls``) that went anywhere but this machine, each once."""
+        return sorted({u for u in self.requested_urls() if not u.startswith(LOCAL)})
 
     def close(self) -> None:
         try:

@@ -115,11 +115,10 @@ def legend_lines(scenario: Scenario) -> list[str]:
 
 
 def save_png(path: str | Path, rgb: np.ndarray, scale: int = 1) -> None:
-    img = rgb[..., ::-1]
-    if scale != 1:
-        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"could not write {path}")
+    try:
+        Path(path).write_bytes(png_bytes(rgb, scale))
+    except OSError as e:
+        raise OSError(f"could not write {path}: {e.strerror or e}") from None
 
 
 def render_scenario(scenario: Scenario, out_dir: str | Path, world=None) -> list[Path]:

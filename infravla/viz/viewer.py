@@ -213,8 +213,14 @@ class LiveViewer:
     @property
     def url(self) -> str:
         """The web viewer page, already connected to this server."""
-        manifest = f"http://{self.public_host}:{self.web_port}/examples_manifest.json"
-        return f"http://{self.public_host}:{self.web_port}/?url={quote(self.uri, safe='')}&manifest_url={quote(manifest, safe='')}"
+        return self._page_url(self.uri)
+
+    def _page_url(self, data_url: str) -> str:
+        """The web viewer's page opening ``data_url`` (a live stream or a file), with the local, empty
+        examples manifest."""
+        base = f"http://{self.public_host}:{self.web_port}"
+        manifest = f"{base}/examples_manifest.json"
+        return f"{base}/?url={quote(data_url, safe='')}&manifest_url={quote(manifest, safe='')}"
 
     def serve_recordings(self, folder: str | Path) -> None:
         """Let ``replay_url`` open the ``.rrd`` files of ``folder`` (file names only, nothing below it)."""
@@ -222,10 +228,7 @@ class LiveViewer:
 
     def replay_url(self, recording: str | Path) -> str:
         """A web viewer page that opens the saved recording (in the folder given to ``serve_recordings``)."""
-        base = f"http://{self.public_host}:{self.web_port}"
-        rrd = f"{base}/recordings/{quote(Path(recording).name)}"
-        manifest = f"{base}/examples_manifest.json"
-        return f"{base}/?url={quote(rrd, safe='')}&manifest_url={quote(manifest, safe='')}"
+        return self._page_url(f"http://{self.public_host}:{self.web_port}/recordings/{quote(Path(recording).name)}")
 
     def alive(self) -> bool:
         return self.proc.poll() is None

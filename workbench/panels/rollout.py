@@ -64,7 +64,8 @@ def show_outcome(state, spec) -> None:
 
 
 def downloads(state, spec) -> None:
-    """The rollout to take away: its recording, its record as JSON, its plan view as PNG."""
+    """The rollout to take away: its recording, its record as JSON, its plan view as PNG. Each is made
+    when its button is pressed (a callable), not at every rerun of the page."""
     import json
 
     from infravla.viz.plan import png_bytes, rollout_plan
@@ -77,17 +78,25 @@ def downloads(state, spec) -> None:
     if state.saved and state.saved.path and state.saved.path.exists():
         c1.download_button(
             "Recording (.rrd)",
-            state.saved.path.read_bytes(),
+            state.saved.path.read_bytes,
             f"{stem}.rrd",
             "application/octet-stream",
             key=f"dl_rrd_{key}",
         )
-    doc = rollout_export(spec, state, job.max_steps if job is not None else state.step)
+    max_steps = job.max_steps if job is not None else state.step
     c2.download_button(
-        "Record (JSON)", json.dumps(doc, indent=2), f"{stem}.json", "application/json", key=f"dl_json_{key}"
+        "Record (JSON)",
+        lambda: json.dumps(rollout_export(spec, state, max_steps), indent=2),
+        f"{stem}.json",
+        "application/json",
+        key=f"dl_json_{key}",
     )
     c3.download_button(
-        "Plan view (PNG)", png_bytes(rollout_plan(state.record)), f"{stem}.png", "image/png", key=f"dl_png_{key}"
+        "Plan view (PNG)",
+        lambda: png_bytes(rollout_plan(state.record)),
+        f"{stem}.png",
+        "image/png",
+        key=f"dl_png_{key}",
     )
 
 
@@ -126,7 +135,7 @@ def history() -> None:
         path = Path(r["recording"]) if r.get("recording") else None
         if path is not None and path.exists():
             c1, c2 = st.columns([1, 3])
-            c1.download_button("Its recording (.rrd)", path.read_bytes(), path.name, key=f"dl_hist_{pick}")
+            c1.download_button("Its recording (.rrd)", path.read_bytes, path.name, key=f"dl_hist_{pick}")
             c2.caption(f"replay: `rerun {path}`")
             if st.toggle("Open it in a viewer here", key="history_open"):
                 v = common.viewer(0)
