@@ -41,13 +41,20 @@ from infravla.tasks.scenario import Pose2D, Scenario, ScenarioError
 
 @dataclass
 class RecoveryConfig:
-    d_r: float = 0.5  # m, derailment distance (paper)
-    eps_on: float = 0.05  # m, back-on-path distance (paper)
-    k: int = 48  # recovery trajectories to mine (Table I: semantic 48, spatial 6-48)
+    d_r: float = 0.5
+    """Derailment distance (m): farther than this from the demonstration counts as derailed (paper)."""
+    eps_on: float = 0.05
+    """Back-on-path distance (m): within this of the demonstration counts as on it (paper)."""
+    k: int = 48
+    """Recovery trajectories to mine (Table I: semantic 48, spatial 6-48)."""
     seed: int = 0
-    max_extra_steps: int = 45  # decision steps a rollout may run past the snippet's end
-    max_return_frames: int = 30  # cap on a return segment that never comes back within eps_on
-    route_errors_only: bool = False  # keep only derailments into an aisle the demonstration does not use
+    """Random seed (order of the snippets, spawn poses, take-over steps)."""
+    max_extra_steps: int = 45
+    """Decision steps a rollout may run past the snippet's end (steps)."""
+    max_return_frames: int = 30
+    """Cap on a return segment that never comes back within eps_on (frames)."""
+    route_errors_only: bool = False
+    """Keep only derailments into an aisle the demonstration does not use (not the paper's rule)."""
 
     def __post_init__(self):
         check_types(self)

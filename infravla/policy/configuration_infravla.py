@@ -29,65 +29,93 @@ _MAX = {
 class InfraVLAConfig:
     # backbone (the miniature stand-in for OmniVLA's LLaMA)
     d_model: int = 128
+    """Width of the backbone's tokens (channels; n_heads must divide it)."""
     n_layers: int = 4
+    """Number of transformer blocks in the backbone."""
     n_heads: int = 4
+    """Attention heads per transformer block."""
     mlp_ratio: float = 2.0
-    horizon: int = 8  # H waypoints, 4 values each -> 4H action tokens
+    """Hidden width of each block's MLP, as a multiple of d_model."""
+    horizon: int = 8
+    """Waypoints H the policy predicts (steps), 4 values each: 4H action tokens."""
     vision: VisionConfig = field(default_factory=VisionConfig)
+    """The vision encoder (same shape for the on-board and CCTV views)."""
     text_dim: int = 384
+    """Size of the instruction embedding from the language encoder (MiniLM: 384)."""
     onboard_size: int = 64
+    """Side of the square on-board camera image (px, a multiple of 8)."""
     cctv_size: int = 128
+    """Side of each square ceiling (CCTV) camera image (px, a multiple of 8)."""
     # First attention layer initialised to attend by token similarity, so the instruction token
     # finds the CCTV tokens of the named object from step one (see infravla/train/binding.py).
     similarity_init: bool = True
+    """Initialise the first attention layer to attend by token similarity (instruction finds its object)."""
     similarity_gain: float = 2.0
+    """Scale of that similarity initialisation (attention scores ~ gain^2 x token inner product)."""
     # Action tokens start as the instruction's token (plus position) rather than zeros, so that in
     # the first layer each of them queries the CCTV tokens for the named object itself; the binding
     # probe found a query token of learned content stuck at chance, an instructed one not.
     instructed_action_tokens: bool = True
+    """Start the action tokens as the instruction's token (plus position) instead of zeros."""
     # InfraVLA's extension; use_cctv=False is the base model and the no-CCTV baseline
     use_cctv: bool = True
+    """Feed the ceiling (CCTV) views to the policy (InfraVLA); off: the base model, no-CCTV baseline."""
     n_cctv: int = 4
-    cctv_tokens_per_view: int = 64  # 256 cells pooled 2x2 (paper); 16 = pooled 4x4 (Table VI)
-    shared_cctv_encoder: bool = False  # Table VI: one encoder for on-board and CCTV views
-    cctv_first: bool = False  # Table VI: CCTV tokens before the on-board tokens
+    """Number of ceiling (CCTV) cameras the policy reads."""
+    cctv_tokens_per_view: int = 64
+    """Tokens per CCTV view: 64 = 256 cells pooled 2x2 (paper); 16 = pooled 4x4 (Table VI)."""
+    shared_cctv_encoder: bool = False
+    """Use one vision encoder for both on-board and CCTV views (Table VI)."""
+    cctv_first: bool = False
+    """Put the CCTV tokens before the on-board tokens in the sequence (Table VI)."""
     # Not the default: a decoder's causal mask, as in the paper's LLaMA backbone, under which the token
     # order decides what each token can see. Our backbone attends both ways and its positions are
     # learned per modality, so without the mask ``cctv_first`` only permutes the sequence.
     causal: bool = False
+    """Use a causal attention mask, as in the paper's decoder backbone (off: tokens attend both ways)."""
     # Not in the paper, off by default: the CCTV tokens are keys and values of every attention layer but
     # are not themselves updated (cross-attention, as in Flamingo-style readers). The backbone then
     # runs on the 98 tokens of the base model and each block reads the 256 CCTV tokens through its own
     # norm and key/value projections, so the step costs far less than the paper's 354-token sequence
     # (the latency target; docs/results.md). Same parameters, so it applies to any checkpoint.
     cctv_read_only: bool = False
-    freeze_onboard_encoder: bool = False  # Table VI
-    freeze_encoder_and_backbone: bool = False  # Table VI ("frozen on-board encoder and LLM")
+    """Read CCTV tokens as keys/values only (cross-attention), not update them; faster (not in the paper)."""
+    freeze_onboard_encoder: bool = False
+    """Keep the on-board vision encoder frozen during training (Table VI)."""
+    freeze_encoder_and_backbone: bool = False
+    """Keep the on-board encoder and the backbone frozen (Table VI: "frozen on-board encoder and LLM")."""
     # Not in the paper: keep the convolutional stems of both encoders at their language-aligned
     # pretrained state (alignment head, projectors and backbone still adapt). On this 2-core CPU it
     # lets training encode every frame once; measured speed-up in docs/results.md.
     freeze_vision_stem: bool = False
+    """Keep both encoders' convolutional stems at their pretrained state (faster; not in the paper)."""
     # Not in the paper: each CCTV token also carries how similar its cell is to the instruction in the
     # frozen aligned space of the miniature SigLIP (cosine, standardised over all CCTV tokens of the
     # sample), times a learned vector that the action tokens also carry. The comparison has no trained
     # word-specific part, so it holds for any word MiniLM places near the object's name; the policy's
     # own language projection fits the training names as points (docs/results.md, Synonyms).
     cctv_relevance: bool = False
+    """Give each CCTV token its similarity to the instruction in the aligned space (not in the paper)."""
     # Not in the paper, off by default; needs cctv_relevance. False keeps the instruction embedding out
     # of the backbone (the language token carries none, the action tokens no instruction), so the
     # instruction reaches the policy only as each CCTV cell's relevance: the policy cannot fit the
     # training names as points, and an unseen word cannot reach the driving (docs/results.md, Synonyms).
     instruction_in_backbone: bool = True
+    """Feed the instruction embedding into the backbone; off (needs cctv_relevance): only as CCTV relevance."""
     # Not in the paper: the instructions the policy was trained to follow (e.g. "move toward the box").
     # When given, at inference each instruction's MiniLM embedding is replaced by that of the nearest one
     # of these (cosine), so "could you go to the box?" reaches the backbone as the token the policy knows;
     # training keeps the embeddings it is given (a canonical instruction is its own nearest, so training
     # and the canonical evaluations are unchanged). Empty: the embedding goes in as it is (the paper).
     instruction_vocabulary: tuple[str, ...] = ()
+    """Trained instructions; at inference each instruction is mapped to the nearest one (empty: off)."""
     # LoRA fine-tuning (paper: rank 16, alpha 8, all linear layers)
     lora_rank: int = 16
+    """Rank of the LoRA adapters used in fine-tuning (paper: 16)."""
     lora_alpha: int = 8
+    """LoRA scaling factor alpha (paper: 8)."""
     lora_dropout: float = 0.0
+    """Dropout probability on the LoRA adapters' input, in [0, 1)."""
 
     def __post_init__(self):
         """Reject a config the policy cannot be built from, naming the field, when it is loaded (not on the

@@ -23,8 +23,10 @@ SHIPPED_VISION = Path(__file__).resolve().parents[1] / "checkpoints" / "vision" 
 
 @dataclass
 class VisionConfig:
-    width: int = 96  # feature channels per cell
-    text_dim: int = 384  # the language encoder's embedding size (alignment head output)
+    width: int = 96
+    """Feature channels per 8x8 px cell."""
+    text_dim: int = 384
+    """The language encoder's embedding size (output of the alignment head)."""
 
     def to_dict(self) -> dict:
         return asdict(self)

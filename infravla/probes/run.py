@@ -44,11 +44,14 @@ USES_CAMERAS, SHORTCUT, NO_CCTV = "uses_cameras", "shortcut", "no_cctv_input"
 
 @dataclass
 class Thresholds:
-    swap_min: float = 0.6  # share of swap votes that must follow the swapped CCTV views (0.5: chance)
-    ablation_min_m: float = 0.05  # mean waypoint change when another scene's views replace the own
+    swap_min: float = 0.6
+    """Share of swap votes that must follow the swapped CCTV views to pass (0.5: chance)."""
+    ablation_min_m: float = 0.05
+    """Mean waypoint change (m) required when another scene's views replace the policy's own."""
     # ... and the swap score must be above chance with this confidence (one-sided Wilson bound > 0.5),
     # so that a handful of lucky votes cannot pass a policy
     confidence: float = 0.95
+    """Confidence with which the swap score must be above chance (one-sided Wilson bound > 0.5)."""
 
     def __post_init__(self):
         check_types(self)

@@ -19,11 +19,18 @@ class SimConfig:
     """
 
     cctv_size: int = 128
+    """Side of each square ceiling (CCTV) camera image (px)."""
     cctv_fov_deg: float = 50.0
-    cctv_aim_fraction: float = 0.4  # where along its aisle a corner camera looks (0 near, 1 far)
+    """Field of view of the ceiling (CCTV) cameras (deg)."""
+    cctv_aim_fraction: float = 0.4
+    """Where along its aisle a corner camera looks (0: near end, 1: far end)."""
     onboard_size: int = 64
+    """Side of the square on-board camera image (px)."""
     onboard_fov_deg: float = 90.0
-    onboard_far_m: float = 10.0  # the paper places blockers where the on-board camera does not see them early
+    """Field of view of the on-board camera (deg)."""
+    # the paper places blockers where the on-board camera does not see them early
+    onboard_far_m: float = 10.0
+    """How far the on-board camera sees (m, far clipping plane); blockers beyond it are not seen early."""
 
     def __post_init__(self):
         """Reject a setting the renderer cannot use (a negative size aborts pybullet) before anything runs."""

@@ -52,19 +52,30 @@ VARIANTS = (
 @dataclass
 class BindingConfig:
     train_scenes: int = 600
+    """Semantic scenes rendered for training the readout."""
     test_scenes: int = 100
+    """Held-out scenes rendered for measuring accuracy."""
     steps: int = 400
+    """Training steps of each variant."""
     batch: int = 32
+    """Samples per training step."""
     lr: float = 1e-3
+    """Learning rate (AdamW)."""
     d_model: int = 128
+    """Width of the readout's tokens (channels)."""
     n_layers: int = 2
+    """Number of transformer blocks in the readout."""
     seed: int = 0
+    """Random seed (scenes, initialisation and batches)."""
     similarity_init: bool = True
+    """Initialise the first attention layer to attend by token similarity."""
     similarity_gain: float = 2.0
+    """Scale of that similarity initialisation (attention scores ~ gain^2 x token inner product)."""
     # Where the answer is read: "language" (at the instruction token), "query" (a query token of
     # learned content, like a zero action token) or "instructed_query" (a query token that carries the
     # instruction's embedding, as the policy's action tokens do).
     readout: str = "language"
+    """Token the answer is read at: "language" (instruction), "query" (learned) or "instructed_query"."""
 
 
 def load_vision(path: str | Path = SHIPPED_VISION, cfg: VisionConfig | None = None):
