@@ -1,22 +1,65 @@
 """The ``infravla`` command line. Exit codes: 0 ok, 2 bad input (with a message naming what is wrong).
 
-Every mistake a user can make raises an ``infravla.errors.UserError``; ``main`` prints it as one line,
-``infravla: error: <message>``, and exits 2. Commands check their arguments and output paths before any
-work starts. Any other exception is a bug and keeps its traceback.
+Each command's options are a dataclass below, and the settings of the work itself are the package's own
+config dataclasses embedded in it (``DatagenConfig`` with its ``SimConfig``, ``TrainConfig`` with its
+``InfraVLAConfig``, ``RecoveryConfig``, ``AlignConfig``, ``BindingConfig``, the probes' ``Thresholds``).
+tyro turns them into options: a field's docstring is its ``--help`` line, its default the option's
+default, and a nested config is set with a dotted option (``--sim.cctv-size 96``, ``--policy.d-model 64``:
+the one override grammar). The values are checked where the dataclasses are built (``__post_init__``), so
+a bad one fails before any work. Every command takes ``--json`` (print the result as one JSON object),
+names what it makes with ``--out`` and a picture with ``--png``.
 
-Each command imports what it needs inside its function, deliberately: ``infravla --help`` and a bad
-option answer at once instead of first loading torch, pybullet and the sentence encoder.
+tyro rather than draccus: tyro has positional arguments (``infravla demo FILE``), takes a default
+instance (``infravla train --config X``: the file's values become the defaults the options override) and
+reads the field docstrings; draccus has no positional arguments.
+
+Every mistake a user can make raises an ``infravla.errors.UserError``; ``main`` prints it as one line,
+``infravla: error: <message>``, and exits 2 (tyro's own parse errors are folded into the same line).
+Commands check their arguments and output paths before any work starts. Any other exception is a bug
+and keeps its traceback.
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
+import dataclasses
+import importlib
+import io
 import json
+import os
+import re
 import sys
+import typing
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Literal
 
-from infravla.errors import ConfigError, UserError, check_output_dir, check_writable_file
+import tyro
+
+from infravla.errors import ConfigError, UserError, check_output_dir, check_writable_file, config_from_dict
 from infravla.files import atomic_write
+
+if TYPE_CHECKING:
+    from infravla.data.datagen import DatagenConfig
+    from infravla.data.recovery import RecoveryConfig
+    from infravla.probes.run import Thresholds
+    from infravla.train.align import AlignConfig
+    from infravla.train.binding import BindingConfig
+    from infravla.train.finetune import TrainConfig
+
+# The config classes a command embeds, imported when that command runs (they load torch and pybullet):
+# deliberately lazy, so that ``infravla --help`` and a bad option answer at once.
+_LAZY = {
+    "DatagenConfig": "infravla.data.datagen",
+    "RecoveryConfig": "infravla.data.recovery",
+    "Thresholds": "infravla.probes.run",
+    "AlignConfig": "infravla.train.align",
+    "BindingConfig": "infravla.train.binding",
+    "TrainConfig": "infravla.train.finetune",
+}
+
+Task = Literal["semantic", "spatial"]
+Flat = tyro.conf.arg(name="")  # an embedded config's fields are the command's own options (no prefix)
 
 
 class CLIError(UserError):
@@ -28,6 +71,255 @@ def _at_least(value: int, lo: int, option: str) -> None:
         raise CLIError(f"{option} {value}: must be at least {lo}")
 
 
+# --- options every command shares ---------------------------------------------------------------
+@dataclass(kw_only=True)
+class _Json:
+    json: bool = False
+    """print the result as one JSON object"""
+
+
+@dataclass(kw_only=True)
+class _Quiet:
+    quiet: bool = False
+    """no progress bar"""
+
+
+# --- the commands' options ------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class ScenarioSample(_Json):
+    """Print a sampled scenario as JSON (with or without --json)."""
+
+    task: Task
+    """which task's generator"""
+    seed: int = 0
+    """the scene stream's seed"""
+    index: int = 0
+    """the scene's index within the seed's stream"""
+    target: str | None = None
+    """semantic: which object to reach (None: chosen by the seed)"""
+
+
+@dataclass(kw_only=True)
+class ScenarioValidate(_Json):
+    """Exit 0 if FILE is a valid, reachable scenario, else 2 with the reason."""
+
+    file: tyro.conf.Positional[str]
+    """a scenario JSON file (docs/scenario.md)"""
+
+
+@dataclass(kw_only=True)
+class ScenarioTestset(_Json):
+    """Write a fixed test split's scenarios, one JSON file each."""
+
+    task: Task
+    """which task's split"""
+    out: str
+    """the folder to write the scenario files to"""
+    split: str = "test"
+    """test | ood | anystart (both tasks) | synonyms | synonyms-blind | phrasing | phrasing-blind (semantic)"""
+
+
+@dataclass(kw_only=True)
+class Render(_Json):
+    """Write the ceiling, on-board and plan views of a scenario as PNGs."""
+
+    file: tyro.conf.Positional[str]
+    """a scenario JSON file"""
+    out: str
+    """the folder to write the PNGs to"""
+
+
+@dataclass(kw_only=True)
+class Demo(_Json):
+    """Run the A* supervisor on one scenario (exit 1 if it fails)."""
+
+    file: tyro.conf.Positional[str]
+    """a scenario JSON file"""
+    png: str | None = None
+    """also draw the plan view with the executed path to this PNG"""
+
+
+@dataclass(kw_only=True)
+class Datagen(_Json, _Quiet):
+    """Generate (or resume) a counterfactual demonstration dataset."""
+
+    out: str
+    """the dataset folder (a rerun with the same options resumes it)"""
+    data: Annotated[DatagenConfig, Flat]
+    workers: int = 2
+    """worker processes"""
+
+    def __post_init__(self):
+        _at_least(self.workers, 1, "--workers")
+
+
+@dataclass(kw_only=True)
+class DatasetStats(_Json):
+    """Counts, snippet share, supervisor success and content hash of a dataset."""
+
+    dir: tyro.conf.Positional[str]
+    """the dataset folder"""
+
+
+@dataclass(kw_only=True)
+class PretrainVision(_Json, _Quiet):
+    """Align the vision encoder with the language encoder (a miniature SigLIP) and probe it."""
+
+    out: str
+    """the folder for the encoder and its probe report"""
+    align: Annotated[AlignConfig, Flat]
+
+    def __post_init__(self):
+        for name in ("steps", "scenes", "probe_scenes"):
+            _at_least(getattr(self.align, name), 1, f"--{name.replace('_', '-')}")
+
+
+@dataclass(kw_only=True)
+class BindingProbe(_Json, _Quiet):
+    """Can the token backbone tell which ceiling view shows the named object?"""
+
+    out: str
+    """the folder for the probe's report"""
+    vision: str | None = None
+    """vision encoder safetensors (None: the shipped one)"""
+    binding: Annotated[BindingConfig, Flat]
+
+
+@dataclass(kw_only=True)
+class Train(_Json, _Quiet):
+    """Fine-tune a policy on a dataset (resumable from its last saved state).
+
+    The options below override the fields of the config named by --config."""
+
+    config: str
+    """a training config JSON file or a shipped config name (infravla/configs); its values are the defaults"""
+    out: str
+    """the run folder (a rerun with the same folder resumes it)"""
+    train: Annotated[TrainConfig, Flat]
+
+
+@dataclass(kw_only=True)
+class MineRecovery(_Json, _Quiet):
+    """Stage 2: mine recovery data from a stage-1 policy's rollouts (paper III-D)."""
+
+    checkpoint: str
+    """the stage-1 policy (a shipped name or a folder)"""
+    data: str
+    """the demonstration dataset whose snippets are mined"""
+    out: str
+    """the recovery dataset folder to write (replaced whole)"""
+    recovery: Annotated[RecoveryConfig, Flat]
+
+
+@dataclass(kw_only=True)
+class Probe(_Json, _Quiet):
+    """Shortcut detection: exit 0 if the policy uses its cameras, 1 if not, 2 on error."""
+
+    checkpoint: str
+    """a shipped name or a checkpoint folder"""
+    task: Task
+    """the checkpoint's task"""
+    data: str | None = None
+    """probe on this dataset instead of the task's probe set"""
+    out: str | None = None
+    """write every score and the verdict to this JSON file"""
+    png: str | None = None
+    """draw the first probed frame's CCTV views with their attribution heat maps to this PNG"""
+    closed_loop: int = 4
+    """pairs also probed along closed-loop rollouts (0: none)"""
+    thresholds: Annotated[Thresholds, Flat]
+
+    def __post_init__(self):
+        _at_least(self.closed_loop, 0, "--closed-loop")
+
+
+@dataclass(kw_only=True)
+class Eval(_Json, _Quiet):
+    """Closed-loop evaluation of a checkpoint."""
+
+    checkpoint: str
+    """a shipped name or a checkpoint folder"""
+    split: str = "test"
+    """test | ood | anystart | synonyms | synonyms-blind | phrasing | phrasing-blind"""
+    task: Task | None = None
+    """the split's task (None: the checkpoint's)"""
+    scenarios: str | None = None
+    """evaluate every scenario JSON file in this folder instead of a split"""
+    out: str | None = None
+    """write the metrics and one record per rollout to this JSON file"""
+    max_steps: int = 300
+    """decision steps (3 Hz) before a rollout is cut off"""
+    # Closed loop is chaotic: the spread of SR over passes is the evaluation's noise.
+    repeats: int = 1
+    """passes over the scenarios; after the first, each start moves by a seeded <= 1 mm / 0.1 deg"""
+
+    def __post_init__(self):
+        _at_least(self.max_steps, 1, "--max-steps")
+        _at_least(self.repeats, 1, "--repeats")
+
+
+@dataclass(kw_only=True)
+class Failures(_Json):
+    """Where an evaluation fails: its rollouts by start and blocking pattern (spatial) or instruction
+    (semantic), each failure given a kind."""
+
+    report: tyro.conf.Positional[str]
+    """a JSON file written by infravla eval --out"""
+    png: str | None = None
+    """spatial: also draw the success per start and pattern as a heat map to this PNG"""
+
+
+@dataclass(kw_only=True)
+class Rollout(_Json, _Quiet):
+    """Roll a checkpoint out on one scenario and save it as a Rerun recording."""
+
+    checkpoint: str
+    """a shipped name (infravla checkpoints) or a folder"""
+    scenario: str
+    """a scenario JSON file (docs/scenario.md)"""
+    out: str = "recordings/run.rrd"
+    """the .rrd to write (open it with: rerun FILE)"""
+    latest: str | None = None
+    """also copy the recording here"""
+    max_steps: int = 150
+    """decision steps (3 Hz) before the rollout is cut off"""
+    attribution_every: int = 0
+    """log integrated-gradients attribution over the tokens every N steps (0: never; about 1 s each)"""
+    live: str | None = None
+    """also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy"""
+
+    def __post_init__(self):
+        _at_least(self.max_steps, 1, "--max-steps")
+        _at_least(self.attribution_every, 0, "--attribution-every")
+
+
+@dataclass(kw_only=True)
+class Checkpoints(_Json):
+    """List the checkpoints shipped with the package."""
+
+
+@dataclass(kw_only=True)
+class Bench(_Json):
+    """Run a benchmark and print its figures."""
+
+    name: tyro.conf.Positional[
+        Literal["sim", "datagen", "visibility", "policy", "probes", "workbench", "workbench-browser"]
+    ]
+    """which benchmark"""
+    workers: int = 2
+    """datagen: worker processes"""
+
+
+# --- shared pieces --------------------------------------------------------------------------------
+def _emit(obj, as_json: bool, width: int = 24) -> None:
+    """Print a result as one JSON object, or as aligned ``key: value`` lines for people."""
+    if as_json:
+        print(json.dumps(obj, indent=2))
+    else:
+        for k, v in obj.items():
+            print(f"{k:>{width}}: {v}")
+
+
 def _check_out_dir(path: str, option: str = "--out") -> None:
     try:
         check_output_dir(path, option)
@@ -35,19 +327,11 @@ def _check_out_dir(path: str, option: str = "--out") -> None:
         raise CLIError(str(e)) from None
 
 
-def _option_error(e: ConfigError) -> CLIError:
-    """A config field's error as the command-line option that set it (swap_min -> --swap-min)."""
-    field, sep, rest = str(e).partition(": ")
-    return CLIError(f"--{field.replace('_', '-')}: {rest}" if sep else str(e))
-
-
-def _emit(obj: dict, as_json: bool, width: int = 24) -> None:
-    """Print a result as one JSON object, or as aligned ``key: value`` lines for people."""
-    if as_json:
-        print(json.dumps(obj, indent=2))
-    else:
-        for k, v in obj.items():
-            print(f"{k:>{width}}: {v}")
+def _write_report(path: str, doc) -> None:
+    """A finished report or none: written under a temporary name and renamed."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(out, json.dumps(doc) + "\n")
 
 
 def _load_scenario(path: str):
@@ -62,7 +346,13 @@ def _load_scenario(path: str):
     return sc
 
 
-def cmd_scenario_sample(a) -> int:
+def _same_task(meta: dict, task: str, what: str) -> None:
+    if meta.get("task") and meta["task"] != task:
+        raise CLIError(f"the checkpoint was trained on the {meta['task']} task; {what} is {task}")
+
+
+# --- the commands ---------------------------------------------------------------------------------
+def cmd_scenario_sample(a: ScenarioSample) -> int:
     from infravla.data.datagen import sample_scenario
 
     try:
@@ -73,142 +363,103 @@ def cmd_scenario_sample(a) -> int:
     return 0
 
 
-def cmd_scenario_validate(a) -> int:
+def cmd_scenario_validate(a: ScenarioValidate) -> int:
     sc = _load_scenario(a.file)
-    print(f"ok: {a.file} is a valid {sc.task} scenario")
+    if a.json:
+        _emit({"file": a.file, "valid": True, "task": sc.task}, True)
+    else:
+        print(f"ok: {a.file} is a valid {sc.task} scenario")
     return 0
 
 
-def cmd_scenario_testset(a) -> int:
+def cmd_scenario_testset(a: ScenarioTestset) -> int:
     from infravla.tasks import generators as gen
 
     try:
         scs = gen.testset(a.task, a.split)
     except ValueError as e:
-        raise CLIError(str(e)) from None
+        raise CLIError(f"--split: {e}") from None
     _check_out_dir(a.out)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for sc in scs:
-        (out / f"{sc.name}.json").write_text(sc.to_json() + "\n")
-    print(f"wrote {len(scs)} {a.task} {a.split} scenarios to {out}")
+        atomic_write(out / f"{sc.name}.json", sc.to_json() + "\n")
+    if a.json:
+        _emit({"out": str(out), "task": a.task, "split": a.split, "scenarios": len(scs)}, True)
+    else:
+        print(f"wrote {len(scs)} {a.task} {a.split} scenarios to {out}")
     return 0
 
 
-def cmd_render(a) -> int:
+def cmd_render(a: Render) -> int:
     from infravla.viz.plan import render_scenario
 
     _check_out_dir(a.out)
     sc = _load_scenario(a.file)
-    for p in render_scenario(sc, a.out):
-        print(p)
+    paths = [str(p) for p in render_scenario(sc, a.out)]
+    print(json.dumps({"out": a.out, "images": paths}, indent=2) if a.json else "\n".join(paths))
     return 0
 
 
-def cmd_demo(a) -> int:
+def cmd_demo(a: Demo) -> int:
     from infravla.data.demos import run_supervisor
 
-    if a.plot:
-        check_writable_file(a.plot, "--plot")
+    if a.png:
+        check_writable_file(a.png, "--png")
     sc = _load_scenario(a.file)
     world = None
-    if a.plot:
+    if a.png:
         from infravla.sim.world import Warehouse
 
         world = Warehouse()
     d = run_supervisor(sc, world)
     s = d.summary()
-    if a.plot:
+    if a.png:
         from infravla.viz.plan import plan_view, save_png
 
-        save_png(a.plot, plan_view(sc, astar_path=d.plan.path, executed=d.trace))
-        s["plot"] = a.plot
+        save_png(a.png, plan_view(sc, astar_path=d.plan.path, executed=d.trace))
+        s["png"] = a.png
     _emit(s, a.json)
     return 0 if d.success else 1
 
 
-def cmd_datagen(a) -> int:
-    from infravla.data.datagen import DatagenConfig, generate
-    from infravla.sim.config import SimConfig
+def cmd_datagen(a: Datagen) -> int:
+    from infravla.data.datagen import generate
 
-    overrides = {}
-    for item in a.set or []:
-        key, _, value = item.partition("=")
-        if not key.startswith("sim.") or not value:
-            raise CLIError(f"--set {item!r}: expected sim.FIELD=VALUE, e.g. sim.cctv_size=96")
-        field = key[4:]
-        if field not in SimConfig.__dataclass_fields__:
-            raise CLIError(
-                f"--set {item!r}: SimConfig has no field {field!r} "
-                f"(fields: {', '.join(SimConfig.__dataclass_fields__)})"
-            )
-        typ = type(getattr(SimConfig(), field))
-        try:
-            overrides[field] = typ(value)
-        except ValueError:
-            raise CLIError(f"--set {item!r}: {value!r} is not a {typ.__name__}") from None
-    _at_least(a.scenes, 1, "--scenes")
-    _at_least(a.workers, 1, "--workers")
-    try:
-        sim = SimConfig(**overrides)
-    except ConfigError as e:  # "sim.cctv_size: -5 must be ..."
-        raise CLIError(f"--set {e}") from None
     _check_out_dir(a.out)
-    try:
-        cfg = DatagenConfig(
-            a.task,
-            a.scenes,
-            a.seed,
-            a.holdout_ood,
-            sim,
-            start_jitter_m=a.start_jitter_m,
-            start_jitter_deg=a.start_jitter_deg,
-            disturbance=a.disturbance,
-            spatial_routes=a.spatial_routes,
-            start=a.start,
+    s = generate(a.data, a.out, workers=a.workers, progress=not a.quiet)
+    if a.json:
+        _emit(s, True)
+    else:
+        print(
+            f"generated {s['generated_scenes']} scenes ({s['trajectories']} trajectories, "
+            f"{s['frames']} frames); {s['skipped_scenes']} were already there"
         )
-    except ValueError as e:
-        raise CLIError(f"datagen: {e}") from None
-    s = generate(cfg, a.out, workers=a.workers, progress=not a.quiet)
-    print(
-        json.dumps(s)
-        if a.json
-        else f"generated {s['generated_scenes']} scenes ({s['trajectories']} trajectories, "
-        f"{s['frames']} frames); {s['skipped_scenes']} were already there"
-    )
     if s["failures"]:
         print(f"warning: {len(s['failures'])} demonstrations failed: {s['failures'][:5]}", file=sys.stderr)
     return 0
 
 
-def cmd_dataset_stats(a) -> int:
+def cmd_dataset_stats(a: DatasetStats) -> int:
     from infravla.data.store import Dataset
 
     _emit(Dataset(a.dir).stats(), a.json)
     return 0
 
 
-def cmd_bench(a) -> int:
+def cmd_bench(a: Bench) -> int:
     from infravla.bench import BENCHES
 
-    if a.name not in BENCHES:
-        raise CLIError(f"unknown benchmark {a.name!r} (known: {', '.join(BENCHES)})")
     kwargs = {"workers": a.workers} if a.name == "datagen" else {}
     _emit(BENCHES[a.name](**kwargs), a.json, width=36)
     return 0
 
 
-def cmd_pretrain_vision(a) -> int:
-    from infravla.train.align import AlignConfig, run
+def cmd_pretrain_vision(a: PretrainVision) -> int:
+    from infravla.train.align import run
 
-    if a.steps < 1 or a.scenes < 1 or a.probe_scenes < 1:
-        raise CLIError("--steps, --scenes and --probe-scenes must be positive")
     _check_out_dir(a.out)
-    r = run(
-        AlignConfig(scenes=a.scenes, probe_scenes=a.probe_scenes, steps=a.steps, seed=a.seed),
-        a.out,
-        progress=not a.quiet,
-    )
+    r = run(a.align, a.out, progress=not a.quiet)
     p = r["probe"]
     summary = {
         "out": a.out,
@@ -220,95 +471,56 @@ def cmd_pretrain_vision(a) -> int:
     return 0
 
 
-def cmd_binding_probe(a) -> int:
+def cmd_binding_probe(a: BindingProbe) -> int:
     from infravla.policy.vision import SHIPPED_VISION
-    from infravla.train.binding import VARIANTS, BindingConfig, run
+    from infravla.train.binding import VARIANTS, run
 
     vision = Path(a.vision) if a.vision else SHIPPED_VISION
     if not vision.exists():
         raise CLIError(f"--vision {vision}: no such file")
     _check_out_dir(a.out)
-    r = run(
-        BindingConfig(train_scenes=a.train_scenes, test_scenes=a.test_scenes, steps=a.steps, seed=a.seed),
-        a.out,
-        vision,
-        progress=not a.quiet,
-    )
+    r = run(a.binding, a.out, vision, progress=not a.quiet)
     summary = {"out": a.out, "seconds": r["seconds"]}
+    keys = ("test_accuracy", "synonym1_accuracy", "synonym2_accuracy", "first_step_above_90pct")
     for name in VARIANTS:
-        for key in (
-            "test_accuracy",
-            "synonym1_accuracy",
-            "synonym2_accuracy",
-            "first_step_above_90pct",
-            "similarity_readout_accuracy",
-        ):
+        for key in (*keys, "similarity_readout_accuracy"):
             summary[f"{name}.{key}"] = r[name][key]
     _emit(summary, a.json, width=56)
     return 0
 
 
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def cmd_train(a) -> int:
+def cmd_train(a: Train) -> int:
     from infravla.data.store import read_meta
-    from infravla.errors import config_from_dict
-    from infravla.policy.configuration_infravla import InfraVLAConfig
-    from infravla.train.configs import config_path, resolve
-    from infravla.train.finetune import TrainConfig, train
+    from infravla.train.finetune import train
 
-    try:
-        path = config_path(a.config)
-        doc = resolve(path)  # with its "extends" chain applied
-    except ConfigError as e:
-        raise CLIError(f"--config {e}") from None
-    for item in a.set or []:  # dotted overrides, e.g. --set steps=200 --set policy.d_model=64
-        key, eq, value = item.partition("=")
-        if not eq or not key or "" in key.split("."):
-            raise CLIError(f"--set {item!r}: expected KEY=VALUE, e.g. steps=200 or policy.d_model=64")
-        target = doc
-        *parents, leaf = key.split(".")
-        for i, k in enumerate(parents):
-            target = target.setdefault(k, {})
-            if not isinstance(target, dict):
-                raise CLIError(f"--set {item!r}: {'.'.join(parents[: i + 1])} is not an object in {path}")
-        target[leaf] = _parse_value(value)
-    if a.seed is not None:
-        doc["seed"] = a.seed
-    cfg = config_from_dict(TrainConfig, doc, str(path))
-    if not cfg.init:  # a fresh policy: its config is checked now, not after the data is opened
-        config_from_dict(InfraVLAConfig, {**cfg.policy, "use_cctv": cfg.use_cctv}, f"{path}: policy")
+    cfg = a.train
     for data in [cfg.data] + ([cfg.recovery] if isinstance(cfg.recovery, str) else list(cfg.recovery or [])):
         read_meta(data)
+    if cfg.init:
+        from infravla.policy.checkpoint import resolve
+
+        resolve(cfg.init)  # a missing initial checkpoint is named now, not after the data is opened
     _check_out_dir(a.out)
     r = train(cfg, a.out, progress=not a.quiet)
     _emit(r, a.json)
     return 0
 
 
-def cmd_mine_recovery(a) -> int:
-    from infravla.data.recovery import RecoveryConfig, mine
+def cmd_mine_recovery(a: MineRecovery) -> int:
+    from infravla.data.recovery import mine
     from infravla.data.store import Dataset
     from infravla.policy.checkpoint import load_policy
     from infravla.policy.inputs import PolicyRunner
     from infravla.sim.config import SimConfig
+    from infravla.sim.env import WarehouseEnv
 
     _check_out_dir(a.out)
     model, meta = load_policy(a.checkpoint)
     task = Dataset(a.data).task
-    if meta.get("task") and meta["task"] != task:
-        raise CLIError(f"the checkpoint was trained on the {meta['task']} task; {a.data} is a {task} dataset")
-    cfg = RecoveryConfig(d_r=a.d_r, eps_on=a.eps_on, k=a.k, seed=a.seed, route_errors_only=a.route_errors_only)
-    from infravla.sim.env import WarehouseEnv
-
+    _same_task(meta, task, f"{a.data}'s task")
     env = WarehouseEnv(task, SimConfig.for_policy(model.cfg))
     try:
-        r = mine(PolicyRunner(model), a.data, a.out, cfg, env=env, progress=not a.quiet)
+        r = mine(PolicyRunner(model), a.data, a.out, a.recovery, env=env, progress=not a.quiet)
     except RuntimeError as e:
         raise CLIError(str(e)) from None
     finally:
@@ -317,83 +529,77 @@ def cmd_mine_recovery(a) -> int:
     return 0
 
 
-def cmd_probe(a) -> int:
-    from infravla.probes.run import USES_CAMERAS, Thresholds, run_probes
+def cmd_probe(a: Probe) -> int:
+    from infravla.probes.run import USES_CAMERAS, run_probes
 
-    try:
-        th = Thresholds(swap_min=a.swap_min, ablation_min_m=a.ablation_min_m, confidence=a.confidence)
-    except ConfigError as e:
-        raise _option_error(e) from None
-    _at_least(a.closed_loop, 0, "--closed-loop")
-    if a.json_file:
-        check_writable_file(a.json_file, "--json")
-    if a.attribution_png:
-        check_writable_file(a.attribution_png, "--attribution-png")
-    r = run_probes(a.checkpoint, a.task, data=a.data, thresholds=th, closed_loop=a.closed_loop, progress=not a.quiet)
+    if a.out:
+        check_writable_file(a.out, "--out")
+    if a.png:
+        check_writable_file(a.png, "--png")
+    r = run_probes(
+        a.checkpoint, a.task, data=a.data, thresholds=a.thresholds, closed_loop=a.closed_loop, progress=not a.quiet
+    )
     first = r["attribution"].pop("_first", None) if r["attribution"] else None
-    if a.attribution_png and first is not None:
+    if a.png and first is not None:
         from infravla.probes.attribution import plot_attribution
 
         att, cctv = first
-        Path(a.attribution_png).parent.mkdir(parents=True, exist_ok=True)
-        plot_attribution(cctv, att, a.attribution_png)  # heat maps with a colour bar, written atomically
-    if first is not None and a.json_file:
+        Path(a.png).parent.mkdir(parents=True, exist_ok=True)
+        plot_attribution(cctv, att, a.png)  # heat maps with a colour bar, written atomically
+    if first is not None and a.out:
         r["attribution"]["first_frame"] = first[0].to_dict()
-    if a.json_file:
-        _write_atomic(Path(a.json_file), json.dumps(r, indent=2) + "\n")
+    if a.out:
+        _write_report(a.out, r)
     summary = {k: r[k] for k in ("checkpoint", "task", "verdict", "swap_score", "swap_score_lower_bound")}
     summary["ablation_other_scene_m"] = r["ablation"].get("other_scene")
     summary["closed_loop_swap_score"] = r["closed_loop_swap_score"]
     if r["attribution"]:
         summary["attribution_cctv_share"] = r["attribution"]["cctv_share"]
     summary["seconds"] = r["seconds"]["total"]
-    _emit(summary, False)
+    _emit(summary, a.json)
     return 0 if r["verdict"] == USES_CAMERAS else 1
 
 
-def cmd_eval(a) -> int:
+def _scenario_files(folder: str) -> list:
+    from infravla.tasks.scenario import Scenario
+
+    if not Path(folder).is_dir():
+        raise CLIError(f"--scenarios {folder}: not a folder of scenario JSON files")
+    files = sorted(Path(folder).glob("*.json"))
+    if not files:
+        raise CLIError(f"--scenarios {folder}: no scenario JSON files there")
+    return [Scenario.load(f) for f in files]  # a ScenarioError names the bad file
+
+
+def cmd_eval(a: Eval) -> int:
+    from tqdm import tqdm
+
     from infravla.eval.rollout import jittered, repeated_metrics, rollout
     from infravla.policy.checkpoint import load_policy
     from infravla.policy.inputs import PolicyRunner
     from infravla.tasks import generators as gen
-    from infravla.tasks.scenario import Scenario
 
-    _at_least(a.max_steps, 1, "--max-steps")
-    _at_least(a.repeats, 1, "--repeats")
-    if a.json_file:
-        check_writable_file(a.json_file, "--json")
-    if a.scenarios:
-        if not Path(a.scenarios).is_dir():
-            raise CLIError(f"--scenarios {a.scenarios}: not a folder of scenario JSON files")
-        files = sorted(Path(a.scenarios).glob("*.json"))
-        if not files:
-            raise CLIError(f"--scenarios {a.scenarios}: no scenario JSON files there")
-        scenarios = [Scenario.load(f) for f in files]  # a ScenarioError names the bad file
+    if a.out:
+        check_writable_file(a.out, "--out")
+    scenarios = _scenario_files(a.scenarios) if a.scenarios else None
     model, meta = load_policy(a.checkpoint)
-    if not a.scenarios:
+    if scenarios is None:
         task = a.task or meta.get("task")
         if task is None:
             raise CLIError("--task is needed: the checkpoint does not record its task")
         try:
             scenarios = gen.testset(task, a.split)
         except ValueError as e:
-            raise CLIError(str(e)) from None
+            raise CLIError(f"--split: {e}") from None
     tasks = {s.task for s in scenarios}
-    if meta.get("task") and tasks != {meta["task"]}:
-        raise CLIError(
-            f"the checkpoint was trained on the {meta['task']} task; these scenarios are {', '.join(sorted(tasks))}"
-        )
     if len(tasks) != 1:
         raise CLIError(f"the scenarios mix tasks: {sorted(tasks)}")
-    task = tasks.pop()
-    cfg = model.cfg
+    _same_task(meta, next(iter(tasks)), "the scenarios' task")
     from infravla.sim.config import SimConfig
     from infravla.sim.env import WarehouseEnv  # (imports pybullet, which prints a line: after the checks)
 
-    env = WarehouseEnv(task, SimConfig.for_policy(cfg), max_steps=a.max_steps)
+    env = WarehouseEnv(scenarios[0].task, SimConfig.for_policy(model.cfg), max_steps=a.max_steps)
     runner = PolicyRunner(model)
-    from tqdm import tqdm
-
     runs = [(r, jittered(sc, r)) for r in range(a.repeats) for sc in scenarios]
     records = []
     for r, sc in tqdm(runs, desc="eval", disable=a.quiet):
@@ -403,13 +609,13 @@ def cmd_eval(a) -> int:
         records.append(rec)
     env.close()
     result = {**repeated_metrics(records, a.repeats), "checkpoint": str(a.checkpoint)}
-    if a.json_file:  # a finished report or none: never half of one
-        _write_atomic(Path(a.json_file), json.dumps({**result, "records": [r.to_dict() for r in records]}) + "\n")
-    _emit(result, False)
+    if a.out:
+        _write_report(a.out, {**result, "records": [r.to_dict() for r in records]})
+    _emit(result, a.json)
     return 0
 
 
-def cmd_failures(a) -> int:
+def cmd_failures(a: Failures) -> int:
     from infravla.eval.report import failure_report, format_report, load_records, plot_report
 
     if a.png:
@@ -421,26 +627,21 @@ def cmd_failures(a) -> int:
     return 0
 
 
-def cmd_rollout(a) -> int:
+def cmd_rollout(a: Rollout) -> int:
     from tqdm import tqdm
 
     from infravla.policy.checkpoint import load_policy, resolve
     from infravla.viz.recording import check_live_uri, outcome, record_rollout, verify_recording
 
-    _at_least(a.max_steps, 1, "--max-steps")
-    _at_least(a.attribution_every, 0, "--attribution-every")
     if a.live:
         check_live_uri(a.live, "--live")
-    check_writable_file(a.save, "--save")
+    check_writable_file(a.out, "--out")
     if a.latest:
         check_writable_file(a.latest, "--latest")
     sc = _load_scenario(a.scenario)
     model, meta = load_policy(a.checkpoint)
-    if meta.get("task") and meta["task"] != sc.task:
-        raise CLIError(f"the checkpoint was trained on the {meta['task']} task; {a.scenario} is a {sc.task} scenario")
+    _same_task(meta, sc.task, f"{a.scenario}'s task")
     name = resolve(a.checkpoint).name
-    save = Path(a.save)
-    latest = Path(a.latest) if a.latest else None
     bar = tqdm(total=a.max_steps, desc=f"rollout {name}", unit="step", disable=a.quiet)
 
     def step(s):
@@ -451,9 +652,9 @@ def cmd_rollout(a) -> int:
         rec, saved, _ = record_rollout(
             model,
             sc,
-            save=save,
+            save=Path(a.out),
             live_uri=a.live,
-            latest=latest,
+            latest=Path(a.latest) if a.latest else None,
             max_steps=a.max_steps,
             attribution_every=a.attribution_every,
             on_step=step,
@@ -467,21 +668,13 @@ def cmd_rollout(a) -> int:
         "recording": str(saved.path),
         **({"latest": str(saved.latest)} if saved.latest and saved.latest != saved.path else {}),
     }
-    if a.json:
-        print(json.dumps(result))
-    else:
-        _emit(result, False)
+    _emit(result, a.json)
+    if not a.json:
         print(f"open it with: rerun {saved.path}")
     return 0
 
 
-def _write_atomic(out: Path, text: str) -> None:
-    """Write ``text`` to ``out`` under a temporary name and rename it: a finished file or none."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(out, text)
-
-
-def cmd_checkpoints(a) -> int:
+def cmd_checkpoints(a: Checkpoints) -> int:
     from infravla.policy.checkpoint import SHIPPED, shipped_policies
 
     rows = [{"name": r["name"], "kind": "policy", "task": r["task"], "about": r["about"]} for r in shipped_policies()]
@@ -489,14 +682,8 @@ def cmd_checkpoints(a) -> int:
         if not (d / "config.json").exists() and (d / "vision.json").exists():
             rep = json.loads((d / "vision.json").read_text())
             acc = rep["probe"]["canonical"]["pooled_cctv_tokens"]["accuracy"]
-            rows.append(
-                {
-                    "name": d.name,
-                    "kind": "vision encoder",
-                    "task": None,
-                    "about": f"miniature SigLIP (infravla pretrain vision); names held-out pooled CCTV tokens {100 * acc:.1f} %",
-                }
-            )
+            about = f"miniature SigLIP (infravla pretrain vision); names held-out pooled CCTV tokens {100 * acc:.1f} %"
+            rows.append({"name": d.name, "kind": "vision encoder", "task": None, "about": about})
     rows.sort(key=lambda r: r["name"])
     if a.json:
         print(json.dumps(rows, indent=2))
@@ -509,249 +696,173 @@ def cmd_checkpoints(a) -> int:
     return 0
 
 
-def _threshold_default(name: str) -> float:
-    from infravla.probes.run import Thresholds
+COMMANDS = {
+    "scenario sample": (ScenarioSample, cmd_scenario_sample),
+    "scenario validate": (ScenarioValidate, cmd_scenario_validate),
+    "scenario testset": (ScenarioTestset, cmd_scenario_testset),
+    "render": (Render, cmd_render),
+    "demo": (Demo, cmd_demo),
+    "datagen": (Datagen, cmd_datagen),
+    "dataset stats": (DatasetStats, cmd_dataset_stats),
+    "pretrain vision": (PretrainVision, cmd_pretrain_vision),
+    "pretrain binding-probe": (BindingProbe, cmd_binding_probe),
+    "train": (Train, cmd_train),
+    "mine-recovery": (MineRecovery, cmd_mine_recovery),
+    "probe": (Probe, cmd_probe),
+    "eval": (Eval, cmd_eval),
+    "failures": (Failures, cmd_failures),
+    "rollout": (Rollout, cmd_rollout),
+    "checkpoints": (Checkpoints, cmd_checkpoints),
+    "bench": (Bench, cmd_bench),
+}
 
-    return getattr(Thresholds(), name)
+
+# --- parsing --------------------------------------------------------------------------------------
+def _summary(cls) -> str:
+    return " ".join((cls.__doc__ or "").split("\n\n")[0].split())
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="infravla", description="InfraVLA Workbench command line")
-    sub = p.add_subparsers(dest="cmd", required=True)
+def usage() -> str:
+    w = max(map(len, COMMANDS))
+    lines = ["usage: infravla COMMAND [OPTIONS]   (infravla COMMAND --help lists a command's options)", ""]
+    lines += [f"  {name:<{w}}  {_summary(cls)}" for name, (cls, _) in COMMANDS.items()]
+    return "\n".join(lines)
 
-    sc = sub.add_parser("scenario", help="sample, validate and list scenarios").add_subparsers(
-        dest="sub", required=True
-    )
-    s = sc.add_parser("sample", help="print a sampled scenario as JSON")
-    s.add_argument("--task", choices=("semantic", "spatial"), required=True)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--index", type=int, default=0, help="scene index within the seed's stream")
-    s.add_argument("--target", help="semantic: which object to reach (default: chosen by the seed)")
-    s.set_defaults(fn=cmd_scenario_sample)
-    s = sc.add_parser("validate", help="exit 0 if FILE is a valid, reachable scenario, else 2 with the reason")
-    s.add_argument("file")
-    s.set_defaults(fn=cmd_scenario_validate)
-    s = sc.add_parser("testset", help="write the fixed test scenarios, one JSON file each")
-    s.add_argument("--task", choices=("semantic", "spatial"), required=True)
-    s.add_argument(
-        "--split",
-        default="test",
-        help="test | ood | anystart (both tasks) | synonyms | synonyms-blind | phrasing | phrasing-blind (semantic)",
-    )
-    s.add_argument("--out", required=True)
-    s.set_defaults(fn=cmd_scenario_testset)
 
-    s = sub.add_parser("render", help="write the ceiling, on-board and plan views of a scenario as PNGs")
-    s.add_argument("file")
-    s.add_argument("--out", required=True)
-    s.set_defaults(fn=cmd_render)
+def _find_command(argv: list[str]) -> tuple[str, list[str]]:
+    for n in (2, 1):
+        name = " ".join(argv[:n])
+        if name in COMMANDS:
+            return name, argv[n:]
+    groups = sorted({c.split()[0] for c in COMMANDS if " " in c})
+    if argv and argv[0] in groups:
+        subs = [c.split()[1] for c in COMMANDS if c.split()[0] == argv[0]]
+        given = f" {argv[1]!r}" if len(argv) > 1 else ""
+        raise CLIError(f"infravla {argv[0]}:{given or ' a subcommand is needed'}: choose one of {', '.join(subs)}")
+    given = argv[0] if argv else ""
+    raise CLIError(f"unknown command {given!r}: choose one of {', '.join(sorted({c.split()[0] for c in COMMANDS}))}")
 
-    s = sub.add_parser("demo", help="run the A* supervisor on one scenario")
-    s.add_argument("file")
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--plot", help="also write a plan view with the executed path to this PNG")
-    s.set_defaults(fn=cmd_demo)
 
-    s = sub.add_parser("datagen", help="generate (or resume) a counterfactual demonstration dataset")
-    s.add_argument("--task", choices=("semantic", "spatial"), required=True)
-    s.add_argument(
-        "--scenes",
-        type=int,
-        required=True,
-        help="semantic: 4 trajectories each; spatial: 2 (a pair; see --spatial-routes)",
-    )
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--workers", type=int, default=2)
-    s.add_argument("--out", required=True)
-    s.add_argument("--holdout-ood", action="store_true", help="leave out the OOD split's configurations")
-    s.add_argument("--set", action="append", metavar="sim.FIELD=VALUE", help="override a camera setting")
-    s.add_argument(
-        "--start-jitter-m",
-        type=float,
-        default=0.0,
-        metavar="M",
-        help="move each scene's start by up to M metres (shared by its trajectories)",
-    )
-    s.add_argument("--start-jitter-deg", type=float, default=0.0, metavar="DEG", help="and turn it by up to DEG")
-    s.add_argument(
-        "--disturbance",
-        type=float,
-        default=0.0,
-        metavar="RAD_S",
-        help="disturb the executed turn rate (std, rad/s) and label with the undisturbed supervisor (DART)",
-    )
-    s.add_argument(
-        "--start",
-        choices=("default", "any", "mixed"),
-        default="default",
-        help="default: the paper's starts; any: anywhere on the free floor, any heading; "
-        "mixed: every other scene anywhere",
-    )
-    s.add_argument(
-        "--spatial-routes",
-        type=int,
-        default=2,
-        metavar="N",
-        help="spatial: up to N trajectories per scene on different A* routes, all pairs counterfactual "
-        "(2, the paper's one pair; up to 4)",
-    )
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(fn=cmd_datagen)
+def _load_lazy_types(cls) -> None:
+    """Import the config classes ``cls``'s fields name, so tyro can read the annotations."""
+    for klass in cls.__mro__:
+        for ann in getattr(klass, "__annotations__", {}).values():
+            for name, module in _LAZY.items():
+                if name in str(ann) and name not in globals():
+                    globals()[name] = getattr(importlib.import_module(module), name)
 
-    ds = sub.add_parser("dataset", help="inspect a dataset").add_subparsers(dest="sub", required=True)
-    s = ds.add_parser("stats", help="counts, snippet share, supervisor success, content hash")
-    s.add_argument("dir")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(fn=cmd_dataset_stats)
 
-    pt = sub.add_parser("pretrain", help="pretraining stages of the base model").add_subparsers(
-        dest="sub", required=True
-    )
-    s = pt.add_parser(
-        "vision", help="align the vision encoder with the language encoder (a miniature SigLIP) and probe it"
-    )
-    s.add_argument("--out", required=True)
-    s.add_argument("--scenes", type=int, default=400, help="scenes rendered for training")
-    s.add_argument("--probe-scenes", type=int, default=60, help="held-out scenes rendered for the probe")
-    s.add_argument("--steps", type=int, default=1000)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(fn=cmd_pretrain_vision)
+def _tyro_message(text: str, cls) -> str:
+    """tyro's parse error as one line: the message under its title, without the frame (drawn with box
+    characters on a terminal, as plain rules otherwise) and the help text below the next rule."""
+    title, lines = None, []
+    for raw in text.splitlines():
+        line = raw.strip().lstrip("╭╰│").rstrip("╮╯│").strip().strip("─").strip()
+        if not line:
+            continue
+        if re.fullmatch(r"[─\-\s]+", line):  # a rule: after the message, what follows is help text
+            if lines:
+                break
+            continue
+        if title is None:
+            title = line  # "Value error", "Unrecognized options", ...
+        elif not line.startswith(("For full helptext", "usage:")):
+            lines.append(line)
+    msg = " ".join(lines) or title or ""
+    m = re.match(r"^Error parsing (\S+): ", msg)
+    if m:  # "Error parsing train.policy: n_heads: ..." -> "policy.n_heads: ..."
+        where, msg = m.group(1), msg[m.end() :]
+        prefix = _nested(cls).get(where)
+        msg = _prefixed(prefix, msg) if prefix is not None else (f"{where}: {msg}" if where.startswith("--") else msg)
+    return _as_option(msg) or "bad command-line arguments"
 
-    s = pt.add_parser("binding-probe", help="can the token backbone tell which ceiling view shows the named object?")
-    s.add_argument("--out", required=True)
-    s.add_argument("--vision", help="vision encoder safetensors (default: the shipped one)")
-    s.add_argument("--train-scenes", type=int, default=600)
-    s.add_argument("--test-scenes", type=int, default=100)
-    s.add_argument("--steps", type=int, default=400)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(fn=cmd_binding_probe)
 
-    s = sub.add_parser("train", help="fine-tune a policy on a dataset (resumable from its last saved state)")
-    s.add_argument("--config", required=True, help="a training config JSON file or a shipped config name")
-    s.add_argument("--out", required=True)
-    s.add_argument("--seed", type=int)
-    s.add_argument(
-        "--set", action="append", metavar="KEY=VALUE", help="override a config field (dotted: policy.d_model=64)"
-    )
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(fn=cmd_train)
+def _as_option(msg: str) -> str:
+    """A config field's own message ("swap_min: ...", "sim.cctv_size: ...") named by the option that
+    sets it (--swap-min, --sim.cctv-size)."""
+    m = re.match(r"^([a-z_][a-z0-9_]*(?:\.[a-z_][a-z0-9_]*)*)(\[\d+\])?: ", msg)
+    if not m:
+        return msg
+    return f"--{m.group(1).replace('_', '-')}{m.group(2) or ''}: {msg[m.end() :]}"
 
-    s = sub.add_parser(
-        "mine-recovery", help="stage 2: mine recovery data from a stage-1 policy's rollouts (paper §III-D)"
-    )
-    s.add_argument("--checkpoint", required=True, help="the stage-1 policy (shipped name or folder)")
-    s.add_argument("--data", required=True, help="the demonstration dataset whose snippets are mined")
-    s.add_argument("--out", required=True, help="the recovery dataset folder to write (replaced whole)")
-    s.add_argument("--k", type=int, default=48, help="recovery trajectories (Table I: semantic 48, spatial 6-48)")
-    s.add_argument("--d-r", type=float, default=0.5, help="derailment distance, m")
-    s.add_argument("--eps-on", type=float, default=0.05, help="back-on-path distance, m")
-    s.add_argument(
-        "--route-errors-only",
-        action="store_true",
-        help="keep only derailments into an aisle the demonstration does not use (not the paper's rule)",
-    )
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(fn=cmd_mine_recovery)
 
-    s = sub.add_parser("probe", help="shortcut detection: exit 0 if the policy uses its cameras, 1 if not, 2 on error")
-    s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
-    s.add_argument("--task", required=True, choices=("semantic", "spatial"))
-    s.add_argument("--data", help="probe on this dataset instead of the task's probe set")
-    s.add_argument("--json", dest="json_file", help="write every score and the verdict to this file")
-    s.add_argument(
-        "--swap-min",
-        type=float,
-        default=_threshold_default("swap_min"),
-        help="least share of swap votes that must follow the swapped CCTV views",
-    )
-    s.add_argument(
-        "--ablation-min-m",
-        type=float,
-        default=_threshold_default("ablation_min_m"),
-        help="least mean waypoint change (m) when another scene's views replace the own",
-    )
-    s.add_argument(
-        "--confidence",
-        type=float,
-        default=_threshold_default("confidence"),
-        help="confidence with which the swap score must exceed chance (one-sided Wilson bound)",
-    )
-    s.add_argument(
-        "--attribution-png", help="write the first probed frame's CCTV views with their attribution heat maps"
-    )
-    s.add_argument("--closed-loop", type=int, default=4, help="pairs also probed along closed-loop rollouts (0: none)")
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(fn=cmd_probe)
+def _nested(cls, path: str = "", prefix: str = "", out: dict | None = None) -> dict:
+    """Each config nested in ``cls``, by its dotted field path ("train.policy") and by its class: the
+    dotted prefix of its options ("policy.": the embedded configs' own fields take no prefix)."""
+    out = {} if out is None else out
+    out.setdefault(cls, prefix)
+    out.setdefault(path, prefix)
+    hints = typing.get_type_hints(cls, include_extras=True)
+    for f in dataclasses.fields(cls):
+        tp, flat = hints[f.name], False
+        if typing.get_origin(tp) is Annotated:
+            tp, *extras = typing.get_args(tp)
+            flat = any(getattr(x, "name", None) == "" for x in extras)
+        if dataclasses.is_dataclass(tp):
+            _nested(tp, f"{path}.{f.name}" if path else f.name, prefix if flat else f"{prefix}{f.name}.", out)
+    return out
 
-    s = sub.add_parser("eval", help="closed-loop evaluation of a checkpoint")
-    s.add_argument("--checkpoint", required=True, help="a shipped name or a checkpoint folder")
-    s.add_argument(
-        "--split", default="test", help="test | ood | anystart | synonyms | synonyms-blind | phrasing | phrasing-blind"
-    )
-    s.add_argument("--task", choices=("semantic", "spatial"), help="default: the checkpoint's task")
-    s.add_argument("--scenarios", help="evaluate every scenario JSON file in this folder instead")
-    s.add_argument("--json", dest="json_file", help="write metrics and one record per rollout to this file")
-    s.add_argument("--max-steps", type=int, default=300)
-    s.add_argument(
-        "--repeats",
-        type=int,
-        default=1,
-        help="passes over the scenarios; after the first, each start moves by a seeded <= 1 mm / 0.1 deg "
-        "(closed loop is chaotic: the spread of SR over passes is the evaluation's noise)",
-    )
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(fn=cmd_eval)
 
-    s = sub.add_parser(
-        "failures",
-        help="where an evaluation fails: its rollouts by start and blocking pattern "
-        "(spatial) or instruction (semantic), each failure given a kind",
-    )
-    s.add_argument("report", help="a JSON file written by infravla eval --json")
-    s.add_argument("--png", help="spatial: also draw the success per start and pattern as a heat map here")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(fn=cmd_failures)
+def _prefixed(prefix: str, msg: str) -> str:
+    return msg if not prefix or msg.startswith(prefix) else prefix + msg
 
-    s = sub.add_parser("rollout", help="roll a checkpoint out on one scenario and save it as a Rerun recording")
-    s.add_argument("--checkpoint", required=True, help="a shipped name (infravla checkpoints) or a folder")
-    s.add_argument("--scenario", required=True, help="a scenario JSON file (docs/scenario.md)")
-    s.add_argument("--save", default="recordings/run.rrd", help="the .rrd to write (open it with: rerun FILE)")
-    s.add_argument(
-        "--latest", default=None, help="also copy the recording here (the workbench uses recordings/run.rrd)"
-    )
-    s.add_argument("--max-steps", type=int, default=150, help="decision steps (3 Hz) before the rollout is cut off")
-    s.add_argument(
-        "--attribution-every",
-        type=int,
-        default=0,
-        help="log integrated-gradients attribution over the tokens every N steps (0: never; about 1 s each)",
-    )
-    s.add_argument(
-        "--live", default=None, help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy"
-    )
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(fn=cmd_rollout)
-    s = sub.add_parser("checkpoints", help="list the checkpoints shipped with the package")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(fn=cmd_checkpoints)
 
-    s = sub.add_parser(
-        "bench", help="run a benchmark: sim | datagen | visibility | policy | probes | workbench | workbench-browser"
-    )
-    s.add_argument("name")
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--workers", type=int, default=2, help="datagen: worker processes")
-    s.set_defaults(fn=cmd_bench)
-    return p
+def _field_path(cls, e: UserError) -> str:
+    """The message of ``e``, raised by a nested config's ``__post_init__``, with its field's dotted path."""
+    owner, tb = None, e.__traceback__
+    while tb is not None:  # the innermost __post_init__ of one of cls's configs raised it
+        obj = tb.tb_frame.f_locals.get("self") if tb.tb_frame.f_code.co_name == "__post_init__" else None
+        owner = type(obj) if dataclasses.is_dataclass(obj) else owner
+        tb = tb.tb_next
+    return _prefixed(_nested(cls).get(owner, ""), str(e))
+
+
+def parse(cls, args: list[str], prog: str, default=None):
+    """``cls`` from the command line via tyro; a parse error or a rejected value becomes one CLIError."""
+    _load_lazy_types(cls)
+    if any(a in ("-h", "--help") for a in args):
+        return tyro.cli(cls, args=args, prog=prog, default=default)  # prints the help and exits 0
+    err, columns = io.StringIO(), os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = "100000"  # so that tyro does not wrap the message inside its box
+    try:
+        with contextlib.redirect_stderr(err):
+            return tyro.cli(cls, args=args, prog=prog, default=default)
+    except SystemExit:
+        raise CLIError(_tyro_message(err.getvalue(), cls)) from None
+    except UserError as e:  # a nested config rejected its value: name the option
+        raise CLIError(_as_option(_field_path(cls, e))) from None
+    finally:
+        if columns is None:
+            os.environ.pop("COLUMNS", None)
+        else:
+            os.environ["COLUMNS"] = columns
+
+
+def _config_option(args: list[str]) -> str | None:
+    for i, a in enumerate(args):
+        if a == "--config" and i + 1 < len(args):
+            return args[i + 1]
+        if a.startswith("--config="):
+            return a.split("=", 1)[1]
+    return None
+
+
+def _train_default(args: list[str]):
+    """``infravla train``'s defaults: the fields of the config named by ``--config`` (with its "extends")."""
+    from infravla.train.configs import config_path, resolve
+    from infravla.train.finetune import TrainConfig
+
+    name = _config_option(args)
+    if name is None:
+        if any(a in ("-h", "--help") for a in args):
+            return None
+        raise CLIError("--config is required: a training config JSON file or a shipped config name")
+    try:
+        path = config_path(name)
+        cfg = config_from_dict(TrainConfig, resolve(path), str(path))
+    except ConfigError as e:
+        raise CLIError(f"--config {e}") from None
+    return Train(config=name, out=tyro.MISSING, train=cfg)
 
 
 def _one_line(e: BaseException) -> str:
@@ -759,9 +870,16 @@ def _one_line(e: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        return args.fn(args)
+        if not argv or argv[0] in ("-h", "--help"):
+            print(usage())
+            return 0 if argv else 2
+        name, rest = _find_command(argv)
+        cls, fn = COMMANDS[name]
+        default = _train_default(rest) if cls is Train else None
+        args = parse(cls, rest, f"infravla {name}", default)
+        return fn(args)
     except UserError as e:  # a mistake in the input: one line, exit 2; anything else is a bug (traceback)
         print(f"infravla: error: {_one_line(e)}", file=sys.stderr)
         return 2

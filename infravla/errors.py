@@ -73,6 +73,8 @@ _NAMES = {
 
 def _expected(tp) -> str:
     origin = typing.get_origin(tp)
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
     if origin in (typing.Union, types.UnionType):
         return " or ".join(_expected(a) for a in typing.get_args(tp))
     if origin is not None:
@@ -86,6 +88,8 @@ def _matches(v, tp) -> bool:
     if tp is typing.Any:
         return True
     origin = typing.get_origin(tp)
+    if origin is typing.Literal:
+        return any(v == a and type(v) is type(a) for a in typing.get_args(tp))
     if origin in (typing.Union, types.UnionType):
         return any(_matches(v, a) for a in typing.get_args(tp))
     if origin is not None:  # list[float], dict[str, int], tuple[...]: the container and its items
@@ -105,6 +109,8 @@ def _matches(v, tp) -> bool:
         return isinstance(v, int) and not isinstance(v, bool)
     if tp is float:
         return is_finite(v)
+    if dataclasses.is_dataclass(tp) and isinstance(v, dict):
+        return True  # a nested config as read from a file: its own from_dict checks its fields
     if isinstance(tp, type):
         return isinstance(v, tp)
     return True  # an annotation this checker does not know: not its business

@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("results", help="docs/results/NAME.json (created if missing)")
     p.add_argument("key", help="the run key to write")
-    p.add_argument("eval_json", help="an infravla eval --json file")
+    p.add_argument("eval_json", help="a report written by infravla eval --out")
     a = p.parse_args(argv)
     path = Path(a.results)
     results = json.loads(path.read_text()) if path.exists() else {}

@@ -92,7 +92,7 @@ TABLES: tuple[Table, ...] = (
         "--workers 2 --out data/semantic-dart --start-jitter-m 0.3 --start-jitter-deg 20 --disturbance 0.5`), "
         "four evaluation passes of the 52 test scenarios per run; the last two rows are the paper's kind of data "
         "(no disturbance, fixed start, 1500 steps).",
-        "infravla eval --checkpoint CKPT --split test --max-steps 150 --repeats 4 --json FILE",
+        "infravla eval --checkpoint CKPT --split test --max-steps 150 --repeats 4 --out FILE",
         "paper SR / clearance",
         (SR, DEC, CLR),
         (
@@ -133,7 +133,7 @@ TABLES: tuple[Table, ...] = (
                     "infravla mine-recovery --checkpoint runs/semantic-stage1-seedS/policy --data data/semantic-dart "
                     "--out data/semantic-dart-recovery-seedS --k 48 --seed S",
                     "infravla train --config semantic-stage2 --out runs/semantic-stage2-seedS --seed S "
-                    "--set init=runs/semantic-stage1-seedS/policy --set recovery=data/semantic-dart-recovery-seedS",
+                    "--init runs/semantic-stage1-seedS/policy --recovery data/semantic-dart-recovery-seedS",
                 ),
                 NB_SEM_SEEDS,
             ),
@@ -144,7 +144,7 @@ TABLES: tuple[Table, ...] = (
                 ("s1-s0", "s1-s1", "s1-s2"),
                 "100.0 % / 0.71 m",
                 "infravla train --config semantic-stage1 --out runs/semantic-stage1-paperdata-seedS "
-                "--set data=data/semantic --set steps=1500 --seed S",
+                "--data data/semantic --steps 1500 --seed S",
                 "2026-12-13-evaluation-noise.md",
             ),
             Row(
@@ -157,8 +157,8 @@ TABLES: tuple[Table, ...] = (
                     "infravla mine-recovery --checkpoint runs/semantic-stage1-paperdata-seedS/policy --data data/semantic "
                     "--out data/semantic-recovery-seedS --k 48 --seed S",
                     "infravla train --config semantic-stage2 --out runs/semantic-stage2-paperdata-seedS --seed S "
-                    "--set data=data/semantic --set init=runs/semantic-stage1-paperdata-seedS/policy "
-                    "--set recovery=data/semantic-recovery-seedS",
+                    "--data data/semantic --init runs/semantic-stage1-paperdata-seedS/policy "
+                    "--recovery data/semantic-recovery-seedS",
                 ),
                 "2026-12-13-evaluation-noise.md",
             ),
@@ -169,7 +169,7 @@ TABLES: tuple[Table, ...] = (
         "Table III: unseen instruction words (synonyms)",
         "The 96 rollouts of the synonym split (two unseen words per object, 12 rollouts each), one pass; "
         "the paper gives SR per word (seven of its eight synonyms at 66.7 % or more).",
-        "infravla eval --checkpoint CKPT --split synonyms --max-steps 150 --json FILE",
+        "infravla eval --checkpoint CKPT --split synonyms --max-steps 150 --out FILE",
         "paper SR",
         (SR, DEC),
         (
@@ -188,8 +188,7 @@ TABLES: tuple[Table, ...] = (
                 SEM,
                 ("stage1_aliases05_synonyms",),
                 "-",
-                "infravla train --config semantic-stage1 --out runs/semantic-stage1-aliases "
-                "--set instruction_aliases=0.5",
+                "infravla train --config semantic-stage1 --out runs/semantic-stage1-aliases --instruction-aliases 0.5",
                 "2026-12-13-synonyms.md",
             ),
             Row(
@@ -208,7 +207,7 @@ TABLES: tuple[Table, ...] = (
                 ("stage2_relevance_noinstr_aliases05_synonyms",),
                 "25.0-100.0 % per word",
                 "infravla train --config semantic-stage2-relevance --out runs/semantic-stage2-relevance "
-                "--set init=semantic-stage1-relevance",
+                "--init semantic-stage1-relevance",
                 "2026-12-13-synonyms.md",
             ),
         ),
@@ -218,7 +217,7 @@ TABLES: tuple[Table, ...] = (
         "Table IV: semantic task, out of distribution",
         "Disturbed data with every scene that puts the forklift in the north-west aisle held out "
         "(`infravla datagen ... --holdout-ood --out data/semantic-dart-holdout`), one training seed, one pass.",
-        "infravla eval --checkpoint CKPT --split ood --max-steps 150 --json FILE (and --split test)",
+        "infravla eval --checkpoint CKPT --split ood --max-steps 150 --out FILE (and --split test)",
         "paper SR (stage 2)",
         (Col("rollouts", ("rollouts",), "int"), SR, DEC),
         (
@@ -285,7 +284,7 @@ TABLES: tuple[Table, ...] = (
         "--task spatial --scenes 528 --seed 0 --workers 2 --out data/spatial-dart-528 --start-jitter-m 0.3 "
         "--start-jitter-deg 20 --disturbance 0.5`), stage 1 and the baseline trained 10000 steps (the configs' "
         "defaults); the last three rows are the paper-size set (264 scenes, 5000 steps), shipped until 2026-12-18.",
-        "infravla eval --checkpoint CKPT --split test --max-steps 300 --repeats 4 --json FILE",
+        "infravla eval --checkpoint CKPT --split test --max-steps 300 --repeats 4 --out FILE",
         "paper SR / route share",
         (SR, ROUTE, CLR, PASSES),
         (
@@ -317,7 +316,7 @@ TABLES: tuple[Table, ...] = (
                     "infravla mine-recovery --checkpoint runs/spatial-stage1-seedS/policy --data data/spatial-dart-528 "
                     "--out data/spatial-dart-528-recovery-seedS --k 24 --seed S",
                     "infravla train --config spatial-stage2 --out runs/spatial-stage2-seedS --seed S "
-                    "--set init=runs/spatial-stage1-seedS/policy --set recovery=data/spatial-dart-528-recovery-seedS",
+                    "--init runs/spatial-stage1-seedS/policy --recovery data/spatial-dart-528-recovery-seedS",
                 ),
                 NB_SPA_528,
             ),
@@ -328,7 +327,7 @@ TABLES: tuple[Table, ...] = (
                 seeds("baseline"),
                 "73.6 % / 55.6 %",
                 "infravla train --config spatial-baseline --out runs/spatial-baseline-264-seedS "
-                "--set data=data/spatial-dart --set steps=5000 --seed S",
+                "--data data/spatial-dart --steps 5000 --seed S",
                 NB_SPA_264,
             ),
             Row(
@@ -338,7 +337,7 @@ TABLES: tuple[Table, ...] = (
                 seeds("stage1"),
                 "77.8 % / 44.4 %",
                 "infravla train --config spatial-stage1 --out runs/spatial-stage1-264-seedS "
-                "--set data=data/spatial-dart --set steps=5000 --seed S",
+                "--data data/spatial-dart --steps 5000 --seed S",
                 NB_SPA_264,
             ),
             Row(
@@ -351,8 +350,8 @@ TABLES: tuple[Table, ...] = (
                     "infravla mine-recovery --checkpoint runs/spatial-stage1-264-seedS/policy --data data/spatial-dart "
                     "--out data/spatial-dart-recovery-seedS --k 24 --seed S",
                     "infravla train --config spatial-stage2 --out runs/spatial-stage2-264-seedS --seed S "
-                    "--set data=data/spatial-dart --set init=runs/spatial-stage1-264-seedS/policy "
-                    "--set recovery=data/spatial-dart-recovery-seedS",
+                    "--data data/spatial-dart --init runs/spatial-stage1-264-seedS/policy "
+                    "--recovery data/spatial-dart-recovery-seedS",
                 ),
                 NB_SPA_264,
             ),
@@ -364,7 +363,7 @@ TABLES: tuple[Table, ...] = (
         "Semantic stage 1 on the disturbed data with one switch flipped, training seed 0, four passes of the 52 "
         "test scenarios. The causal rows use the paper's causal mask (`policy.causal`); the read-only rows are "
         "ours (`policy.cctv_read_only`, the latency target), not in the paper.",
-        "infravla eval --checkpoint CKPT --split test --max-steps 150 --repeats 4 --json FILE",
+        "infravla eval --checkpoint CKPT --split test --max-steps 150 --repeats 4 --out FILE",
         "paper SR / clearance",
         (SR, DEC, CLR),
         (
@@ -413,7 +412,7 @@ TABLES: tuple[Table, ...] = (
                 ("stage2_readonly",),
                 "-",
                 "infravla train --config semantic-stage2-readonly --out runs/semantic-stage2-readonly "
-                "--set init=semantic-stage1-readonly",
+                "--init semantic-stage1-readonly",
                 "2026-12-15-read-only-cctv-latency.md",
             ),
         ),
@@ -424,7 +423,7 @@ TABLES: tuple[Table, ...] = (
         "Disturbed data with the patterns EN and WS+ES held out (`infravla datagen ... --holdout-ood --out "
         "data/spatial-dart-holdout`), recovery data (K = 30) mined from the seen patterns only; training seed 0, "
         "two passes of the 54 seen and 18 held-out scenarios.",
-        "infravla eval --checkpoint CKPT --split test --max-steps 300 --repeats 2 --json FILE",
+        "infravla eval --checkpoint CKPT --split test --max-steps 300 --repeats 2 --out FILE",
         "paper seen / held-out",
         (
             Col("seen SR", ("seen", "sr")),
@@ -528,7 +527,7 @@ TABLES = TABLES + (
         "`synonyms` (Table III's words); `test` as in Table II. The paper names fixed start poses as a limitation. "
         "Semantic rows unless the row says spatial (its `anystart` split: 48 starts the same way, the test "
         "set's blocking patterns).",
-        "infravla eval --checkpoint CKPT --split SPLIT [--max-steps 150] --json FILE, then "
+        "infravla eval --checkpoint CKPT --split SPLIT [--max-steps 150] --out FILE, then "
         "python scripts/add_result.py docs/results/semantic_general.json RUN.SPLIT FILE",
         "paper",
         tuple(
@@ -579,7 +578,7 @@ TABLES = TABLES + (
                 ("frombase_stage1_s0",),
                 "-",
                 "infravla train --config semantic-stage1-general --out runs/semantic-stage1-general-frombase "
-                "--set init=base --set steps=3000",
+                "--init base --steps 3000",
                 NB_GEN,
             ),
             Row(

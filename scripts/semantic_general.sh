@@ -17,18 +17,18 @@ mkdir -p evals
 ev() {  # ev CHECKPOINT NAME SPLIT [EXTRA ARGS]: one evaluation, written whole or not at all
     [ -f "evals/$2.json" ] && return 0
     echo "== eval $1 on $3 ($(date))"
-    infravla eval --checkpoint "$1" --split "$3" ${4:-} --json "evals/$2.json"
+    infravla eval --checkpoint "$1" --split "$3" ${4:-} --out "evals/$2.json"
 }
 [ -f "$D/.complete" ] || {
     infravla datagen --task semantic --scenes 300 --seed 0 --workers 2 --out "$D" --start mixed \
         --start-jitter-m 0.3 --start-jitter-deg 20 --disturbance 0.5 && touch "$D/.complete"; }
-[ -f "$R1/done" ] || { infravla train --config semantic-stage1-general --out "$R1" --seed "$S" --set data="$D" && touch "$R1/done"; }
+[ -f "$R1/done" ] || { infravla train --config semantic-stage1-general --out "$R1" --seed "$S" --data "$D" && touch "$R1/done"; }
 ev "$R1/policy" "general-stage1-s$S-phrasing" phrasing "--max-steps 150"
 ev "$R1/policy" "general-stage1-s$S-anystart" anystart
 ev "$R1/policy" "general-stage1-s$S-test" test "--max-steps 150 --repeats 2"
 [ -f "$REC/dataset.json" ] || infravla mine-recovery --checkpoint "$R1/policy" --data "$D" --out "$REC" --k 48 --seed "$S"
-[ -f "$R2/done" ] || { infravla train --config semantic-stage2-general --out "$R2" --seed "$S" --set data="$D" \
-    --set init="$R1/policy" --set recovery="$REC" && touch "$R2/done"; }
+[ -f "$R2/done" ] || { infravla train --config semantic-stage2-general --out "$R2" --seed "$S" --data "$D" \
+    --init "$R1/policy" --recovery "$REC" && touch "$R2/done"; }
 ev "$R2/policy" "general-stage2-s$S-phrasing" phrasing "--max-steps 150"
 ev "$R2/policy" "general-stage2-s$S-anystart" anystart
 ev "$R2/policy" "general-stage2-s$S-test" test "--max-steps 150 --repeats 4"

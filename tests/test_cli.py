@@ -1,5 +1,6 @@
 """The command line, end to end through the real entry point."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -55,10 +56,10 @@ def test_datagen_and_stats(tmp_path):
         "--quiet",
         "--out",
         str(out),
-        "--set",
-        "sim.cctv_size=24",
-        "--set",
-        "sim.onboard_size=16",
+        "--sim.cctv-size",
+        "24",
+        "--sim.onboard-size",
+        "16",
     )
     assert r.returncode == 0, r.stderr
     r = cli("dataset", "stats", str(out), "--json")
@@ -66,8 +67,8 @@ def test_datagen_and_stats(tmp_path):
     for key in ("trajectories", "frames", "hours", "pairs", "snippet_frames", "cf_snippet_share"):
         assert key in st
     assert st["trajectories"] == 2 and st["pairs"] == 1
-    r = cli("datagen", "--task", "spatial", "--scenes", "1", "--out", str(out), "--set", "sim.fov=3")
-    assert r.returncode == 2 and "no field 'fov'" in r.stderr
+    r = cli("datagen", "--task", "spatial", "--scenes", "1", "--out", str(out), "--sim.fov", "3")
+    assert r.returncode == 2 and "--sim.fov" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_bench_sim_prints_its_figures():
@@ -99,3 +100,70 @@ def test_checkpoints_lists_the_shipped_vision_encoder():
     assert {"name": "vision", "kind": "vision encoder"}.items() <= next(
         x for x in rows if x["name"] == "vision"
     ).items()
+
+
+def _documented_fields(cls) -> dict[str, bool]:
+    """Each field of the dataclass ``cls`` (and its bases) and whether a docstring follows it in the source,
+    which is what tyro shows as the option's help line."""
+    import ast
+    import inspect
+    import textwrap
+
+    out = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
+        for i, node in enumerate(body):
+            if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+                nxt = body[i + 1] if i + 1 < len(body) else None
+                doc = (
+                    isinstance(nxt, ast.Expr)
+                    and isinstance(nxt.value, ast.Constant)
+                    and isinstance(nxt.value.value, str)
+                )
+                out[node.target.id] = doc
+    return out
+
+
+def test_every_option_of_every_command_has_its_help_line_and_json():
+    """The typed configs are the command line: every field of every command's options and of every config
+    they embed (recursively) carries the docstring tyro prints as its --help line, so no switch is
+    undocumented; and --json exists, meaning the same, in every command."""
+    import typing
+
+    from infravla import cli
+
+    seen, missing = set(), []
+
+    def walk(cls, path):
+        if cls in seen:
+            return
+        seen.add(cls)
+        hints = typing.get_type_hints(cls, include_extras=True)
+        docs = _documented_fields(cls)
+        for f in dataclasses.fields(cls):
+            tp = hints[f.name]
+            if typing.get_origin(tp) is typing.Annotated:
+                tp = typing.get_args(tp)[0]
+            if dataclasses.is_dataclass(tp):
+                walk(tp, f"{path}.{f.name}")
+            elif not docs.get(f.name):
+                missing.append(f"{path}: {cls.__name__}.{f.name}")
+
+    for name, (cls, _) in cli.COMMANDS.items():
+        cli._load_lazy_types(cls)
+        assert "json" in {f.name for f in dataclasses.fields(cls)}, name
+        walk(cls, name)
+    assert not missing, missing
+    r = subprocess.run([sys.executable, "-m", "infravla.cli", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and all(name in r.stdout for name in cli.COMMANDS)
+
+
+def test_train_options_override_the_config_and_help_shows_its_values():
+    r = cli("train", "--config", "spatial-stage1", "--help")
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())
+    for option in ("--steps", "--policy.d-model", "--policy.cctv-read-only", "--recovery", "--no-lora"):
+        assert option in text, option
+    assert "data/spatial-dart-528" in text and "10000" in text  # the config's values are the defaults

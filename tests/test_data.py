@@ -115,10 +115,10 @@ DATAGEN_ARGS = [
     "--workers",
     "2",
     "--quiet",
-    "--set",
-    f"sim.cctv_size={TINY_SIM.cctv_size}",
-    "--set",
-    f"sim.onboard_size={TINY_SIM.onboard_size}",
+    "--sim.cctv-size",
+    str(TINY_SIM.cctv_size),
+    "--sim.onboard-size",
+    str(TINY_SIM.onboard_size),
 ]
 
 
@@ -145,7 +145,7 @@ def test_killed_run_resumes_to_the_identical_dataset(tmp_path):
     Dataset(killed).stats()
     r = _cli(*DATAGEN_ARGS, "--out", str(killed), "--json")
     assert r.returncode == 0, r.stderr
-    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    summary = json.loads(r.stdout)  # --json: stdout is one JSON object
     assert summary["skipped_scenes"] == n_before
     assert not (killed / ".partial").exists()
     assert Dataset(killed).content_hash() == Dataset(full).content_hash()
@@ -186,7 +186,7 @@ def test_start_jitter_and_disturbance_are_shared_by_a_scene_and_seeded(tmp_path)
         assert 0.35 < a.std() < 0.65
     assert len(set(starts)) == 4
     assert scene_variety(plain, 0) == ((0.0, 0.0, 0.0), None)
-    with pytest.raises(ValueError, match="disturbance must be"):
+    with pytest.raises(ValueError, match="disturbance: -1.0 must be"):
         DatagenConfig("semantic", 8, disturbance=-1.0)
     # The settings are part of the dataset's identity: resuming with others is refused.
     out = tmp_path / "ds"
@@ -208,7 +208,7 @@ def test_datasets_written_before_the_variety_settings_still_resume(tmp_path):
 
 def test_datagen_cli_refuses_a_negative_disturbance(tmp_path):
     r = _cli(*DATAGEN_ARGS, "--out", str(tmp_path / "x"), "--disturbance", "-0.5")
-    assert r.returncode == 2 and "disturbance must be a finite number >= 0" in r.stderr
+    assert r.returncode == 2 and "--disturbance: -0.5 must be a finite number >= 0" in r.stderr
     assert not (tmp_path / "x").exists()
 
 
@@ -245,9 +245,9 @@ def test_any_start_scenes_start_anywhere_clear_and_keep_their_pairs(tmp_path):
         False,
         True,
     ]
-    with pytest.raises(ValueError, match="start must be"):
+    with pytest.raises(ValueError, match="start: .anywhere. is not one of"):
         DatagenConfig("semantic", 8, start="anywhere")
-    with pytest.raises(ValueError, match="start 'any' draws the whole start pose"):
+    with pytest.raises(ValueError, match="start: .any. draws the whole start pose"):
         DatagenConfig("semantic", 8, start="any", start_jitter_m=0.3)
     # Written and resumed like any dataset; the default leaves dataset.json as it was.
     out = tmp_path / "any"

@@ -102,7 +102,7 @@ def test_rollout_cli_writes_a_recording(tmp_path, capsys):
                 "spatial-stage1",
                 "--scenario",
                 str(f),
-                "--save",
+                "--out",
                 str(out),
                 "--max-steps",
                 "5",
@@ -115,9 +115,7 @@ def test_rollout_cli_writes_a_recording(tmp_path, capsys):
     verify_recording(out)
     # the wrong task's checkpoint is a clear error, and nothing is written
     bad = tmp_path / "x.rrd"
-    assert (
-        main(["rollout", "--checkpoint", "semantic-stage1", "--scenario", str(f), "--save", str(bad), "--quiet"]) == 2
-    )
+    assert main(["rollout", "--checkpoint", "semantic-stage1", "--scenario", str(f), "--out", str(bad), "--quiet"]) == 2
     assert "semantic task" in capsys.readouterr().err and not bad.exists()
 
 

@@ -195,9 +195,8 @@ def test_base_then_infravla_then_eval(tmp_path, data):
             steps=6,
             batch=4,
             lr=1e-3,
-            use_cctv=False,
             lora=False,
-            policy=POLICY,
+            policy={**POLICY, "use_cctv": False},
             val_every=3,
             save_every=100,
             vision_init=None,
@@ -215,7 +214,7 @@ def test_base_then_infravla_then_eval(tmp_path, data):
             "batch": 4,
             "lr": 1e-3,
             "init": str(tmp_path / "base" / "policy"),
-            "use_cctv": True,
+            "policy": {"use_cctv": True},
             "lora": True,
             "val_every": 3,
             "save_every": 3,
@@ -254,7 +253,7 @@ def test_base_then_infravla_then_eval(tmp_path, data):
         str(tmp_path / "s1" / "policy"),
         "--scenarios",
         str(_two_scenarios(tmp_path)),
-        "--json",
+        "--out",
         str(tmp_path / "eval.json"),
         "--max-steps",
         "4",
@@ -286,7 +285,9 @@ def _two_scenarios(tmp_path):
 
 def test_bad_checkpoints_get_clear_messages(tmp_path, data):
     train(
-        TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY, vision_init=None),
+        TrainConfig(
+            data=str(data), steps=1, batch=2, lora=False, policy={**POLICY, "use_cctv": False}, vision_init=None
+        ),
         tmp_path / "b",
         progress=False,
     )
@@ -308,7 +309,7 @@ def test_fresh_policy_starts_from_the_aligned_encoder():
     from infravla.train.binding import load_vision
     from infravla.train.finetune import build_policy
 
-    model = build_policy(TrainConfig(lora=False, use_cctv=True))
+    model = build_policy(TrainConfig(lora=False))
     enc, head = load_vision(SHIPPED_VISION)
     for k, v in enc.state_dict().items():
         assert torch.equal(model.onboard.encoder.state_dict()[k], v)
@@ -397,9 +398,8 @@ def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
             steps=4,
             batch=4,
             lr=1e-3,
-            use_cctv=False,
             lora=False,
-            policy=pol,
+            policy={**pol, "use_cctv": False},
             goals="base",
             val_every=2,
             vision_init=None,
@@ -519,7 +519,9 @@ def test_table_six_switches_apply_on_top_of_an_initial_checkpoint(tmp_path, data
     from infravla.train.finetune import build_policy
 
     train(
-        TrainConfig(data=str(data), steps=1, batch=2, use_cctv=False, lora=False, policy=POLICY, vision_init=None),
+        TrainConfig(
+            data=str(data), steps=1, batch=2, lora=False, policy={**POLICY, "use_cctv": False}, vision_init=None
+        ),
         tmp_path / "b",
         progress=False,
     )
@@ -633,9 +635,8 @@ def test_pair_loss_fits_the_difference_and_adds_to_the_first_step(tmp_path, data
             steps=1,
             batch=4,
             lr=1e-3,
-            use_cctv=False,
             lora=False,
-            policy=POLICY,
+            policy={**POLICY, "use_cctv": False},
             val_every=100,
             vision_init=None,
         ),
@@ -719,7 +720,8 @@ def test_seed_summary_gives_the_mean_and_sample_std_and_names_a_missing_run():
 def test_configs_that_extend_another_resolve_to_the_recipes_they_always_were():
     """``extends`` took the repeated fields out of the shipped configs; each resolves to the fields it had
     before (tests/data/resolved_configs.json; only the inference-only instruction_vocabulary was added to
-    the semantic configs that lacked it), so every recipe trains exactly as it did."""
+    the semantic configs that lacked it, and use_cctv moved into policy when TrainConfig.policy became an
+    InfraVLAConfig), so every recipe trains exactly as it did."""
     from infravla.train.configs import SHIPPED, resolve
 
     want = json.loads((Path(__file__).parent / "data" / "resolved_configs.json").read_text())

@@ -214,7 +214,7 @@ def test_cli_hostile_scenarios(capsys, scenario_files, name, field):
             "spatial-stage1",
             "--scenario",
             f,
-            "--save",
+            "--out",
             scenario_files / "out" / "r.rrd",
             "--quiet",
         ),
@@ -264,7 +264,7 @@ def test_cli_bad_checkpoint_config(capsys, tmp_path, scenario_files, policy, nam
             ck,
             "--scenario",
             scenario_files / "good.json",
-            "--save",
+            "--out",
             tmp_path / "r.rrd",
             "--quiet",
         ),
@@ -296,10 +296,10 @@ def test_cli_unwritable_outputs_fail_before_the_run(capsys, tmp_path):
         (tmp_path, "is a folder"),
     ):
         # a checkpoint that does not exist: the path check must come first, so its message shows
-        assert_one_line(*run(capsys, "eval", "--checkpoint", "no-such-ckpt", "--json", path, "--quiet"), "--json", why)
+        assert_one_line(*run(capsys, "eval", "--checkpoint", "no-such-ckpt", "--out", path, "--quiet"), "--out", why)
         assert_one_line(
-            *run(capsys, "probe", "--checkpoint", "no-such-ckpt", "--task", "spatial", "--json", path, "--quiet"),
-            "--json",
+            *run(capsys, "probe", "--checkpoint", "no-such-ckpt", "--task", "spatial", "--out", path, "--quiet"),
+            "--out",
             why,
         )
     assert _listing(tmp_path) == ["afile"]
@@ -328,8 +328,8 @@ def test_cli_rollout_arguments(capsys, scenario_files):
     (scenario_files / "adir").mkdir()
     before = _listing(scenario_files)
     assert_one_line(
-        *run(capsys, "rollout", "--checkpoint", "no-such-ckpt", "--scenario", good, "--save", scenario_files / "adir"),
-        "--save",
+        *run(capsys, "rollout", "--checkpoint", "no-such-ckpt", "--scenario", good, "--out", scenario_files / "adir"),
+        "--out",
         "is a folder",
     )
     assert_one_line(
@@ -340,7 +340,7 @@ def test_cli_rollout_arguments(capsys, scenario_files):
             "no-such-ckpt",
             "--scenario",
             good,
-            "--save",
+            "--out",
             scenario_files / "out" / "r.rrd",
             "--live",
             "notaurl",
@@ -367,15 +367,16 @@ def test_recorder_leaves_no_temporary_file(tmp_path):
 @pytest.mark.parametrize(
     "setting,names",
     [
-        ("sim.cctv_size=-5", ["sim.cctv_size", "-5"]),
-        ("sim.cctv_fov_deg=nan", ["sim.cctv_fov_deg", "nan is not a finite number"]),
-        ("sim.onboard_fov_deg=180", ["sim.onboard_fov_deg", "(0, 180)"]),
+        ("--sim.cctv-size=-5", ["--sim.cctv-size", "-5"]),
+        ("--sim.cctv-fov-deg=nan", ["--sim.cctv-fov-deg", "nan is not a finite number"]),
+        ("--sim.onboard-fov-deg=180", ["--sim.onboard-fov-deg", "(0, 180)"]),
     ],
 )
 def test_cli_datagen_bad_camera_settings(capsys, tmp_path, setting, names):
     out = tmp_path / "ds"
     assert_one_line(
-        *run(capsys, "datagen", "--task", "spatial", "--scenes", "1", "--out", out, "--set", setting, "--quiet"), *names
+        *run(capsys, "datagen", "--task", "spatial", "--scenes", "1", "--out", out, *setting.split("="), "--quiet"),
+        *names,
     )
     assert not out.exists()
 
@@ -424,16 +425,21 @@ def test_cli_train_config_errors(capsys, tmp_path):
         ([], ["train.json", "must be a JSON object"]),
         ({"steps": "abc"}, ["train.json", "steps: 'abc' is not an integer"]),
         ({"lr": 1e400}, ["train.json", "lr: 1e400 is not a finite number"]),
-        ({"policy": {"n_heads": 3}}, ["train.json: policy", "n_heads: 3 does not divide"]),
+        ({"policy": {"n_heads": 3}}, ["train.json: policy.n_heads: 3 does not divide"]),
+        ({"use_cctv": False}, ["train.json", "unknown training config fields: ['use_cctv']"]),
     ):
         cfg.write_text(json.dumps(doc).replace("Infinity", "1e400"))
         assert_one_line(*run(capsys, "train", "--config", cfg, "--out", tmp_path / "run", "--quiet"), *names)
     cfg.write_text('{"steps": 10}')
-    assert_one_line(
-        *run(capsys, "train", "--config", cfg, "--out", tmp_path / "run", "--set", "steps.x=1"),
-        "--set",
-        "steps is not an object",
-    )
+    for args, names in (
+        (["--steps.x", "1"], ["--steps.x"]),
+        (["--steps", "0"], ["--steps: 0 must be at least 1"]),
+        (["--policy.n-heads", "3"], ["--policy.n-heads: 3 does not divide"]),
+        (["--policy.vision.width", "0"], ["--policy.vision.width: 0"]),
+        (["--mix", "1", "2"], ["--mix: [1.0, 2.0] must be three shares"]),
+    ):
+        assert_one_line(*run(capsys, "train", "--config", cfg, "--out", tmp_path / "run", *args), *names)
+    assert_one_line(*run(capsys, "train", "--out", tmp_path / "run"), "--config is required")
     assert not (tmp_path / "run").exists()
 
 
@@ -443,7 +449,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
     def boom(a):
         raise KeyError("a bug, not bad input")
 
-    monkeypatch.setattr(cli, "cmd_checkpoints", boom)
+    monkeypatch.setitem(cli.COMMANDS, "checkpoints", (cli.Checkpoints, boom))
     with pytest.raises(KeyError):
         main(["checkpoints"])
 

@@ -20,6 +20,7 @@ import shutil
 import signal
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
@@ -27,6 +28,7 @@ from tqdm import tqdm
 from infravla.data import store
 from infravla.data.demos import HORIZON, run_supervisor
 from infravla.data.snippets import SNIPPET_RULES, snippet_masks
+from infravla.errors import ConfigError, check_types, require
 from infravla.files import atomic_write_json
 from infravla.sim.config import SimConfig
 from infravla.supervisor.planner import plan, route_aisles
@@ -50,43 +52,48 @@ _META_DEFAULTS = {
 
 @dataclass(frozen=True)
 class DatagenConfig:
-    task: str
+    task: Literal["semantic", "spatial"]
+    """Which task to generate: "semantic" or "spatial"."""
     scenes: int
+    """Number of scenes to generate (the last 8% become the validation split)."""
     seed: int = 0
-    holdout_ood: bool = False  # leave the OOD split's configurations out (paper Tables IV, VII)
+    """Random seed; scene i depends only on (seed, i)."""
+    holdout_ood: bool = False
+    """Leave the OOD split's configurations out (paper Tables IV, VII)."""
     sim: SimConfig = SimConfig()
-    start_jitter_m: float = 0.0  # start moved up to this far (uniform in a disc), per scene
-    start_jitter_deg: float = 0.0  # and turned up to this much
-    disturbance: float = 0.0  # rad/s, standard deviation of the turn-rate disturbance (0: none)
+    """Rendering settings: image sizes and fields of view."""
+    start_jitter_m: float = 0.0
+    """Move each scene's start up to this far (m, uniform in a disc); 0: off."""
+    start_jitter_deg: float = 0.0
+    """Turn each scene's start up to this much (deg); 0: off."""
+    disturbance: float = 0.0
+    """Standard deviation of the turn-rate disturbance (rad/s, DART); 0: none."""
     # Spatial: trajectories per scene, each on a different A* route (same start, goal and blocker
     # positions), every two of them a counterfactual pair. 2 is the paper's one pair per scene; up to 4
     # (two west aisles x two east aisles) gives each start more decisions to contrast.
     spatial_routes: int = 2
+    """Spatial task only: trajectories per scene, each on a different A* route (2 to 4; paper: 2)."""
     # "default": the paper's starts (semantic: the middle of the hall facing east; spatial: the west end
     # area facing east). "any": each scene's start anywhere on the free floor in any heading, half of
     # them drawn beside a shelf end or a wall (generators.START_KINDS), shared by the scene's
     # trajectories; spatial starts are redrawn until the blocking patterns give two A* routes.
     # "mixed": the odd scenes start anywhere, the even ones at the task's start (moved by the jitter).
-    start: str = "default"
+    start: Literal["default", "any", "mixed"] = "default"
+    """Where trajectories start: "default" (the paper's), "any" (anywhere) or "mixed" (half each)."""
 
     def __post_init__(self):
-        if self.start not in ("default", "any", "mixed"):
-            raise ValueError(f"start must be 'default', 'any' or 'mixed', got {self.start!r}")
+        check_types(self)
+        require(self.scenes >= 1, "scenes", self.scenes, "must be at least 1")
         if self.start == "any" and (self.start_jitter_m or self.start_jitter_deg):
-            raise ValueError(
-                "start 'any' draws the whole start pose: leave start_jitter_m/start_jitter_deg at 0 "
+            raise ConfigError(
+                "start: 'any' draws the whole start pose: leave start_jitter_m/start_jitter_deg at 0 "
                 "(or use start 'mixed', whose default-start scenes are jittered)"
             )
         for name in ("start_jitter_m", "start_jitter_deg", "disturbance"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if not (isinstance(self.spatial_routes, int) and 2 <= self.spatial_routes <= 4):
-            raise ValueError(f"spatial_routes must be 2, 3 or 4 (routes per scene), got {self.spatial_routes!r}")
+            require(getattr(self, name) >= 0, name, getattr(self, name), "must be a finite number >= 0")
+        require(2 <= self.spatial_routes <= 4, "spatial_routes", self.spatial_routes, "must be 2, 3 or 4")
         if self.task != "spatial" and self.spatial_routes != 2:
-            raise ValueError(
-                "spatial_routes is a spatial-task setting (a semantic scene has one trajectory per object)"
-            )
+            raise ConfigError("spatial_routes: a spatial-task setting (a semantic scene has one trajectory per object)")
 
     def any_start(self, index: int) -> bool:
         """Whether scene ``index`` starts anywhere (``start`` "any", or "mixed" and an odd index)."""

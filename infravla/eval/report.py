@@ -55,7 +55,7 @@ def _scenario_fields(rec: dict, lookup: dict) -> dict:
     if sc is None:
         raise ReportError(
             f"record {rec['scenario']!r} has no {key!r} field and is not a test-set scenario: "
-            "re-run infravla eval --json to write it"
+            "re-run infravla eval --out to write it"
         )
     from infravla.eval.rollout import scenario_fields
 
@@ -81,13 +81,13 @@ def _pattern_order(pattern: str) -> tuple:
 def failure_report(records: list[dict]) -> dict:
     """Counts per group and failure kind over ``records`` (dicts as ``infravla eval --json`` writes them)."""
     if not records:
-        raise ReportError("no rollout records to report on (infravla eval --json writes one per rollout)")
+        raise ReportError("no rollout records to report on (infravla eval --out writes one per rollout)")
     for i, r in enumerate(records):
         missing = (
             sorted(TASK_REQUIRED.get(r.get("task"), REQUIRED) - set(r)) if isinstance(r, dict) else ["(not an object)"]
         )
         if missing:
-            raise ReportError(f"record {i}: missing {', '.join(missing)} (not a record infravla eval --json wrote)")
+            raise ReportError(f"record {i}: missing {', '.join(missing)} (not a record infravla eval --out wrote)")
         if r["task"] not in TASK_REQUIRED:
             raise ReportError(
                 f"record {i}: task {r['task']!r} is not one infravla eval writes ({', '.join(TASK_REQUIRED)})"
@@ -130,7 +130,7 @@ def failure_report(records: list[dict]) -> dict:
 def load_records(path: str | Path) -> list[dict]:
     doc = read_json(path, ReportError)
     if not isinstance(doc, dict) or not isinstance(doc.get("records"), list):
-        raise ReportError(f"{path}: no per-rollout records (write them with infravla eval --json FILE)")
+        raise ReportError(f"{path}: no per-rollout records (write them with infravla eval --out FILE)")
     return doc["records"]
 
 

@@ -13,16 +13,38 @@ and about ten times cheaper.
 
 from __future__ import annotations
 
+import ctypes
 import math
+import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 
 from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.sim.config import SimConfig
 from infravla.tasks.scenario import Scenario
+
+
+def _import_pybullet():
+    """pybullet prints its build time to stderr when imported, before any message of ours: keep it out, so
+    that a command's error stays one line."""
+    sys.stderr.flush()
+    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        import pybullet
+
+        ctypes.CDLL(None).fflush(None)  # C stdio's buffer, while it still goes to /dev/null
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+    return pybullet
+
+
+p = _import_pybullet()
 
 FLOOR_RGBA = (0.78, 0.78, 0.76, 1.0)
 SHELF_RGBA = (0.30, 0.42, 0.55, 1.0)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -39,14 +39,23 @@ MIN_CELL_PX = 4  # pixels of an object that make a cell (64 px) show it
 @dataclass
 class AlignConfig:
     scenes: int = 400
+    """Scenes rendered for training the alignment."""
     probe_scenes: int = 60
+    """Held-out scenes rendered for probing the result."""
     steps: int = 1000
-    batch: int = 24  # images of each size per step
+    """Training steps."""
+    batch: int = 24
+    """Images of each size per training step."""
     lr: float = 1e-3
+    """Peak learning rate (AdamW, one-cycle schedule)."""
     seed: int = 0
+    """Random seed (scenes, viewpoints, batches and initialisation)."""
     ceiling_size: int = 128
+    """Side of the square ceiling-camera views rendered (px)."""
     onboard_size: int = 64
-    vision: VisionConfig = None
+    """Side of the square on-board-like views rendered (px)."""
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    """Shape of the vision encoder to train (default: the standard VisionConfig)."""
 
     def __post_init__(self):
         if self.vision is None:

@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from infravla.data.snippets import UPSAMPLED_SHARE
 from infravla.data.store import ConcatFrames, Dataset
-from infravla.errors import check_types, require
+from infravla.errors import ConfigError, check_types, require
 from infravla.files import atomic_path
 from infravla.floorplan import wrap_angle
 from infravla.plotting import plot_learning_curve
@@ -41,61 +41,86 @@ from infravla.train.stems import encode_dataset
 
 @dataclass
 class TrainConfig:
-    about: str = ""  # what this run is (shown by infravla checkpoints)
+    """One training run: the data, the policy and how it is fitted. Every field is a command-line option
+    of ``infravla train`` (``--steps 200``, ``--policy.d-model 64``), whose defaults come from ``--config``."""
+
+    about: str = ""
+    """what this run is (shown by infravla checkpoints)"""
     data: str = ""
+    """the demonstration dataset folder (infravla datagen)"""
     steps: int = 1000
-    batch: int = 30  # paper
-    lr: float = 1e-4  # paper (the peak when a schedule decays it)
-    # "constant", or "cosine": linear warm-up over ``warmup`` steps, then cosine decay to zero at ``steps``.
+    """optimizer steps"""
+    batch: int = 30
+    """frames per step (the paper's 30)"""
+    lr: float = 1e-4
+    """learning rate (the paper's 1e-4; the peak when a schedule decays it)"""
     # A constant rate left our 1500-step runs still halving their loss every few hundred steps.
     schedule: str = "constant"
+    """'constant', or 'cosine': a linear warm-up over warmup steps, then a cosine decay to zero at steps"""
     warmup: int = 0
+    """warm-up steps of the cosine schedule"""
     seed: int = 0
+    """seed of the initialisation, the frame sampling and the augmentations"""
     upsample: bool = True
-    snippet_share: float | None = None  # None: Table I's share for the dataset's task
-    # Share of the sampling mass for the snippets' decision frames (those before their pair's split,
-    # where mainly the ceiling views tell the two trajectories apart), taken out of the snippet share.
-    # None: their natural share within the snippets (the paper's recipe).
+    """give the counterfactual snippets snippet_share of the sampling mass (the paper's recipe)"""
+    snippet_share: float | None = None
+    """the snippets' share of the sampling mass (None: Table I's share for the dataset's task)"""
+    # Decision frames are those before their pair's split, where mainly the ceiling views tell the two
+    # trajectories apart.
     decision_share: float | None = None
-    # Weight of the counterfactual difference loss (not the paper's recipe; 0: off). Each sampled decision
-    # frame is batched with the same step of its pair's other trajectory, and the difference of the two
-    # predictions is fitted to the difference of the two labels. The pair's on-board views are nearly the
-    # same there, so this difference is what the ceiling views must explain; the plain waypoint loss
-    # sees it only beside the common driving error, which dominates these frames.
+    """the share for the snippets' decision frames, taken out of the snippet share (None: their natural share)"""
+    # Each sampled decision frame is batched with the same step of its pair's other trajectory, and the
+    # difference of the two predictions is fitted to the difference of the two labels. The pair's on-board
+    # views are nearly the same there, so this difference is what the ceiling views must explain; the
+    # plain waypoint loss sees it only beside the common driving error, which dominates these frames.
     pair_weight: float = 0.0
-    init: str | None = None  # checkpoint to start from (name or folder)
-    vision_init: str | None = "shipped"  # a fresh policy's encoders: the shipped aligned encoder, a file, or None
-    use_cctv: bool = True
+    """weight of the counterfactual difference loss (not the paper's recipe; 0: off)"""
+    init: str | None = None
+    """the checkpoint to start from: a shipped name or a folder (None: a fresh policy)"""
+    vision_init: str | None = "shipped"
+    """a fresh policy's encoders: 'shipped' (the aligned encoder), a safetensors file, or None"""
     lora: bool = True
+    """fine-tune with LoRA adapters (the paper's rank 16, alpha 8), merged into the saved policy"""
     smooth_weight: float = 0.1
+    """weight of the waypoint smoothness term beside the MSE (the paper's 0.1)"""
     val_every: int = 250
+    """steps between validation losses"""
     val_frames: int = 240
+    """validation frames per evaluation of the loss"""
     save_every: int = 500
-    policy: dict = field(default_factory=dict)  # InfraVLAConfig fields for a fresh policy
-    # "scenario": each frame's own goal (the task's instruction or goal pose). "base": the base
-    # policy's on-board pretraining goals, a language goal while the named object is in the on-board
-    # view and otherwise a pose goal relabelled in hindsight to where the trajectory ends.
+    """steps between resumable states"""
+    # With init, only the fields set differently from InfraVLAConfig's defaults change the checkpoint's
+    # configuration (the extension switches, EXTENSION_FIELDS); use_cctv always applies.
+    policy: InfraVLAConfig = field(default_factory=InfraVLAConfig)
+    """the policy: a fresh one is built from it; with init, its non-default fields change the checkpoint's"""
+    # The base policy's on-board pretraining goals: a language goal while the named object is in the
+    # on-board view and otherwise a pose goal relabelled in hindsight to where the trajectory ends.
     goals: str = "scenario"
-    # Stage 2 (paper §III-D): a recovery dataset from `infravla mine-recovery` and the sampling shares
-    # of (counterfactual snippets, other demonstration frames, recovery frames); Table I: semantic
-    # 0.8/0/0.2, spatial 0.5/0/0.5. A list of recovery datasets (not the paper's recipe) shares the
-    # recovery share between them in proportion to their frames, as one dataset would.
+    """'scenario': each frame's own goal (instruction or goal pose); 'base': the base policy's goals"""
+    # A list of recovery datasets (not the paper's recipe) shares the recovery share between them in
+    # proportion to their frames, as one dataset would.
     recovery: str | list[str] | None = None
+    """stage 2 (paper III-D): the recovery dataset(s) from infravla mine-recovery"""
     mix: list[float] | None = None
-    # Std of Gaussian noise added to each training instruction embedding (unit norm, renormalised after):
-    # four names alone let the language token's projection fit four points, and an unseen synonym
-    # then falls wherever; noise makes it fit the names' neighbourhoods. 0: off (the paper's recipe).
+    """stage 2: shares of (snippets, other frames, recovery frames); Table I: semantic 0.8 0 0.2, spatial 0.5 0 0.5"""
+    # Four names alone let the language token's projection fit four points, and an unseen synonym then
+    # falls wherever; noise makes it fit the names' neighbourhoods.
     instruction_noise: float = 0.0
-    # Share of training instructions replaced by an alias of the same object (train.aliases; a
-    # vocabulary disjoint from the synonym test split). 0: off (the paper's recipe).
+    """std of Gaussian noise on each training instruction embedding, renormalised (0: off, the paper)"""
     instruction_aliases: float = 0.0
-    # Share of training instructions replaced by one of ``train.aliases.TRAINING_PHRASINGS`` (and a
-    # typo variant of each) naming the same object, so the policy follows instructions as people type
-    # them, not one template (issue 36; held-out splits ``phrasing`` and ``phrasing-blind``). With it,
-    # ``instruction_aliases`` is the share of those phrasings that name the object by an alias. 0: off.
+    """share of training instructions naming the object by an alias (train.aliases; 0: off, the paper)"""
+    # The phrasings are train.aliases.TRAINING_PHRASINGS (and a typo variant of each), so the policy
+    # follows instructions as people type them (held-out splits phrasing and phrasing-blind). With it,
+    # instruction_aliases is the share of those phrasings that name the object by an alias.
     instruction_phrasings: float = 0.0
+    """share of training instructions rephrased (0: off, the paper's one template)"""
 
     def __post_init__(self):
+        if isinstance(self.policy, dict):  # as read from a config file
+            try:
+                self.policy = InfraVLAConfig.from_dict(self.policy)
+            except ConfigError as e:
+                raise ConfigError(f"policy.{e}") from None
         check_types(self)
         for name in ("steps", "batch", "val_every", "val_frames", "save_every"):
             require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
@@ -338,17 +363,26 @@ def _apply_extension_switches(model, overrides: dict) -> None:
         setattr(model.cfg, k, tuple(v) if isinstance(v, list) else v)
 
 
+def policy_changes(cfg: TrainConfig) -> dict:
+    """With ``init``: the policy fields the config sets differently from ``InfraVLAConfig``'s defaults,
+    which change the checkpoint's configuration (``use_cctv`` aside: it always applies)."""
+    default = InfraVLAConfig().to_dict()
+    return {k: v for k, v in cfg.policy.to_dict().items() if k != "use_cctv" and v != default[k]}
+
+
 def build_policy(cfg: TrainConfig):
     if cfg.init:
         model, _ = load_policy(cfg.init)
         model.train()
-        _apply_extension_switches(model, cfg.policy)
-        if cfg.use_cctv and not model.cfg.use_cctv:
+        _apply_extension_switches(model, policy_changes(cfg))
+        if cfg.policy.use_cctv and not model.cfg.use_cctv:
             model.add_cctv()
 
             model.load_relevance_head(SHIPPED_VISION)
+        elif model.cfg.use_cctv and not cfg.policy.use_cctv:
+            raise ConfigError(f"policy.use_cctv: false, but the initial checkpoint {cfg.init} reads CCTV views")
     else:
-        model = InfraVLAPolicy(InfraVLAConfig.from_dict({**cfg.policy, "use_cctv": cfg.use_cctv}))
+        model = InfraVLAPolicy(InfraVLAConfig.from_dict(cfg.policy.to_dict()))  # a copy: the model changes it
         if cfg.vision_init:
             path = SHIPPED_VISION if cfg.vision_init == "shipped" else Path(cfg.vision_init)
             model.load_aligned_vision(path)
