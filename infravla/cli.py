@@ -203,7 +203,7 @@ class MineRecovery(_Json, _Quiet):
     """Stage 2: mine recovery data from a stage-1 policy's rollouts (paper III-D)."""
 
     checkpoint: str
-    """the stage-1 policy (a shipped name or a folder)"""
+    """the stage-1 policy: a shipped name, a folder, package.module:factory or a plugin (docs/policies.md)"""
     data: str
     """the demonstration dataset whose snippets are mined"""
     out: str
@@ -216,9 +216,9 @@ class Probe(_Json, _Quiet):
     """Shortcut detection: exit 0 if the policy uses its cameras, 1 if not, 2 on error."""
 
     checkpoint: str
-    """a shipped name or a checkpoint folder"""
+    """the policy: a shipped name, a folder, package.module:factory or a plugin (docs/policies.md)"""
     task: Task
-    """the checkpoint's task"""
+    """the policy's task"""
     data: str | None = None
     """probe on this dataset instead of the task's probe set"""
     out: str | None = None
@@ -238,7 +238,7 @@ class Eval(_Json, _Quiet):
     """Closed-loop evaluation of a checkpoint."""
 
     checkpoint: str
-    """a shipped name or a checkpoint folder"""
+    """the policy: a shipped name, a folder, package.module:factory or a plugin (docs/policies.md)"""
     split: str = "test"
     """test | ood | anystart | synonyms | synonyms-blind | phrasing | phrasing-blind"""
     task: Task | None = None
@@ -252,10 +252,13 @@ class Eval(_Json, _Quiet):
     # Closed loop is chaotic: the spread of SR over passes is the evaluation's noise.
     repeats: int = 1
     """passes over the scenarios; after the first, each start moves by a seeded <= 1 mm / 0.1 deg"""
+    step_limit_s: float | None = None
+    """stop with an error (exit 2) when the policy takes longer than this for one step (s; None: no limit)"""
 
     def __post_init__(self):
         _at_least(self.max_steps, 1, "--max-steps")
         _at_least(self.repeats, 1, "--repeats")
+        _check_limit(self.step_limit_s)
 
 
 @dataclass(kw_only=True)
@@ -274,7 +277,7 @@ class Rollout(_Json, _Quiet):
     """Roll a checkpoint out on one scenario and save it as a Rerun recording."""
 
     checkpoint: str
-    """a shipped name (infravla checkpoints) or a folder"""
+    """the policy: a shipped name (infravla checkpoints), a folder, package.module:factory or a plugin"""
     scenario: str
     """a scenario JSON file (docs/scenario.md)"""
     out: str = "recordings/run.rrd"
@@ -295,7 +298,7 @@ class Rollout(_Json, _Quiet):
 
 @dataclass(kw_only=True)
 class Checkpoints(_Json):
-    """List the checkpoints shipped with the package."""
+    """List the checkpoints shipped with the package and the installed policy plugins."""
 
 
 @dataclass(kw_only=True)
@@ -308,6 +311,11 @@ class Bench(_Json):
     """which benchmark"""
     workers: int = 2
     """datagen: worker processes"""
+
+
+def _check_limit(limit) -> None:
+    if limit is not None and not (limit > 0 and limit < float("inf")):
+        raise CLIError(f"--step-limit-s {limit}: must be a finite number of seconds > 0")
 
 
 # --- shared pieces --------------------------------------------------------------------------------
@@ -509,18 +517,17 @@ def cmd_train(a: Train) -> int:
 def cmd_mine_recovery(a: MineRecovery) -> int:
     from infravla.data.recovery import mine
     from infravla.data.store import Dataset
-    from infravla.policy.checkpoint import load_policy
-    from infravla.policy.inputs import PolicyRunner
+    from infravla.policy import registry
     from infravla.sim.config import SimConfig
     from infravla.sim.env import WarehouseEnv
 
     _check_out_dir(a.out)
-    model, meta = load_policy(a.checkpoint)
+    policy = registry.load(a.checkpoint)
     task = Dataset(a.data).task
-    _same_task(meta, task, f"{a.data}'s task")
-    env = WarehouseEnv(task, SimConfig.for_policy(model.cfg))
+    _same_task(policy.meta, task, f"{a.data}'s task")
+    env = WarehouseEnv(task, SimConfig.for_policy(policy.policy.spec))
     try:
-        r = mine(PolicyRunner(model), a.data, a.out, a.recovery, env=env, progress=not a.quiet)
+        r = mine(policy, a.data, a.out, a.recovery, env=env, progress=not a.quiet)
     except RuntimeError as e:
         raise CLIError(str(e)) from None
     finally:
@@ -575,18 +582,18 @@ def cmd_eval(a: Eval) -> int:
     from tqdm import tqdm
 
     from infravla.eval.rollout import jittered, repeated_metrics, rollout
-    from infravla.policy.checkpoint import load_policy
-    from infravla.policy.inputs import PolicyRunner
+    from infravla.policy import registry
     from infravla.tasks import generators as gen
 
     if a.out:
         check_writable_file(a.out, "--out")
     scenarios = _scenario_files(a.scenarios) if a.scenarios else None
-    model, meta = load_policy(a.checkpoint)
+    policy = registry.load(a.checkpoint)
+    meta = policy.meta
     if scenarios is None:
         task = a.task or meta.get("task")
         if task is None:
-            raise CLIError("--task is needed: the checkpoint does not record its task")
+            raise CLIError("--task is needed: the policy does not say which task it is for")
         try:
             scenarios = gen.testset(task, a.split)
         except ValueError as e:
@@ -598,16 +605,17 @@ def cmd_eval(a: Eval) -> int:
     from infravla.sim.config import SimConfig
     from infravla.sim.env import WarehouseEnv  # (imports pybullet, which prints a line: after the checks)
 
-    env = WarehouseEnv(scenarios[0].task, SimConfig.for_policy(model.cfg), max_steps=a.max_steps)
-    runner = PolicyRunner(model)
+    env = WarehouseEnv(scenarios[0].task, SimConfig.for_policy(policy.policy.spec), max_steps=a.max_steps)
     runs = [(r, jittered(sc, r)) for r in range(a.repeats) for sc in scenarios]
     records = []
-    for r, sc in tqdm(runs, desc="eval", disable=a.quiet):
-        rec = rollout(env, sc, runner)
-        if a.repeats > 1:
-            rec.extra["repeat"] = r
-        records.append(rec)
-    env.close()
+    try:
+        for r, sc in tqdm(runs, desc="eval", disable=a.quiet):
+            rec = rollout(env, sc, policy, step_limit_s=a.step_limit_s)
+            if a.repeats > 1:
+                rec.extra["repeat"] = r
+            records.append(rec)
+    finally:
+        env.close()
     result = {**repeated_metrics(records, a.repeats), "checkpoint": str(a.checkpoint)}
     if a.out:
         _write_report(a.out, {**result, "records": [r.to_dict() for r in records]})
@@ -630,7 +638,7 @@ def cmd_failures(a: Failures) -> int:
 def cmd_rollout(a: Rollout) -> int:
     from tqdm import tqdm
 
-    from infravla.policy.checkpoint import load_policy, resolve
+    from infravla.policy import registry
     from infravla.viz.recording import check_live_uri, outcome, record_rollout, verify_recording
 
     if a.live:
@@ -639,9 +647,9 @@ def cmd_rollout(a: Rollout) -> int:
     if a.latest:
         check_writable_file(a.latest, "--latest")
     sc = _load_scenario(a.scenario)
-    model, meta = load_policy(a.checkpoint)
-    _same_task(meta, sc.task, f"{a.scenario}'s task")
-    name = resolve(a.checkpoint).name
+    policy = registry.load(a.checkpoint)
+    _same_task(policy.meta, sc.task, f"{a.scenario}'s task")
+    name = Path(a.checkpoint).name if ":" not in a.checkpoint else a.checkpoint
     bar = tqdm(total=a.max_steps, desc=f"rollout {name}", unit="step", disable=a.quiet)
 
     def step(s):
@@ -650,7 +658,7 @@ def cmd_rollout(a: Rollout) -> int:
 
     try:
         rec, saved, _ = record_rollout(
-            model,
+            policy,
             sc,
             save=Path(a.out),
             live_uri=a.live,
@@ -675,6 +683,7 @@ def cmd_rollout(a: Rollout) -> int:
 
 
 def cmd_checkpoints(a: Checkpoints) -> int:
+    from infravla.policy import registry
     from infravla.policy.checkpoint import SHIPPED, shipped_policies
 
     rows = [{"name": r["name"], "kind": "policy", "task": r["task"], "about": r["about"]} for r in shipped_policies()]
@@ -684,6 +693,8 @@ def cmd_checkpoints(a: Checkpoints) -> int:
             acc = rep["probe"]["canonical"]["pooled_cctv_tokens"]["accuracy"]
             about = f"miniature SigLIP (infravla pretrain vision); names held-out pooled CCTV tokens {100 * acc:.1f} %"
             rows.append({"name": d.name, "kind": "vision encoder", "task": None, "about": about})
+    for name, value in registry.plugin_names().items():  # other packages' policies (entry points)
+        rows.append({"name": name, "kind": "plugin", "task": None, "about": f"entry point {value}"})
     rows.sort(key=lambda r: r["name"])
     if a.json:
         print(json.dumps(rows, indent=2))

@@ -2,13 +2,16 @@
 turned into (v, w) by the inverse unicycle model, clipped to the robot's limits and executed for one
 decision step; success within 1 m; metrics SR, clearance and route share.
 
-A policy here is any callable ``policy(obs) -> (H, 4)`` waypoints in the robot frame (x fwd, y left,
-cos, sin), so checkpoints, the supervisor and test doubles all run through the same loop.
+A policy here is an ``infravla.Policy`` (``reset(scenario)``, ``act(Observation)``: the checkpoints, a
+user's own), its answer checked every step, or, inside the package, a callable of the environment's
+observation dict (the supervisor's replay), so all of them run through the same loop.
 """
 
 from __future__ import annotations
 
 import math
+import sys
+import time
 import zlib
 from dataclasses import dataclass, field
 
@@ -16,6 +19,8 @@ import numpy as np
 
 from infravla import floorplan as fp
 from infravla.geometry import to_robot_frame
+from infravla.policy.protocol import Described, check_action, check_step_time
+from infravla.sim.env import to_observation
 from infravla.sim.robot import clip_command
 from infravla.supervisor.planner import plan as make_plan
 from infravla.supervisor.planner import route_aisles
@@ -113,7 +118,39 @@ def scenario_fields(scenario: Scenario) -> dict:
     return {"blocked": [b.aisle for b in scenario.blockers]}
 
 
-def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_step=None, stop=None) -> RolloutRecord:
+def actor(policy, env, scenario: Scenario, step_limit_s: float | None = None):
+    """``policy`` as a function of the environment's observation dict and the step: an ``infravla.Policy``
+    (or a ``Described`` one) is reset for ``scenario`` and shown ``Observation``s, and each answer is
+    checked (shape, dtype, finite; the step time against ``step_limit_s``): a PolicyError names it."""
+    modeling = sys.modules.get("infravla.policy.modeling_infravla")  # a model exists only if it was imported
+    is_model = modeling is not None and isinstance(policy, modeling.InfraVLAPolicy)
+    if not (isinstance(policy, Described) or hasattr(policy, "act") or is_model):
+        return lambda obs, t: policy(obs)  # a function of the observation dict (the supervisor's replay)
+    from infravla.policy.registry import as_policy  # (loads torch only where a policy is run)
+
+    d = as_policy(policy)
+    policy, name = d.policy, d.name
+    policy.reset(scenario)
+    spec = policy.spec
+
+    def act(obs, t):
+        t0 = time.perf_counter()
+        wp = policy.act(to_observation(obs, t, scenario, env.config, spec.reads_cctv))
+        check_step_time(time.perf_counter() - t0, step_limit_s, name, t)
+        return check_action(wp, spec, name, t)
+
+    return act
+
+
+def rollout(
+    env,
+    scenario: Scenario,
+    policy,
+    max_steps: int | None = None,
+    on_step=None,
+    stop=None,
+    step_limit_s: float | None = None,
+) -> RolloutRecord:
     """Run ``policy`` closed loop on ``scenario`` in ``env`` (a WarehouseEnv of the scenario's task).
 
     ``on_step(step)`` is called after every decision step with a ``Step`` (what the policy saw, what it
@@ -121,6 +158,7 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_st
     ``threading.Event``) ends the rollout early, recorded as ``extra["stopped"]``.
     """
     obs, info = env.reset(options={"scenario": scenario})
+    act = actor(policy, env, scenario, step_limit_s)
     if on_step is not None:
         on_step(Step(0, obs, None, None, tuple(env.pose), info))
     poses, preds, cmds = [tuple(env.pose)], [], []
@@ -132,7 +170,7 @@ def rollout(env, scenario: Scenario, policy, max_steps: int | None = None, on_st
             stopped = True
             break
         seen = obs
-        wp = np.asarray(policy(obs), dtype=np.float64)
+        wp = np.asarray(act(obs, t), dtype=np.float64)
         v, w = policy_command(wp)
         obs, _, term, trunc, info = env.step(np.array([v, w]))
         preds.append(wp)

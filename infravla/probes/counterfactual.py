@@ -21,15 +21,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from infravla import floorplan as fp
 from infravla.data.store import Dataset
 from infravla.errors import UserError
 from infravla.eval.rollout import DECISION_MARGIN_M, rollout
-from infravla.policy.inputs import PolicyRunner, goal_features, instruction_features, policy_inputs, to_tensors
+from infravla.policy.protocol import Observation, check_action
+from infravla.policy.registry import as_policy
 from infravla.sim.config import SimConfig
-from infravla.sim.env import WarehouseEnv
+from infravla.sim.env import WarehouseEnv, to_observation
 from infravla.sim.world import Warehouse
 from infravla.supervisor.planner import check_reachable, route_aisles
 from infravla.supervisor.planner import plan as make_plan
@@ -44,6 +44,18 @@ class ProbeError(UserError, RuntimeError):
     """Bad input to a probe (wrong task, no pairs, no snippet, no CCTV): the CLI exits 2."""
 
 
+def dataset_sim(ds: Dataset) -> SimConfig:
+    """The camera settings a dataset was rendered with (what its frames' ceiling views show)."""
+    return SimConfig.from_dict(ds.meta["sim"]) if isinstance(ds.meta.get("sim"), dict) else SimConfig()
+
+
+def frame_observation(frame: dict, scenario: Scenario, sim: SimConfig, cctv=None, step: int = 0) -> Observation:
+    """A recorded frame as the ``Observation`` a policy saw there, optionally with other ceiling views."""
+    goal = scenario.goal.as_array() if scenario.goal else np.zeros(3)
+    obs = {"onboard": frame["onboard"], "cctv": frame["cctv"] if cctv is None else cctv, "pose": frame["pose"]}
+    return to_observation({**obs, "goal": goal}, step, scenario, sim)
+
+
 @dataclass
 class Traj:
     """One recorded trajectory of a dataset, loaded whole (the probe set is small)."""
@@ -54,6 +66,7 @@ class Traj:
     snippet: np.ndarray
     onboard: np.ndarray
     cctv: np.ndarray
+    sim: SimConfig
 
     @classmethod
     def load(cls, ds: Dataset, index: int) -> Traj:
@@ -65,11 +78,13 @@ class Traj:
             g["snippet"][()].astype(bool),
             g["onboard"][()],
             g["cctv"][()],
+            dataset_sim(ds),
         )
 
-    def inputs(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        goal = self.scenario.goal.as_array() if self.scenario.goal else None
-        return goal_features(self.poses[t], goal), instruction_features(self.scenario.instruction)
+    def observation(self, t: int, cctv: np.ndarray | None = None) -> Observation:
+        """Step ``t`` as the policy saw it, or with the ceiling views ``cctv`` in place of its own."""
+        frame = {"onboard": self.onboard[t], "cctv": self.cctv[t], "pose": self.poses[t]}
+        return frame_observation(frame, self.scenario, self.sim, cctv, t)
 
 
 def reframe(labels: np.ndarray, from_pose: np.ndarray, to_pose: np.ndarray) -> np.ndarray:
@@ -115,14 +130,28 @@ def counterfactual_pairs(ds: Dataset, max_pairs: int | None = None, seed: int = 
     return pairs
 
 
-@torch.no_grad()
-def predict(model, onboard, goal, lang, cctv) -> np.ndarray:
-    """Batched predictions (B, H, 4) from numpy inputs."""
+def unwrap(policy) -> tuple:
+    """(policy, name) of a policy, a ``Described`` one or an ``InfraVLAPolicy`` model."""
+    d = as_policy(policy)
+    return d.policy, d.name
 
-    return model(*to_tensors(onboard, goal, lang, cctv if model.cfg.use_cctv else None)).numpy()
+
+def predict(policy, observations: list[Observation], scenario: Scenario | None = None) -> np.ndarray:
+    """(B, H, 4) waypoints for ``observations``: the policy's ``act_batch`` where it has one, else ``act``
+    on each in order after ``reset(scenario)``; every answer checked (shape, dtype, finite)."""
+    policy, name = unwrap(policy)
+    if hasattr(policy, "act_batch"):
+        out = np.asarray(policy.act_batch(observations))
+        return np.stack([check_action(a, policy.spec, name, o.step) for a, o in zip(out, observations)])
+    policy.reset(scenario)
+    return np.stack([check_action(policy.act(o), policy.spec, name, o.step) for o in observations])
 
 
-def swap_steps(model, own: Traj, other: Traj, with_predictions: bool = False) -> dict:
+def reads_cctv(policy) -> bool:
+    return bool(unwrap(policy)[0].spec.reads_cctv)
+
+
+def swap_steps(policy, own: Traj, other: Traj, with_predictions: bool = False) -> dict:
     """The swap on one direction of a pair: at each snippet step of ``own``, predict with ``own``'s on-board
     view, pose and goal but ``other``'s ceiling views, and vote for the label the prediction is closer to.
 
@@ -134,14 +163,12 @@ def swap_steps(model, own: Traj, other: Traj, with_predictions: bool = False) ->
     out = {"steps": steps, "votes": []}
     if not steps:
         return out
-    feats = [own.inputs(t) for t in steps]
-    goal, lang = np.stack([f[0] for f in feats]), np.stack([f[1] for f in feats])
-    pred = predict(model, own.onboard[steps], goal, lang, other.cctv[steps])
+    pred = predict(policy, [own.observation(t, other.cctv[t]) for t in steps], own.scenario)
     labels_own = np.stack([own.waypoints[t][:, :2] for t in steps])
     labels_other = np.stack([reframe(other.waypoints[t], other.poses[t], own.poses[t]) for t in steps])
     if with_predictions:
         out["pred_swapped"] = pred
-        out["pred_own"] = predict(model, own.onboard[steps], goal, lang, own.cctv[steps])
+        out["pred_own"] = predict(policy, [own.observation(t) for t in steps], own.scenario)
         out["label_own"], out["label_other"] = labels_own, labels_other
     for k, t in enumerate(steps):
         la, lb = labels_own[k], labels_other[k]
@@ -165,9 +192,9 @@ def swap_steps(model, own: Traj, other: Traj, with_predictions: bool = False) ->
     return out
 
 
-def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) -> dict:
+def swap_probe(policy, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) -> dict:
     """Per-step votes, per-pair scores and the swap score (share of votes for the swapped views)."""
-    if not model.cfg.use_cctv:
+    if not reads_cctv(policy):
         return {
             "uses_cctv_input": False,
             "swap_score": None,
@@ -188,7 +215,7 @@ def swap_probe(model, ds: Dataset, max_pairs: int | None = 48, seed: int = 0) ->
         pair_votes = [
             v
             for own, other in ((traj(a_i), traj(b_i)), (traj(b_i), traj(a_i)))
-            for v in swap_steps(model, own, other)["votes"]
+            for v in swap_steps(policy, own, other)["votes"]
         ]
         if pair_votes:
             score = sum(v["follows"] == "cctv" for v in pair_votes) / len(pair_votes)
@@ -238,9 +265,9 @@ def _ablate(kind: str, cctv: np.ndarray, other: np.ndarray, rng: np.random.Gener
 ABLATIONS = ("blank", "shuffle", "other_scene")
 
 
-def ablation_probe(model, ds: Dataset, max_frames: int = 96, seed: int = 0) -> dict:
+def ablation_probe(policy, ds: Dataset, max_frames: int = 96, seed: int = 0) -> dict:
     """Mean change (m, over the horizon) of the predicted waypoints under each CCTV ablation, on snippet frames."""
-    if not model.cfg.use_cctv:
+    if not reads_cctv(policy):
         return {"uses_cctv_input": False, **{k: None for k in ABLATIONS}}
     rng = np.random.default_rng(seed)
     snip = np.flatnonzero(ds.snippet)
@@ -249,10 +276,15 @@ def ablation_probe(model, ds: Dataset, max_frames: int = 96, seed: int = 0) -> d
     idx = np.sort(rng.choice(snip, min(max_frames, len(snip)), replace=False))
     frames = [ds[int(k)] for k in idx]
     scs = [Scenario.from_json(f["scenario"]) for f in frames]
-    ob = np.stack([f["onboard"] for f in frames])
-    goal = np.stack([goal_features(f["pose"], s.goal.as_array() if s.goal else None) for f, s in zip(frames, scs)])
-    lang = np.stack([instruction_features(s.instruction) for s in scs])
+    sim = dataset_sim(ds)
     cctv = np.stack([f["cctv"] for f in frames])
+
+    def predicted(views: np.ndarray) -> np.ndarray:
+        obs = [frame_observation(f, s, sim, v) for f, s, v in zip(frames, scs, views)]
+        if hasattr(unwrap(policy)[0], "act_batch"):
+            return predict(policy, obs)
+        return np.concatenate([predict(policy, [o], s) for o, s in zip(obs, scs)])  # frames of many scenes
+
     # another scene's views: frames of a different scene file, drawn at random
     scene = ds.frame_scene[idx]
     other_idx = [
@@ -260,10 +292,10 @@ def ablation_probe(model, ds: Dataset, max_frames: int = 96, seed: int = 0) -> d
         for s, k in zip(scene, idx)
     ]
     other = np.stack([ds[k]["cctv"] for k in other_idx])
-    base = predict(model, ob, goal, lang, cctv)
+    base = predicted(cctv)
     out = {"uses_cctv_input": True, "frames": len(idx)}
     for kind in ABLATIONS:
-        pred = predict(model, ob, goal, lang, _ablate(kind, cctv, other, rng))
+        pred = predicted(_ablate(kind, cctv, other, rng))
         out[kind] = round(float(np.linalg.norm(pred[..., :2] - base[..., :2], axis=-1).mean()), 4)
     return out
 
@@ -318,7 +350,7 @@ def swap_follows(a: Scenario, b: Scenario, rec) -> dict:
 
 
 def closed_loop_swap(
-    model, pairs: list[tuple[Scenario, Scenario]], sim=None, max_steps: int = 150, progress: bool = False
+    policy, pairs: list[tuple[Scenario, Scenario]], sim=None, max_steps: int = 150, progress: bool = False
 ) -> dict:
     """The swap probe along closed-loop rollouts: drive scenario A while the policy sees B's ceiling views
     (B's scene rendered with the robot where it is in A), and check whose A* route it takes.
@@ -329,17 +361,17 @@ def closed_loop_swap(
     """
     from tqdm import tqdm
 
-    if not model.cfg.use_cctv:
+    policy = as_policy(policy)
+    if not policy.policy.spec.reads_cctv:
         return {"uses_cctv_input": False, "closed_loop_swap_score": None, "rollouts": []}
-    sim = sim or SimConfig.for_policy(model.cfg)
-    runner = PolicyRunner(model)
+    sim = sim or SimConfig.for_policy(policy.policy.spec)
     env = WarehouseEnv(pairs[0][0].task, sim, max_steps=max_steps)
     records = []
     try:
         for a, b in tqdm(pairs, desc="closed-loop swap", disable=not progress):
             swapped = SwappedViews(env, b)
             try:
-                rec = rollout(swapped, a, runner, max_steps=max_steps)
+                rec = rollout(swapped, a, policy, max_steps=max_steps)
             finally:
                 swapped.close()
             records.append({"a": a.name, "b": b.name, **swap_follows(a, b, rec), "success_in_a": rec.success})
@@ -392,14 +424,14 @@ def counterfactual_of(scenario: Scenario) -> Scenario:
     raise ProbeError(f"no valid counterfactual of {scenario.name or 'this scenario'}: the trade or move is blocked")
 
 
-def swap_along(model, scenario: Scenario, other: Scenario, poses: np.ndarray, sim=None) -> dict:
+def swap_along(policy, scenario: Scenario, other: Scenario, poses: np.ndarray, sim=None) -> dict:
     """The swap along a recorded trajectory: at each pose, the prediction with the scenario's own ceiling
     views and with ``other``'s (rendered with the robot at that pose), and how far apart they are (mean
     metres over the horizon). A camera reader's two predictions part where the views disagree."""
 
-    if not model.cfg.use_cctv:
+    if not reads_cctv(policy):
         raise ProbeError("the policy has no CCTV input: there is nothing to swap")
-    sim = sim or SimConfig.for_policy(model.cfg)
+    sim = sim or SimConfig.for_policy(unwrap(policy)[0].spec)
     own_w, other_w = Warehouse(sim), Warehouse(sim)
     try:
         own_w.load(scenario)
@@ -414,15 +446,14 @@ def swap_along(model, scenario: Scenario, other: Scenario, poses: np.ndarray, si
                 "cctv": own_w.render_cctv(),
                 "goal": goal,
                 "pose": np.array([x, y, yaw], np.float32),
-                "instruction": scenario.instruction or "",
             }
-            frames_own.append(policy_inputs(obs))
-            frames_other.append(other_w.render_cctv())
+            k = len(frames_own)
+            frames_own.append(to_observation(obs, k, scenario, sim))
+            frames_other.append(to_observation({**obs, "cctv": other_w.render_cctv()}, k, scenario, sim))
     finally:
         own_w.close()
         other_w.close()
-    cat = [np.concatenate([f[i] for f in frames_own]) for i in range(4)]
-    own = predict(model, *cat)
-    swapped = predict(model, cat[0], cat[1], cat[2], np.stack(frames_other))
+    own = predict(policy, frames_own, scenario)
+    swapped = predict(policy, frames_other, scenario)
     gap = np.linalg.norm(own[..., :2] - swapped[..., :2], axis=-1).mean(-1)
     return {"pred_own": own, "pred_swapped": swapped, "gap_m": gap}

@@ -23,8 +23,9 @@ from infravla import floorplan as fp
 from infravla.data.datagen import DatagenConfig, generate
 from infravla.data.store import Dataset
 from infravla.errors import check_types, require
-from infravla.policy.checkpoint import load_policy
+from infravla.policy import registry
 from infravla.policy.inputs import goal_features, instruction_features
+from infravla.policy.protocol import Described
 from infravla.probes.attribution import attribute
 from infravla.probes.counterfactual import (
     ProbeError,
@@ -107,35 +108,40 @@ def run_probes(
 ) -> dict:
 
     th = thresholds or Thresholds()
-    model, meta = load_policy(checkpoint)
-    if meta.get("task") and meta["task"] != task:
-        raise ProbeError(f"the checkpoint was trained on the {meta['task']} task, not {task}")
+    described = checkpoint if isinstance(checkpoint, Described) else registry.load(checkpoint)
+    policy, spec = described.policy, described.policy.spec
+    if described.task and described.task != task:
+        raise ProbeError(f"the checkpoint was trained on the {described.task} task, not {task}")
     t0 = time.perf_counter()
     if data is None:
-        cfg = model.cfg
-        data = probe_set(task, SimConfig.for_policy(cfg), progress=progress)
+        data = probe_set(task, SimConfig.for_policy(spec), progress=progress)
     ds = Dataset(data)
     if ds.task != task:
         raise ProbeError(f"{data} is a {ds.task} dataset, not {task}")
     t1 = time.perf_counter()
-    swap = swap_probe(model, ds, max_pairs=max_pairs)
+    swap = swap_probe(described, ds, max_pairs=max_pairs)
     t2 = time.perf_counter()
-    abl = ablation_probe(model, ds)
-    att = _attribution_summary(model, ds, attribution_frames) if model.cfg.use_cctv and attribution_frames else None
+    abl = ablation_probe(described, ds)
+    model = getattr(policy, "model", None)  # token attribution needs the InfraVLA model's token embedding
+    att = (
+        _attribution_summary(model, ds, attribution_frames)
+        if model is not None and spec.reads_cctv and attribution_frames
+        else None
+    )
     t3 = time.perf_counter()
     closed = None
 
     # (a policy built for fewer cameras than the warehouse has cannot drive it: frame probes only)
-    if closed_loop and model.cfg.use_cctv and model.cfg.n_cctv == len(fp.CAMERA_NAMES):
+    if closed_loop and spec.reads_cctv and spec.cameras in (None, len(fp.CAMERA_NAMES)):
 
         def scen(i):
             return ds.trajectory_scenario(i)
 
         pairs = counterfactual_pairs(ds, closed_loop)
-        closed = closed_loop_swap(model, [(scen(a), scen(b)) for a, b in pairs], progress=progress)
+        closed = closed_loop_swap(described, [(scen(a), scen(b)) for a, b in pairs], progress=progress)
     v = verdict(swap, abl, th)
     return {
-        "checkpoint": str(checkpoint),
+        "checkpoint": described.name,
         "task": task,
         "verdict": v,
         "uses_cameras": v == USES_CAMERAS,

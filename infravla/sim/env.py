@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from infravla import floorplan as fp
+from infravla.policy.protocol import CameraView, Observation
 from infravla.sim.config import SimConfig
 from infravla.sim.robot import clip_command, collides, unicycle_step
 from infravla.sim.world import Warehouse
@@ -31,6 +32,27 @@ from infravla.tasks.scenario import Scenario
 
 # Instructions are free text (synonyms, typos); the space admits printable ASCII.
 _CHARSET = "".join(chr(c) for c in range(32, 127))
+
+
+def camera_views(config: SimConfig, images) -> tuple[CameraView, ...]:
+    """The ceiling images (N, S, S, 3) of a scene rendered with ``config``, each with its camera."""
+    cams = fp.ceiling_cameras(config.cctv_aim_fraction)
+    return tuple(
+        CameraView(c.name, tuple(map(float, c.eye)), tuple(map(float, c.target)), float(config.cctv_fov_deg), img)
+        for c, img in zip(cams, images)
+    )
+
+
+def to_observation(obs: dict, step: int, scenario: Scenario, config: SimConfig, reads_cctv: bool = True) -> Observation:
+    """A WarehouseEnv observation (or a recorded frame in the same form) as a policy's ``Observation``."""
+    return Observation(
+        onboard=np.asarray(obs["onboard"]),
+        cctv=camera_views(config, obs["cctv"]) if reads_cctv else (),
+        pose=tuple(float(v) for v in obs["pose"]),
+        goal=None if scenario.goal is None else tuple(float(v) for v in obs["goal"]),
+        instruction=scenario.instruction or None,
+        step=int(step),
+    )
 
 
 class WarehouseEnv(gym.Env):

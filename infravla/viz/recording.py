@@ -38,7 +38,8 @@ from infravla.eval.outcome import describe_instruction, describe_outcome
 from infravla.eval.rollout import EXECUTED_WAYPOINT, rollout
 from infravla.files import atomic_path
 from infravla.plotting import figure_rgb
-from infravla.policy.inputs import PolicyRunner, policy_inputs
+from infravla.policy.inputs import policy_inputs
+from infravla.policy.registry import as_policy
 from infravla.probes.attribution import attribute, attribution_figure
 from infravla.probes.counterfactual import SwappedViews
 from infravla.sim.config import SimConfig
@@ -441,7 +442,7 @@ def outcome(record) -> dict:
 
 
 def record_rollout(
-    model,
+    policy,
     scenario: Scenario,
     save: str | Path | None = None,
     live_uri: str | None = None,
@@ -455,7 +456,8 @@ def record_rollout(
     swap_with: Scenario | None = None,
     tag: str | None = None,
 ):
-    """Roll ``model`` out on ``scenario`` closed loop, logging every step into a new recording.
+    """Roll ``policy`` (an ``infravla.Policy``, a loaded one, or an InfraVLA model) out on ``scenario``
+    closed loop, logging every step into a new recording.
 
     Returns ``(RolloutRecord, Saved, recorder)``. ``on_step`` is called after the recorder with each
     ``Step`` (progress bars, the workbench's live state); ``env`` reuses a WarehouseEnv. With
@@ -464,9 +466,11 @@ def record_rollout(
     checkpoint's name) leads every panel's name in the viewer.
     """
 
+    policy = as_policy(policy)
+    model = getattr(policy.policy, "model", None)  # token attribution reads the InfraVLA model's tokens
     own_env = env is None
     if own_env:
-        env = WarehouseEnv(scenario.task, SimConfig.for_policy(model.cfg))
+        env = WarehouseEnv(scenario.task, SimConfig.for_policy(policy.policy.spec))
     try:
         recorder = RolloutRecorder(
             scenario,
@@ -492,7 +496,7 @@ def record_rollout(
             on_step(s)
 
     try:
-        rec = rollout(run_env, scenario, PolicyRunner(model), max_steps=max_steps, on_step=step, stop=stop)
+        rec = rollout(run_env, scenario, policy, max_steps=max_steps, on_step=step, stop=stop)
         recorder.log_outcome(rec)
     except BaseException:
         recorder.abort()

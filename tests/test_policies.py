@@ -1,0 +1,242 @@
+"""Any policy, not only ours: the public protocol, loading by factory and by plugin, the examples' probe
+verdicts, and policies that answer wrongly ending in one line and exit 2 with nothing half-written."""
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import infravla
+from infravla.cli import main
+from infravla.policy import registry
+from infravla.policy.protocol import PolicyError
+from infravla.tasks import generators as gen
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BAD_POLICIES = textwrap.dedent(
+    """
+    import time
+    import numpy as np
+    from infravla import PolicySpec
+
+    class Straight:
+        spec = PolicySpec(onboard_size=16, cctv_size=16)
+
+        def __init__(self, answer=None, sleep=0.0, at_step=0):
+            self.answer, self.sleep, self.at_step = answer, sleep, at_step
+
+        def reset(self, scenario):
+            pass
+
+        def act(self, obs):
+            time.sleep(self.sleep)
+            wp = np.zeros((8, 4), np.float32)
+            wp[:, 0] = 0.3 * np.arange(1, 9)
+            wp[:, 2] = 1.0
+            if obs.step >= self.at_step and self.answer is not None:
+                return self.answer(wp)
+            return wp
+
+    def good():
+        return Straight()
+
+    good.task = "spatial"
+
+    def wrong_shape():
+        return Straight(lambda wp: wp[:3])
+
+    def with_nan():
+        return Straight(lambda wp: wp * np.nan, at_step=2)
+
+    def with_inf():
+        return Straight(lambda wp: wp + np.inf)
+
+    def text():
+        return Straight(lambda wp: wp.astype(str))
+
+    def slow():
+        return Straight(sleep=0.3)
+
+    def raises():
+        raise RuntimeError("no weights here")
+
+    def not_a_policy():
+        return object()
+
+    def huge_images():
+        s = Straight()
+        s.spec = PolicySpec(cctv_size=100000)
+        return s
+
+    def short_horizon():
+        s = Straight()
+        s.spec = PolicySpec(horizon=3)
+        return s
+    """
+)
+
+
+@pytest.fixture
+def policies(tmp_path, monkeypatch):
+    (tmp_path / "userpolicies.py").write_text(BAD_POLICIES)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    sc = tmp_path / "scenarios"
+    sc.mkdir()
+    (sc / "one.json").write_text(gen.spatial_testset()[0].to_json())
+    yield tmp_path
+    sys.modules.pop("userpolicies", None)
+
+
+def run(capsys, *args):
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    return code, capsys.readouterr()
+
+
+def test_the_protocol_is_public_and_a_plain_class_follows_it(policies):
+    d = registry.load("userpolicies:good")
+    assert isinstance(d.policy, infravla.Policy) and d.task == "spatial"
+    assert registry.factory_arguments("look=False, k=3, name=small, xs=[1, 2]", "p") == {
+        "look": False,
+        "k": 3,
+        "name": "small",
+        "xs": [1, 2],
+    }
+
+
+def test_a_factory_policy_runs_in_eval_and_rollout(capsys, policies):
+    out = policies / "report.json"
+    code, io = run(
+        capsys, "eval", "--checkpoint", "userpolicies:good", "--scenarios", policies / "scenarios",
+        "--max-steps", "5", "--out", out, "--quiet", "--json",
+    )  # fmt: skip
+    assert code == 0, io.err
+    assert json.loads(io.out)["rollouts"] == 1 and json.loads(out.read_text())["records"][0]["steps"] == 5
+    rrd = policies / "r.rrd"
+    code, io = run(
+        capsys, "rollout", "--checkpoint", "userpolicies:good", "--scenario", policies / "scenarios" / "one.json",
+        "--out", rrd, "--max-steps", "3", "--quiet",
+    )  # fmt: skip
+    assert code == 0, io.err
+    assert rrd.stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "factory,names",
+    [
+        ("userpolicies:wrong_shape", ["userpolicies:wrong_shape", "step 0", "shape (3, 4)", "expected (8, 4)"]),
+        ("userpolicies:with_nan", ["userpolicies:with_nan", "step 2", "NaN waypoints"]),
+        ("userpolicies:with_inf", ["userpolicies:with_inf", "infinite waypoints"]),
+        ("userpolicies:text", ["userpolicies:text", "not numbers"]),
+        ("userpolicies:raises", ["userpolicies:raises", "the factory raised RuntimeError: no weights here"]),
+        ("userpolicies:not_a_policy", ["userpolicies:not_a_policy", "is not a Policy", "spec, reset, act"]),
+        ("userpolicies:huge_images", ["userpolicies:huge_images", "spec.cctv_size: 100000"]),
+        ("userpolicies:short_horizon", ["userpolicies:short_horizon", "spec.horizon: 3"]),
+        ("userpolicies:missing", ["userpolicies:missing", "module userpolicies has no missing"]),
+        ("nosuchmodule:make", ["nosuchmodule:make", "cannot import nosuchmodule"]),
+        ("userpolicies:good(k=)", ["userpolicies:good(k=)", "cannot read the arguments"]),
+    ],
+)
+def test_a_broken_policy_is_one_line_exit_2_and_no_report(capsys, policies, factory, names):
+    out = policies / "report.json"
+    args = ["--scenarios", policies / "scenarios", "--max-steps", "4", "--out", out, "--quiet"]
+    code, io = run(capsys, "eval", "--checkpoint", factory, *args)
+    lines = [line for line in io.err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("infravla: error: "), io.err
+    for n in names:
+        assert n in lines[0], (n, lines[0])
+    assert not out.exists()
+
+
+def test_a_policy_over_its_step_limit_is_stopped(capsys, policies):
+    out = policies / "report.json"
+    code, io = run(
+        capsys, "eval", "--checkpoint", "userpolicies:slow", "--scenarios", policies / "scenarios",
+        "--max-steps", "3", "--step-limit-s", "0.05", "--out", out, "--quiet",
+    )  # fmt: skip
+    assert code == 2 and "over the limit of 0.05 s" in io.err and "userpolicies:slow" in io.err
+    assert not out.exists()
+    rrd = policies / "r.rrd"
+    code, io = run(
+        capsys, "rollout", "--checkpoint", "userpolicies:with_nan", "--scenario",
+        policies / "scenarios" / "one.json", "--out", rrd, "--max-steps", "5", "--quiet",
+    )  # fmt: skip
+    assert code == 2 and "NaN waypoints" in io.err
+    assert sorted(p.name for p in policies.iterdir() if p.name != "__pycache__") == ["scenarios", "userpolicies.py"]
+
+
+def test_a_plugin_is_listed_and_loads_by_its_name(capsys, policies, monkeypatch):
+    """A package's entry point in the group infravla.policies (here a distribution's metadata on sys.path,
+    as pip would install it)."""
+    dist = policies / "userpolicies_dist-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: userpolicies-dist\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[infravla.policies]\nstraight-ahead = userpolicies:good\n")
+    assert registry.plugin_names()["straight-ahead"] == "userpolicies:good"
+    code, io = run(capsys, "checkpoints", "--json")
+    assert (
+        code == 0
+        and {"name": "straight-ahead", "kind": "plugin"}.items()
+        <= next(r for r in json.loads(io.out) if r["name"] == "straight-ahead").items()
+    )
+    d = registry.load("straight-ahead")
+    assert d.name == "straight-ahead" and d.policy.spec.cctv_size == 16
+
+
+def test_the_shipped_checkpoint_is_one_implementation(policies):
+    from infravla.policy.agent import InfraVLAAgent
+
+    d = registry.load("spatial-stage1")
+    assert isinstance(d.policy, InfraVLAAgent) and isinstance(d.policy, infravla.Policy)
+    assert d.policy.spec.reads_cctv and d.policy.spec.cctv_size == 128 and d.task == "spatial"
+    with pytest.raises(PolicyError, match="cannot import"):
+        registry.load("no_such_pkg.sub:make")
+
+
+def test_the_examples_get_the_verdicts_they_deserve(tmp_path):
+    """examples/rule_based.py reads the blockers off the ceiling views and passes the probes; the same
+    rules with the views ignored (a copycat) are flagged. On a tiny probe set, one closed-loop pair."""
+    data = tmp_path / "probe"
+    r = subprocess.run(
+        [sys.executable, "-m", "infravla.cli", "datagen", "--task", "spatial", "--scenes", "4", "--seed", "3",
+         "--workers", "1", "--out", str(data), "--quiet"],
+        capture_output=True, text=True, cwd=ROOT,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    verdicts = {}
+    for ref in ("examples.rule_based:make", "examples.rule_based:make(look=False)"):
+        r = subprocess.run(
+            [sys.executable, "-m", "infravla.cli", "probe", "--checkpoint", ref, "--task", "spatial",
+             "--data", str(data), "--closed-loop", "1", "--quiet", "--json"],
+            capture_output=True, text=True, cwd=ROOT,
+        )  # fmt: skip
+        assert r.returncode in (0, 1), r.stderr
+        verdicts[ref] = (r.returncode, json.loads(r.stdout)["verdict"])
+    assert verdicts == {
+        "examples.rule_based:make": (0, "uses_cameras"),
+        "examples.rule_based:make(look=False)": (1, "shortcut"),
+    }
+
+
+def test_waypoints_of_the_rule_based_example_follow_the_protocol():
+    sys.path.insert(0, str(ROOT))
+    try:
+        from examples.rule_based import make
+    finally:
+        sys.path.remove(str(ROOT))
+    from infravla.sim.env import WarehouseEnv, to_observation
+
+    env = WarehouseEnv("spatial")
+    sc = gen.spatial_testset()[0]
+    obs, _ = env.reset(options={"scenario": sc})
+    p = make()
+    p.reset(sc)
+    wp = p.act(to_observation(obs, 0, sc, env.config))
+    env.close()
+    assert wp.shape == (8, 4) and np.isfinite(wp).all() and wp[4, 0] > 0  # ahead of the robot
+    assert sorted(p.see_blocked(to_observation(obs, 0, sc, env.config))) == sorted(b.aisle for b in sc.blockers)
