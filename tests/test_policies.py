@@ -200,7 +200,8 @@ def test_the_shipped_checkpoint_is_one_implementation(policies):
 
 def test_the_examples_get_the_verdicts_they_deserve(tmp_path):
     """examples/rule_based.py reads the blockers off the ceiling views and passes the probes; the same
-    rules with the views ignored (a copycat) are flagged. On a tiny probe set, one closed-loop pair."""
+    rules with the views ignored (a copycat) are flagged. On a tiny probe set, one closed-loop pair for the
+    camera reader."""
     data = tmp_path / "probe"
     r = subprocess.run(
         [sys.executable, "-m", "infravla.cli", "datagen", "--task", "spatial", "--scenes", "4", "--seed", "3",
@@ -209,10 +210,10 @@ def test_the_examples_get_the_verdicts_they_deserve(tmp_path):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     verdicts = {}
-    for ref in ("examples.rule_based:make", "examples.rule_based:make(look=False)"):
+    for ref, closed_loop in (("examples.rule_based:make", "1"), ("examples.rule_based:make(look=False)", "0")):
         r = subprocess.run(
             [sys.executable, "-m", "infravla.cli", "probe", "--checkpoint", ref, "--task", "spatial",
-             "--data", str(data), "--closed-loop", "1", "--quiet", "--json"],
+             "--data", str(data), "--closed-loop", closed_loop, "--quiet", "--json"],
             capture_output=True, text=True, cwd=ROOT,
         )  # fmt: skip
         assert r.returncode in (0, 1), r.stderr

@@ -181,7 +181,7 @@ def _finished_job(record, swap_with=None, checkpoint="spatial-stage2"):
         [
             RunSpec(
                 label=f"{checkpoint} on {record.scenario.name}",
-                model=None,
+                policy=None,
                 scenario=record.scenario,
                 swap_with=swap_with,
                 checkpoint=checkpoint,
@@ -444,3 +444,37 @@ def test_a_reload_re_attaches_to_the_running_rollout(at):
     assert again.button(key="run").disabled != job.done
     job.stop.set()
     assert job.wait(60)
+
+
+def test_a_users_own_policy_runs_in_the_workbench(tmp_path):
+    """A policy that is not part of the package (examples/rule_based.py), named with --policy: offered in
+    the selectors of its task, rolled out side by side with a shipped checkpoint, recorded, and its
+    swap view drawn; the attribution page offers only the checkpoints whose tokens it can attribute."""
+    root = str(Path(APP).resolve().parents[1])
+    sys.path.insert(0, root)  # examples/ is importable from the project folder, as in the app
+    try:
+        at = AppTest.from_file(APP, default_timeout=180)
+        sys.argv = ["app.py", "--recordings", str(tmp_path / "recordings"), "--policy", "examples.rule_based:make"]
+        at.run()
+        at.segmented_control(key=_key(at, "task")).set_value("spatial").run()
+        at.sidebar.radio(key="page").set_value("Rollout").run()
+        assert "examples.rule_based:make" in at.selectbox(key="ckpt_spatial").options
+        at.selectbox(key="ckpt_spatial").set_value("examples.rule_based:make").run()
+        at.selectbox(key="cmp_spatial").set_value("spatial-stage2").run()
+        at.slider(key="max_steps").set_value(8).run()
+        at.button(key="run").click().run()
+        job = at.session_state["job"]
+        deadline = time.monotonic() + 180
+        while not job.done and time.monotonic() < deadline:
+            time.sleep(0.3)
+        assert job.done and [s.error for s in job.states] == [None, None], [s.error for s in job.states]
+        at.run()
+        assert not at.exception
+        verify_recording(tmp_path / "recordings" / "run.rrd")
+        at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
+        assert not at.exception and not _errors(at)
+        at.sidebar.radio(key="page").set_value("Attribution").run()
+        assert not at.exception
+        assert any("Checkpoint: **spatial-" in m.value for m in at.markdown)  # not the rule-based policy
+    finally:
+        sys.path.remove(root)

@@ -13,6 +13,7 @@ from pathlib import Path
 import streamlit as st
 
 from infravla import geometry as geo
+from infravla.policy import registry
 from infravla.policy.checkpoint import shipped_policies
 from infravla.tasks import generators as gen
 from infravla.tasks.scenario import Scenario, ScenarioError
@@ -27,6 +28,14 @@ def options() -> argparse.Namespace:
     p.add_argument("--host", default="127.0.0.1", help="where the Rerun and viser servers listen")
     p.add_argument("--public-host", default=None, help="the host name browsers use to reach them")
     p.add_argument("--recordings", default="recordings", help="where every rollout's .rrd is written")
+    p.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="also offer this policy in every selector: package.module:factory or a checkpoint folder "
+        "(installed plugins of the group infravla.policies are offered anyway)",
+    )
     return p.parse_known_args(sys.argv[1:])[0]
 
 
@@ -35,7 +44,14 @@ def recordings() -> Path:
 
 
 def policies(task: str, cctv_only: bool = False) -> list[str]:
-    return [r["name"] for r in shipped_policies() if r["task"] == task and (r["use_cctv"] or not cctv_only)]
+    """The policies a selector offers for ``task``: the shipped checkpoints, then the installed plugins and
+    those named with ``--policy`` (docs/policies.md) whose task is ``task`` or unknown."""
+    names = [r["name"] for r in shipped_policies() if r["task"] == task and (r["use_cctv"] or not cctv_only)]
+    for name in [*options().policy, *registry.plugin_names()]:
+        d = policy(name)
+        if d.task in (task, None) and (d.policy.spec.reads_cctv or not cctv_only) and name not in names:
+            names.append(name)
+    return names
 
 
 def vocabulary(name: str) -> list[str]:
@@ -70,13 +86,30 @@ def default_checkpoint(task: str, names: list[str]) -> int:
     return 0
 
 
-@st.cache_resource(show_spinner="loading the checkpoint ...")
+@st.cache_resource(show_spinner="loading the policy ...")
 def policy(name: str):
+    """The policy ``name`` (a ``Described`` one), loaded once: the pages that only predict share it."""
     from infravla.policy import language
-    from infravla.policy.checkpoint import load_policy
 
     language.embed("move toward the box")  # load the sentence encoder now, not inside the first step
-    return load_policy(name)
+    return registry.load(name)
+
+
+def fresh_policy(name: str):
+    """A policy of its own for one rollout (rollouts run side by side in threads, and a policy keeps state
+    between steps): the cached checkpoint's weights behind a new agent, or the factory called again."""
+    from infravla.policy.agent import InfraVLAAgent
+    from infravla.policy.protocol import Described
+
+    d = policy(name)
+    if isinstance(d.policy, InfraVLAAgent):
+        return Described(InfraVLAAgent(d.policy.model), d.name, d.meta)
+    return registry.load(name)
+
+
+def model_of(d):
+    """The InfraVLA model behind a loaded policy (token attribution reads its tokens), or None."""
+    return getattr(d.policy, "model", None)
 
 
 @st.cache_resource(show_spinner="starting the Rerun viewer ...", validate=lambda v: v.alive())

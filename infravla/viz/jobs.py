@@ -62,7 +62,7 @@ class EnvPool:
 @dataclass
 class RunSpec:
     label: str  # shown in the UI and the recording's title, e.g. the checkpoint's name
-    model: object
+    policy: object  # an infravla.Policy (or a loaded one, or an InfraVLA model), this run's own
     scenario: Scenario
     save: Path | None = None  # the .rrd to write
     latest: Path | None = None  # also copied here (recordings/run.rrd)
@@ -119,11 +119,13 @@ class RolloutJob:
         return self.done
 
     def _run(self, i: int) -> None:
+        from infravla.policy.registry import as_policy
         from infravla.viz.recording import record_rollout
 
         spec, st = self.runs[i], self.states[i]
-        cfg = spec.model.cfg
-        key, env = self.pool.acquire(spec.scenario.task, cfg.cctv_size, cfg.onboard_size)
+        policy = as_policy(spec.policy, spec.checkpoint)
+        want = policy.policy.spec
+        key, env = self.pool.acquire(spec.scenario.task, want.cctv_size, want.onboard_size)
         env.max_steps = self.max_steps
 
         def on_step(s):
@@ -133,7 +135,7 @@ class RolloutJob:
 
         try:
             st.record, st.saved, st.recorder = record_rollout(
-                spec.model,
+                policy,
                 spec.scenario,
                 save=spec.save,
                 live_uri=spec.live_uri,

@@ -48,13 +48,16 @@ def render() -> None:
     else:
         use_rollout = False
         st.info("Run a rollout to attribute any of its steps; until then this shows the current scenario's start.")
-    names = common.policies((rec.scenario if use_rollout else sc).task)
+    # token attribution reads the InfraVLA model's tokens: the shipped checkpoints and their folders
+    names = [
+        n for n in common.policies((rec.scenario if use_rollout else sc).task) if common.model_of(common.policy(n))
+    ]
     if not names:
-        st.error("no shipped checkpoint for this task")
+        st.error("no InfraVLA checkpoint for this task (token attribution needs one)")
         return
     c1, c2, c3 = st.columns([1.5, 1.5, 2.5])  # the output's labels are long: a narrower box cuts them off
     if use_rollout:
-        ckpt = ckpt if ckpt in names else names[0]
+        ckpt = ckpt if ckpt in names else names[common.default_checkpoint(rec.scenario.task, names)]
         c1.markdown(f"Checkpoint: **{ckpt}**")
         t = c2.slider("Step of the rollout", 0, max(rec.steps - 1, 0), 0, key="attr_step")
         scenario, pose = rec.scenario, rec.poses[t]
@@ -62,7 +65,7 @@ def render() -> None:
         ckpt = c1.selectbox("Checkpoint", names, common.default_checkpoint(sc.task, names), key=f"attr_ckpt_{sc.task}")
         t, scenario, pose = 0, sc, (sc.start.x, sc.start.y, sc.start.yaw)
     output = c3.selectbox("Output to explain", OUTPUTS, format_func=OUTPUT_LABELS.get, key="attr_output")
-    model, _ = common.policy(ckpt)
+    model = common.model_of(common.policy(ckpt))
     seen = _frame(scenario, pose, model.cfg)
     att = _attribute(ckpt, scenario.to_json(), tuple(float(v) for v in pose), output)
     if not model.cfg.use_cctv:
@@ -74,11 +77,12 @@ def render() -> None:
 
     left, right = st.columns([1.6, 1])
     with left:
-        st.image(
-            heatmap_grid(seen["cctv"], att, pose=tuple(float(v) for v in pose)),
-            width="stretch",
-            caption="ceiling views NW NE / SW SE with |attribution| per CCTV token (one colour scale for all)",
-        )
+        if model.cfg.use_cctv:  # (a no-CCTV policy has no ceiling tokens to draw)
+            st.image(
+                heatmap_grid(seen["cctv"], att, pose=tuple(float(v) for v in pose)),
+                width="stretch",
+                caption="ceiling views NW NE / SW SE with |attribution| per CCTV token (one colour scale for all)",
+            )
     with right:
         st.image(seen["onboard"], caption="on-board view", width=220)
         st.bar_chart(
@@ -105,7 +109,7 @@ def _attribute(ckpt: str, scenario_json: str, pose: tuple, output: str):
     from infravla.probes.attribution import attribute
     from infravla.tasks.scenario import Scenario
 
-    model, _ = common.policy(ckpt)
+    model = common.model_of(common.policy(ckpt))
     sc = Scenario.from_json(scenario_json)
     seen = _frame(sc, pose, model.cfg)
     return attribute(model, *policy_inputs(seen, model.cfg.use_cctv), output=output)

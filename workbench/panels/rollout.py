@@ -18,13 +18,12 @@ def start_job(names: list[str], sc, max_steps: int, attribution_every: int, swap
     stamp = time.strftime("%Y%m%d-%H%M%S")
     runs = []
     for i, name in enumerate(names):
-        model, _ = common.policy(name)
         tag = "swap-" if swap_with is not None else ""
         runs.append(
             RunSpec(
                 label=f"{name} on {common.display_name(sc)}"
                 + (f" seeing {swap_with.name or 'B'}'s cameras" if swap_with is not None else ""),
-                model=model,
+                policy=common.fresh_policy(name),
                 scenario=sc,
                 save=common.recordings() / f"{stamp}-{tag}{name}-{common.file_stem(sc)}.rrd",
                 latest=common.recordings() / ("run.rrd" if i == 0 else "run-compare.rrd"),

@@ -39,8 +39,7 @@ def pair_labels(task: str, n: int = 40) -> list[str]:
 def swap(ckpt: str, task: str, own: int, other: int) -> dict:
     from infravla.probes.counterfactual import swap_steps
 
-    model, _ = common.policy(ckpt)
-    return swap_steps(model, _traj(task, own), _traj(task, other), with_predictions=True)
+    return swap_steps(common.policy(ckpt), _traj(task, own), _traj(task, other), with_predictions=True)
 
 
 def plan_image(own, other, res: dict, k: int):
@@ -171,8 +170,8 @@ def _along(ckpt: str, scenario_json: str, other_json: str, poses: tuple) -> dict
     from infravla.probes.counterfactual import swap_along
     from infravla.tasks.scenario import Scenario
 
-    model, _ = common.policy(ckpt)
-    return swap_along(model, Scenario.from_json(scenario_json), Scenario.from_json(other_json), np.array(poses))
+    d = common.policy(ckpt)
+    return swap_along(d, Scenario.from_json(scenario_json), Scenario.from_json(other_json), np.array(poses))
 
 
 def _from_recording() -> None:
@@ -192,8 +191,7 @@ def _from_recording() -> None:
         st.info("Run a rollout on the Rollout page first.")
         return
     spec, rec = last["runs"][0], last["states"][0].record
-    model, _ = common.policy(spec.checkpoint)
-    if not model.cfg.use_cctv:
+    if not common.policy(spec.checkpoint).policy.spec.reads_cctv:
         st.info(f"{spec.checkpoint} has no ceiling-camera input: there is nothing to swap.")
         return
     try:
