@@ -227,10 +227,13 @@ class Probe(_Json, _Quiet):
     """draw the first probed frame's CCTV views with their attribution heat maps to this PNG"""
     closed_loop: int = 4
     """pairs also probed along closed-loop rollouts (0: none)"""
+    pixel_frames: int = 0
+    """frames also attributed over the ceiling pixels (IG if differentiable, else occlusion; 0: none)"""
     thresholds: Annotated[Thresholds, Flat]
 
     def __post_init__(self):
         _at_least(self.closed_loop, 0, "--closed-loop")
+        _at_least(self.pixel_frames, 0, "--pixel-frames")
 
 
 @dataclass(kw_only=True)
@@ -544,7 +547,13 @@ def cmd_probe(a: Probe) -> int:
     if a.png:
         check_writable_file(a.png, "--png")
     r = run_probes(
-        a.checkpoint, a.task, data=a.data, thresholds=a.thresholds, closed_loop=a.closed_loop, progress=not a.quiet
+        a.checkpoint,
+        a.task,
+        data=a.data,
+        thresholds=a.thresholds,
+        closed_loop=a.closed_loop,
+        pixel_frames=a.pixel_frames,
+        progress=not a.quiet,
     )
     first = r["attribution"].pop("_first", None) if r["attribution"] else None
     if a.png and first is not None:
@@ -562,6 +571,10 @@ def cmd_probe(a: Probe) -> int:
     summary["closed_loop_swap_score"] = r["closed_loop_swap_score"]
     if r["attribution"]:
         summary["attribution_cctv_share"] = r["attribution"]["cctv_share"]
+    if r["pixel_attribution"]:
+        summary["pixel_attribution_view_shares"] = r["pixel_attribution"]["view_shares"]
+        if "top_view_agreement" in r["pixel_attribution"]:
+            summary["pixel_token_top_view_agreement"] = r["pixel_attribution"]["top_view_agreement"]
     summary["seconds"] = r["seconds"]["total"]
     _emit(summary, a.json)
     return 0 if r["verdict"] == USES_CAMERAS else 1

@@ -241,3 +241,47 @@ def test_waypoints_of_the_rule_based_example_follow_the_protocol():
     env.close()
     assert wp.shape == (8, 4) and np.isfinite(wp).all() and wp[4, 0] > 0  # ahead of the robot
     assert sorted(p.see_blocked(to_observation(obs, 0, sc, env.config))) == sorted(b.aisle for b in sc.blockers)
+
+
+class _Bright:
+    """Steers by how bright one ceiling patch is: view 1 (NE), the patch at rows and columns 32-47. A
+    differentiable version (act_torch) and a black box (act only) of the same function."""
+
+    def __init__(self, differentiable: bool):
+        self.spec = infravla.PolicySpec(onboard_size=16, cctv_size=64, differentiable=differentiable)
+        if differentiable:
+            self.act_torch = self._act_torch
+
+    def reset(self, scenario):
+        pass
+
+    def _act_torch(self, obs, cctv):
+        import torch
+
+        wp = torch.zeros(8, 4)
+        wp[:, 0] = 0.3 * torch.arange(1, 9)
+        wp[:, 2] = 1.0
+        return wp + torch.zeros(8, 4).index_fill(1, torch.tensor([1]), 1.0) * cctv[1, 32:48, 32:48].mean() / 255
+
+    def act(self, obs):
+        import torch
+
+        return self._act_torch(obs, torch.as_tensor(obs.cctv_images(), dtype=torch.float32)).numpy()
+
+
+@pytest.mark.parametrize("differentiable,method", [(True, "integrated_gradients"), (False, "occlusion")])
+def test_pixel_attribution_finds_the_patch_a_policy_reads(differentiable, method):
+    from infravla.probes.pixels import pixel_attribution
+    from infravla.sim.config import SimConfig
+    from infravla.sim.env import camera_views
+
+    images = np.full((4, 64, 64, 3), 60, np.uint8)
+    images[1, 32:48, 32:48] = 250
+    obs = infravla.Observation(
+        np.zeros((16, 16, 3), np.uint8), camera_views(SimConfig(cctv_size=64), images), (0.0, 0.0, 0.0), None, "x", 0
+    )
+    pa = pixel_attribution(_Bright(differentiable), obs)
+    assert pa.method == method and pa.top_view() == "NE" and pa.view_shares["NE"] > 0.99
+    ne = pa.patch_maps["NE"]
+    assert ne.shape == (4, 4) and np.unravel_index(ne.argmax(), ne.shape) == (2, 2)
+    assert pa.output_change == pytest.approx((250 - (0 if differentiable else 128)) / 255, rel=1e-3)

@@ -90,6 +90,8 @@ def test_probe_cli_exit_codes_and_json(policies, tmp_path):
         str(out),
         "--png",
         str(png),
+        "--pixel-frames",
+        "2",
         "--quiet",
     )
     assert r.returncode == 0, r.stderr + r.stdout
@@ -106,6 +108,10 @@ def test_probe_cli_exit_codes_and_json(policies, tmp_path):
     assert doc["verdict"] == USES_CAMERAS and {"swap_score", "ablation", "attribution", "thresholds"} <= set(doc)
     shares = doc["attribution"]["shares"]
     assert abs(sum(shares.values()) - 1) < 1e-6
+    pixels = doc["pixel_attribution"]  # integrated gradients on the ceiling pixels, beside the tokens'
+    assert pixels["method"] == "integrated_gradients" and pixels["frames"] == 2
+    assert abs(sum(pixels["view_shares"].values()) - 1) < 1e-3 and 0 <= pixels["top_view_agreement"] <= 1
+    assert all(f["token_top_view"] in pixels["view_shares"] for f in pixels["per_frame"])
     r = cli(
         "probe",
         "--checkpoint",

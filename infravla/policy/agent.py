@@ -62,4 +62,5 @@ class InfraVLAAgent:
     def act_torch(self, obs: Observation, cctv: torch.Tensor) -> torch.Tensor:
         """(H, 4) waypoints as a function of the ceiling images ``cctv`` (N, S, S, 3), float in [0, 255]."""
         ob, goal, lang, _ = to_tensors(*self.features([obs])[:3])
-        return self.model(ob, goal, lang, cctv[None])[0]
+        x = cctv.permute(0, 3, 1, 2) / 127.5 - 1.0  # the stem's float input: (N, 3, S, S) in [-1, 1]
+        return self.model(ob, goal, lang, x[None])[0]

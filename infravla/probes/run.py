@@ -104,6 +104,7 @@ def run_probes(
     max_pairs: int | None = 48,
     attribution_frames: int = 4,
     closed_loop: int = 4,
+    pixel_frames: int = 0,
     progress: bool = True,
 ) -> dict:
 
@@ -128,6 +129,9 @@ def run_probes(
         if model is not None and spec.reads_cctv and attribution_frames
         else None
     )
+    pixels = (
+        pixel_summary(described, ds, pixel_frames, model is not None) if pixel_frames and spec.reads_cctv else None
+    )
     t3 = time.perf_counter()
     closed = None
 
@@ -149,6 +153,7 @@ def run_probes(
         "swap_score_lower_bound": swap.get("swap_score_lower_bound"),
         "ablation": abl,
         "attribution": att,
+        "pixel_attribution": pixels,
         "thresholds": asdict(th),
         "closed_loop_swap_score": closed["closed_loop_swap_score"] if closed else None,
         "closed_loop": closed,
@@ -163,11 +168,47 @@ def run_probes(
     }
 
 
+def snippet_frames(ds, n: int) -> np.ndarray:
+    """``n`` snippet frames spread evenly over the dataset (the frames every attribution summary uses)."""
+    snip = np.flatnonzero(ds.snippet)
+    return snip[np.linspace(0, len(snip) - 1, min(n, len(snip))).astype(int)]
+
+
+def pixel_summary(policy, ds, n: int, with_tokens: bool) -> dict:
+    """Pixel attribution (IG for a differentiable policy, occlusion for a black box) on n snippet frames:
+    mean view shares, each frame's top view and, for an InfraVLA checkpoint, how often the token
+    attribution names the same top view."""
+    from infravla.probes.counterfactual import dataset_sim, frame_observation
+    from infravla.probes.pixels import pixel_attribution
+
+    sim, frames = dataset_sim(ds), []
+    for k in snippet_frames(ds, n):
+        f = ds[int(k)]
+        obs = frame_observation(f, Scenario.from_json(f["scenario"]), sim)
+        pa = pixel_attribution(policy, obs)
+        row = {"frame": int(k), "top_view": pa.top_view(), "view_shares": pa.view_shares}
+        if with_tokens:
+            agent = policy.policy
+            ta = attribute(agent.model, *agent.features([obs]))
+            views = {name.split("/", 1)[1]: v for name, v in ta.shares.items() if name.startswith("cctv/")}
+            row["token_top_view"] = max(views, key=views.get)
+        frames.append(row)
+    names = list(frames[0]["view_shares"])
+    out = {
+        "method": pa.method,
+        "frames": len(frames),
+        "view_shares": {v: round(float(np.mean([r["view_shares"][v] for r in frames])), 4) for v in names},
+        "per_frame": frames,
+    }
+    if with_tokens:
+        out["top_view_agreement"] = round(float(np.mean([r["top_view"] == r["token_top_view"] for r in frames])), 4)
+    return out
+
+
 def _attribution_summary(model, ds, n: int) -> dict:
     """Mean modality shares of the lateral offset of the executed waypoint over n snippet frames."""
 
-    snip = np.flatnonzero(ds.snippet)
-    idx = snip[np.linspace(0, len(snip) - 1, min(n, len(snip))).astype(int)]
+    idx = snippet_frames(ds, n)
     shares, deltas, first = [], [], None
     for k in idx:
         f = ds[int(k)]
