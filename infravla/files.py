@@ -9,22 +9,62 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 
+class AtomicFile:
+    """An atomic write that spans calls (a recording streamed over a whole rollout): write to ``tmp``,
+    then ``commit()`` puts it in place of ``path``, or ``discard()`` drops it."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.tmp = _temp_name(self.path)
+
+    def commit(self) -> Path:
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def discard(self) -> None:
+        if self.tmp.exists():
+            self.tmp.unlink()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """``with atomic_path(p) as tmp: write tmp`` -> ``p`` holds the result, or is untouched on failure."""
+    f = AtomicFile(path)
+    try:
+        yield f.tmp
+        f.commit()
+    finally:
+        f.discard()
+
+
+def _temp_name(path: Path, what: str = "tmp") -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.{what}")
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | Path) -> Iterator[Path]:
+    """``with atomic_dir(d) as tmp: fill the folder tmp`` -> ``d`` is replaced whole by it, or left as it
+    was on any failure (a folder that is a pure function of its inputs, rebuilt: a recovery dataset)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.tmp")
+    tmp = _temp_name(path)
+    tmp.mkdir(parents=True)
     try:
         yield tmp
+        old = _temp_name(path, "old") if path.exists() else None
+        if old is not None:
+            os.replace(path, old)  # two renames: a reader sees the old folder or the new one
         os.replace(tmp, path)
+        if old is not None:
+            shutil.rmtree(old)
     finally:
         if tmp.exists():
-            tmp.unlink()
+            shutil.rmtree(tmp)
 
 
 def atomic_write(path: str | Path, data: str | bytes) -> Path:

@@ -188,6 +188,23 @@ def test_instruction_phrasings_replace_canonical_instructions_by_a_training_phra
         TrainConfig(instruction_phrasings=float("nan"))
 
 
+class _StaysOnPath:
+    """The supervisor as a policy: it never derails, so there is no recovery data to mine."""
+
+    def __init__(self):
+        from infravla import PolicySpec
+
+        self.spec = PolicySpec(onboard_size=16, cctv_size=16)
+
+    def reset(self, scenario):
+        from infravla.eval.rollout import PlanFollower
+
+        self._sup = PlanFollower(scenario)
+
+    def act(self, obs):
+        return self._sup({"pose": obs.pose})
+
+
 def test_base_then_infravla_then_eval(tmp_path, data):
     base = train(
         TrainConfig(
@@ -429,9 +446,18 @@ def test_base_goals_frozen_stems_and_stage_two(tmp_path, data, monkeypatch):
     )
     assert r.returncode == 0, r.stderr
     meta = json.loads((tmp_path / "rec" / "dataset.json").read_text())
-    assert meta["kind"] == "recovery" and meta["mined"] == 2 and not (tmp_path / "rec.partial").exists()
+    assert meta["kind"] == "recovery" and meta["mined"] == 2
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".rec")]  # no temporary folder left
     for t in meta["trajectories"]:
         assert t["t_on"] <= t["takeover"] <= t["t_off"] and t["frames"] >= 1
+    # A mining that fails (here: a policy that never derails, the supervisor) keeps the set it would replace.
+    from infravla.data.recovery import RecoveryConfig, mine
+
+    before = sorted(p.name for p in (tmp_path / "rec").rglob("*"))
+    with pytest.raises(RuntimeError, match="never derailed"):
+        mine(_StaysOnPath(), data, tmp_path / "rec", RecoveryConfig(k=1), progress=False)
+    assert sorted(p.name for p in (tmp_path / "rec").rglob("*")) == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".rec")]
     cfg = TrainConfig(
         data=str(data),
         steps=3,

@@ -34,7 +34,7 @@ from infravla.data import store
 from infravla.data.demos import Demonstration, run_supervisor, waypoint_labels
 from infravla.data.store import Dataset
 from infravla.errors import check_types, require
-from infravla.files import atomic_write_json
+from infravla.files import atomic_dir, atomic_write_json
 from infravla.supervisor.planner import route_aisles
 from infravla.tasks.scenario import Pose2D, Scenario, ScenarioError
 
@@ -113,22 +113,11 @@ def return_segment(sup: Demonstration, demo: np.ndarray, eps_on: float, cap: int
     )
 
 
-def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=None, progress: bool = True) -> dict:
-    """Mine ``cfg.k`` recovery trajectories of ``policy`` (a callable obs -> (H, 4)) on ``data``'s snippets."""
+def _mine_into(tmp: Path, policy, ds: Dataset, snippets: list, cfg: RecoveryConfig, env, progress: bool):
+    """The mining loop (paper III-D): spawn in a snippet, roll out, detect the derailment, take over and
+    record the supervisor's return segment, into the folder ``tmp``; (kept, tried, per-trajectory stats)."""
     from infravla.eval.rollout import rollout
-    from infravla.sim.env import WarehouseEnv
 
-    ds = Dataset(data, split="train")
-    snippets = [i for i, t in enumerate(ds.trajectories) if t["snippet_frames"] > 0]
-    if not snippets:
-        raise store.DatasetError(f"{data}: no counterfactual snippets in the training split to mine recovery data from")
-    out = Path(out)
-    if out.exists():
-        shutil.rmtree(out)  # a recovery set is a pure function of (policy, data, config): rebuild it whole
-    tmp = out.with_name(out.name + ".partial")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    env = env or WarehouseEnv(ds.task, config=_sim_config(ds))
     rng = np.random.default_rng(cfg.seed)
     order = rng.permutation(snippets)
     kept, tried, stats = 0, 0, []
@@ -181,24 +170,39 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
         bar.update(1)
     bar.close()
     if kept == 0:
-        shutil.rmtree(tmp, ignore_errors=True)
         what = " into an aisle its demonstration does not use" if cfg.route_errors_only else ""
         raise RuntimeError(f"the policy never derailed{what} on {tried} snippets: no recovery data to mine")
-    meta = {
-        "format": store.FORMAT,
-        "task": ds.task,
-        "kind": "recovery",
-        "source": str(Path(data)),
-        "recovery": asdict(cfg),
-        "mined": kept,
-        "snippets_tried": tried,
-        "trajectories": stats,
-        "sim": ds.meta.get("sim"),
-    }
-    atomic_write_json(tmp / store.META, meta)
-    (tmp / store.PARTIAL).mkdir(exist_ok=True)
-    shutil.rmtree(tmp / store.PARTIAL)
-    tmp.rename(out)
+    return kept, tried, stats
+
+
+def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=None, progress: bool = True) -> dict:
+    """Mine ``cfg.k`` recovery trajectories of ``policy`` (an ``infravla.Policy``) on ``data``'s snippets."""
+    from infravla.sim.env import WarehouseEnv
+
+    ds = Dataset(data, split="train")
+    snippets = [i for i, t in enumerate(ds.trajectories) if t["snippet_frames"] > 0]
+    if not snippets:
+        raise store.DatasetError(f"{data}: no counterfactual snippets in the training split to mine recovery data from")
+    out = Path(out)
+    env = env or WarehouseEnv(ds.task, config=_sim_config(ds))
+    # a recovery set is a pure function of (policy, data, config): rebuilt whole, replacing the old one only
+    # when complete (a failure, a broken policy or Ctrl-C leaves the old set and no partial folder)
+    with atomic_dir(out) as tmp:
+        kept, tried, stats = _mine_into(tmp, policy, ds, snippets, cfg, env, progress)
+        meta = {
+            "format": store.FORMAT,
+            "task": ds.task,
+            "kind": "recovery",
+            "source": str(Path(data)),
+            "recovery": asdict(cfg),
+            "mined": kept,
+            "snippets_tried": tried,
+            "trajectories": stats,
+            "sim": ds.meta.get("sim"),
+        }
+        atomic_write_json(tmp / store.META, meta)
+        (tmp / store.PARTIAL).mkdir(exist_ok=True)
+        shutil.rmtree(tmp / store.PARTIAL)
     return {"out": str(out), "mined": kept, "snippets_tried": tried, "frames": int(sum(s["frames"] for s in stats))}
 
 

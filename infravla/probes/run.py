@@ -129,9 +129,7 @@ def run_probes(
         if model is not None and spec.reads_cctv and attribution_frames
         else None
     )
-    pixels = (
-        pixel_summary(described, ds, pixel_frames, model is not None) if pixel_frames and spec.reads_cctv else None
-    )
+    pixels = pixel_summary(described, ds, pixel_frames, model is not None) if pixel_frames and spec.reads_cctv else None
     t3 = time.perf_counter()
     closed = None
 

@@ -19,7 +19,6 @@ logged as (x, -y): north stays up.
 from __future__ import annotations
 
 import math
-import os
 import re
 import shutil
 import subprocess
@@ -36,7 +35,7 @@ from infravla import geometry as geo
 from infravla.errors import UserError
 from infravla.eval.outcome import describe_instruction, describe_outcome
 from infravla.eval.rollout import EXECUTED_WAYPOINT, rollout
-from infravla.files import atomic_path
+from infravla.files import AtomicFile, atomic_path
 from infravla.plotting import figure_rgb
 from infravla.policy.inputs import policy_inputs
 from infravla.policy.registry import as_policy
@@ -168,7 +167,7 @@ class RolloutRecorder:
         self.recording_id = str(uuid.uuid4())
         self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
         sinks = []
-        self._tmp = None
+        self._file = None  # the .rrd being written (files.AtomicFile), when saving
         if not (self.save is not None or live_uri):
             raise ValueError("a recorder needs a file to save to or a live viewer to stream to")
         # check what the user gave before any file is made: a bad address or a folder as the target
@@ -183,13 +182,13 @@ class RolloutRecorder:
                 sinks.append(rr.GrpcSink(live_uri))
             if self.save is not None:
                 self.save.parent.mkdir(parents=True, exist_ok=True)
-                self._tmp = self.save.with_name(f".{self.save.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.tmp")
-                sinks.insert(0, rr.FileSink(str(self._tmp)))
+                self._file = AtomicFile(self.save)
+                sinks.insert(0, rr.FileSink(str(self._file.tmp)))
             self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.title, self.tag))
         except (RuntimeError, OSError) as e:
             self.rec = None
-            if self._tmp is not None and self._tmp.exists():
-                self._tmp.unlink()
+            if self._file is not None:
+                self._file.discard()
             raise RecordingError(f"cannot record to {self.save or live_uri}: {e}") from None
         self._executed: list[tuple[float, float]] = []
         self.first_frame_logged = False
@@ -351,9 +350,9 @@ class RolloutRecorder:
         """Flush, finish the file under its real name and copy it to ``latest``."""
         self._flush(60.0)
         self._release()
-        if self._tmp is None:
+        if self._file is None:
             return Saved(None, None)
-        os.replace(self._tmp, self.save)
+        self._file.commit()
         latest = None
         if self.latest is not None and self.latest.resolve() != self.save.resolve():
             with atomic_path(self.latest) as tmp:
@@ -366,8 +365,8 @@ class RolloutRecorder:
         try:
             self._release()
         finally:
-            if self._tmp is not None and self._tmp.exists():
-                self._tmp.unlink()
+            if self._file is not None:
+                self._file.discard()
 
     def _release(self) -> None:
         """Disconnect and drop the stream: Rerun frees a recording's buffers only once no Python object
@@ -401,12 +400,11 @@ def append_attribution(
     import rerun as rr
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    sinks, tmp = [], None
+    sinks, out = [], None
     if save is not None:
-        save = Path(save)
-        save.parent.mkdir(parents=True, exist_ok=True)
-        tmp = save.with_name(f".{save.name}.{os.getpid()}.tmp")
-        sinks.append(rr.FileSink(str(tmp)))
+        Path(save).parent.mkdir(parents=True, exist_ok=True)
+        out = AtomicFile(save)
+        sinks.append(rr.FileSink(str(out.tmp)))
     if live_uri:
         sinks.append(rr.GrpcSink(live_uri))
     if not sinks:
@@ -421,11 +419,13 @@ def append_attribution(
             "attribution/heatmaps",
             rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"),
         )
-    rec.flush(timeout_sec=30.0)
-    rec.disconnect()
-    if tmp is not None:
-        os.replace(tmp, save)
-    return save
+    try:
+        rec.flush(timeout_sec=30.0)
+        rec.disconnect()
+        return out.commit() if out is not None else None
+    finally:
+        if out is not None:
+            out.discard()
 
 
 def outcome(record) -> dict:

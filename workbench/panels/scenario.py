@@ -100,28 +100,27 @@ def _sources(sc: Scenario) -> None:
         )
 
 
+def _coordinate(where, axis: str, label: str, value: float, key: str, touched: str) -> float:
+    """A number box for a world coordinate (``axis`` "x" or "y"), its range in the help text.
+
+    No min / max on it: an out-of-range value reaches the scenario check, whose reason is shown as text next
+    to the field (a limited number box only turns red with the reason on hover)."""
+    lo, hi = (fp.X_MIN, fp.X_MAX) if axis == "x" else (fp.Y_MIN, fp.Y_MAX)
+    return where.number_input(
+        label,
+        value=float(value),
+        step=0.5,
+        key=_k(key),
+        on_change=_touch,
+        args=(touched,),
+        help=f"{lo:g} to {hi:g}",
+    )
+
+
 def _pose_inputs(label: str, pose, key: str, yaw: bool = True) -> dict:
     c1, c2, c3 = st.columns(3)
-    # no min / max on the fields: an out-of-range value reaches the scenario check, whose reason is shown as
-    # text next to the field (a limited number box only turns red with the reason on hover)
-    x = c1.number_input(
-        f"{label} x (m, east)",
-        value=float(pose.x),
-        step=0.5,
-        key=_k(f"{key}_x"),
-        on_change=_touch,
-        args=(key,),
-        help=f"{fp.X_MIN:g} to {fp.X_MAX:g}",
-    )
-    y = c2.number_input(
-        f"{label} y (m, north)",
-        value=float(pose.y),
-        step=0.5,
-        key=_k(f"{key}_y"),
-        on_change=_touch,
-        args=(key,),
-        help=f"{fp.Y_MIN:g} to {fp.Y_MAX:g}",
-    )
+    x = _coordinate(c1, "x", f"{label} x (m, east)", pose.x, f"{key}_x", key)
+    y = _coordinate(c2, "y", f"{label} y (m, north)", pose.y, f"{key}_y", key)
     out = {"x": round(x, 3), "y": round(y, 3), "yaw": float(pose.yaw)}
     if yaw:
         deg = c3.slider(
@@ -158,24 +157,8 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
         )
         same = aisle == aisle0
         if aisle == ed.ELSEWHERE:
-            along = c2.number_input(
-                "x (m)",
-                value=float(o.x if o else 0.0),
-                step=0.5,
-                key=_k(f"obj_{kind}_x"),
-                on_change=_touch,
-                args=(kind,),
-                help=f"{fp.X_MIN:g} to {fp.X_MAX:g}",
-            )
-            off = c3.number_input(
-                "y (m)",
-                value=float(o.y if o else 0.0),
-                step=0.5,
-                key=_k(f"obj_{kind}_y"),
-                on_change=_touch,
-                args=(kind,),
-                help=f"{fp.Y_MIN:g} to {fp.Y_MAX:g}",
-            )
+            along = _coordinate(c2, "x", "x (m)", o.x if o else 0.0, f"obj_{kind}_x", kind)
+            off = _coordinate(c3, "y", "y (m)", o.y if o else 0.0, f"obj_{kind}_y", kind)
         else:
             # a different aisle than the scenario's starts in its outer half (where the task places objects)
             default_along = along0 if same else (0.25 * length if aisle[0] == "W" else 0.75 * length)
