@@ -17,11 +17,15 @@ from pathlib import Path
 
 class AtomicFile:
     """An atomic write that spans calls (a recording streamed over a whole rollout): write to ``tmp``,
-    then ``commit()`` puts it in place of ``path``, or ``discard()`` drops it."""
+    then ``commit()`` puts it in place of ``path``, or ``discard()`` drops it. ``tmp_dir`` keeps the
+    temporary file in another folder of the same file system (a dataset's ``.partial``, which a resumed
+    run clears of what a killed one left)."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, tmp_dir: str | Path | None = None):
         self.path = Path(path)
-        self.tmp = _temp_name(self.path)
+        if tmp_dir is not None:
+            Path(tmp_dir).mkdir(parents=True, exist_ok=True)
+        self.tmp = _temp_name(self.path, folder=None if tmp_dir is None else Path(tmp_dir))
 
     def commit(self) -> Path:
         os.replace(self.tmp, self.path)
@@ -33,9 +37,9 @@ class AtomicFile:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, tmp_dir: str | Path | None = None) -> Iterator[Path]:
     """``with atomic_path(p) as tmp: write tmp`` -> ``p`` holds the result, or is untouched on failure."""
-    f = AtomicFile(path)
+    f = AtomicFile(path, tmp_dir)
     try:
         yield f.tmp
         f.commit()
@@ -43,8 +47,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         f.discard()
 
 
-def _temp_name(path: Path, what: str = "tmp") -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.{what}")
+def _temp_name(path: Path, what: str = "tmp", folder: Path | None = None) -> Path:
+    name = f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.{what}"
+    return folder / name if folder is not None else path.with_name(name)
 
 
 @contextlib.contextmanager

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,7 @@ import h5py
 import numpy as np
 
 from infravla.errors import UserError, read_json, show
+from infravla.files import atomic_path
 from infravla.tasks.scenario import Scenario
 
 FORMAT = "infravla.dataset/1"
@@ -89,11 +89,9 @@ def scene_filename(index: int) -> str:
 
 def write_scene(root: Path, index: int, split: str, task: str, demos, pairs, pair_split, snippet_masks) -> Path:
     """Write one scene atomically; returns the final path."""
-    partial = root / PARTIAL
-    partial.mkdir(parents=True, exist_ok=True)
     final = root / SCENES / scene_filename(index)
-    tmp = partial / f"{final.name}.{os.getpid()}"
-    with h5py.File(tmp, "w", track_order=True) as f:
+    final.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(final, tmp_dir=root / PARTIAL) as tmp, h5py.File(tmp, "w", track_order=True) as f:
         f.attrs["format"] = FORMAT
         f.attrs["task"] = task
         f.attrs["scene_index"] = index
@@ -116,8 +114,6 @@ def write_scene(root: Path, index: int, split: str, task: str, demos, pairs, pai
             for key in ("success", "collision", "min_clearance_m", "shelf_clearance_m", "path_length_m"):
                 g.attrs[key] = s[key]
             g.attrs["aisles"] = json.dumps(s["aisles"])
-    final.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(tmp, final)
     return final
 
 
