@@ -155,37 +155,110 @@ def rollout_observations(env, n: int, scenario_index: int = 0) -> list:
     return stream
 
 
+def _forward_latency(models: dict, repeats: int) -> dict:
+    """Median forward time (s) of each model at batch 1 with every view re-encoded, interleaved in one run
+    so all see the same machine load."""
+    import torch
+
+    ob = torch.zeros(1, 64, 64, 3, dtype=torch.uint8)
+    goal, lang = torch.zeros(1, 5), torch.zeros(1, 384)
+    cctv = torch.zeros(1, 4, 128, 128, 3, dtype=torch.uint8)
+    lat = {k: [] for k in models}
+    with torch.no_grad():
+        for _ in range(3):
+            for k, m in models.items():
+                m(ob, goal, lang, cctv if m.cfg.use_cctv else None)
+        for _ in range(repeats):
+            for k, m in models.items():
+                t = time.perf_counter()
+                m(ob, goal, lang, cctv if m.cfg.use_cctv else None)
+                lat[k].append(time.perf_counter() - t)
+    return {k: statistics.median(v) for k, v in lat.items()}
+
+
+def _closed_loop_latency(runners: dict, stream: list) -> dict:
+    """Median step time (s) of each runner along the observations of a real rollout (only the robot moves
+    in the ceiling views, so the CCTV stem re-encodes just the cells around it: IncrementalStem, exact)."""
+    lat = {k: [] for k in runners}
+    for i, o in enumerate(stream):
+        for k, r in runners.items():
+            t = time.perf_counter()
+            r(o)
+            if i >= 3:
+                lat[k].append(time.perf_counter() - t)
+    return {k: statistics.median(v) for k, v in lat.items()}
+
+
+def _decision_step_ms(env, runner, repeats: int) -> float:
+    """One closed-loop decision step (render + policy + control), median in ms."""
+    from infravla.eval.rollout import policy_command
+    from infravla.tasks import generators as gen
+
+    obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
+    runner(obs)
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        wp = runner(obs)
+        v, w = policy_command(wp)
+        obs, _, term, trunc, _ = env.step([max(v, 0.2), w])
+        ts.append(time.perf_counter() - t)
+        if term or trunc:
+            obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
+    return 1000 * statistics.median(ts)
+
+
+def _train_steps_per_s(n: int = 5) -> tuple[float, float]:
+    """Training steps per second at batch 30 with LoRA and CCTV: from images, and with frozen stems reading
+    cached cell features (how the shipped runs train)."""
+    import torch
+
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.policy.modeling_infravla import InfraVLAPolicy, waypoint_loss, wrap_lora
+
+    b = 30
+    x = (
+        torch.zeros(b, 64, 64, 3, dtype=torch.uint8),
+        torch.zeros(b, 5),
+        torch.zeros(b, 384),
+        torch.zeros(b, 4, 128, 128, 3, dtype=torch.uint8),
+    )
+    target = torch.zeros(b, 8, 4)
+
+    def rate(model, inputs) -> float:
+        opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+        t = time.perf_counter()
+        for _ in range(n):
+            loss = waypoint_loss(model(*inputs), target)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return n / (time.perf_counter() - t)
+
+    sps = rate(wrap_lora(InfraVLAPolicy(InfraVLAConfig())), x)
+    fm = InfraVLAPolicy(InfraVLAConfig(freeze_vision_stem=True))
+    with torch.no_grad():
+        f_ob = fm.onboard.stem(x[0], 1)
+        f_cc = fm.cctv.stem(x[3].flatten(0, 1), fm.cfg.cctv_pool).view(b, 4, -1, f_ob.shape[-1])
+    fm.freeze_stems()
+    return sps, rate(wrap_lora(fm), (f_ob, x[1], x[2], f_cc))
+
+
 def bench_policy(repeats: int = 30) -> dict:
     """Policy step latency (batch 1, CPU) with four CCTV views and without, interleaved in one run: along a
     real rollout (the closed-loop case, CCTV stem incremental) and with every view re-encoded; one
     closed-loop decision step (render + policy + control); training steps per second at batch 30."""
     import torch
 
-    from infravla.eval.rollout import policy_command
     from infravla.policy.configuration_infravla import InfraVLAConfig
     from infravla.policy.inputs import PolicyRunner
-    from infravla.policy.modeling_infravla import InfraVLAPolicy, waypoint_loss, wrap_lora
+    from infravla.policy.modeling_infravla import InfraVLAPolicy
     from infravla.sim.env import WarehouseEnv
-    from infravla.tasks import generators as gen
 
     torch.manual_seed(0)
     models = {k: InfraVLAPolicy(InfraVLAConfig(use_cctv=k)).eval() for k in (False, True)}
-    ob = torch.zeros(1, 64, 64, 3, dtype=torch.uint8)
-    goal, lang = torch.zeros(1, 5), torch.zeros(1, 384)
-    cctv = torch.zeros(1, 4, 128, 128, 3, dtype=torch.uint8)
-    lat = {False: [], True: []}
-    with torch.no_grad():
-        for _ in range(3):
-            for k, m in models.items():
-                m(ob, goal, lang, cctv if k else None)
-        for _ in range(repeats):  # interleaved, so both see the same machine load
-            for k, m in models.items():
-                t = time.perf_counter()
-                m(ob, goal, lang, cctv if k else None)
-                lat[k].append(time.perf_counter() - t)
-    no, yes = statistics.median(lat[False]), statistics.median(lat[True])
-    # Closed loop: the observations of a real rollout, so only the robot moves in the ceiling views and
-    # the CCTV stem re-encodes just the cells around it (IncrementalStem, exact).
+    full = _forward_latency(models, repeats)
+    no, yes = full[False], full[True]
     env = WarehouseEnv("semantic")
     stream = rollout_observations(env, repeats + 3)
     # The Table VI layout with 16 tokens per view (pooled 4x4) runs beside them: the backbone's sequence
@@ -200,64 +273,16 @@ def bench_policy(repeats: int = 30) -> dict:
     runners["ro16"] = PolicyRunner(ro16)
     runners["ro_batched"] = PolicyRunner(runners["ro"].model, batch_views=True)
     runners["ro16_batched"] = PolicyRunner(ro16, batch_views=True)
-    lat_cl = {k: [] for k in runners}
-    for i, o in enumerate(stream):
-        for k, r in runners.items():
-            t = time.perf_counter()
-            r(o)
-            if i >= 3:
-                lat_cl[k].append(time.perf_counter() - t)
-    no_cl, yes_cl, t16_cl, ro_cl = (statistics.median(lat_cl[k]) for k in (False, True, "t16", "ro"))
+    cl = _closed_loop_latency(runners, stream)
+    no_cl, yes_cl, t16_cl, ro_cl = (cl[k] for k in (False, True, "t16", "ro"))
     levers = {
-        name: statistics.median(lat_cl[k])
-        for k, name in (
-            ("ro16", "read_only_16_tokens_per_view"),
-            ("ro_batched", "read_only_batched_stem"),
-            ("ro16_batched", "read_only_16_tokens_per_view_batched_stem"),
-        )
+        "read_only_16_tokens_per_view": cl["ro16"],
+        "read_only_batched_stem": cl["ro_batched"],
+        "read_only_16_tokens_per_view_batched_stem": cl["ro16_batched"],
     }
-    runner = PolicyRunner(models[True])
-    obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
-    runner(obs)
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        wp = runner(obs)
-        v, w = policy_command(wp)
-        obs, _, term, trunc, _ = env.step([max(v, 0.2), w])
-        ts.append(time.perf_counter() - t)
-        if term or trunc:
-            obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
+    step_ms = _decision_step_ms(env, PolicyRunner(models[True]), repeats)
     env.close()
-    step_ms = 1000 * statistics.median(ts)
-    pm = wrap_lora(InfraVLAPolicy(InfraVLAConfig()))
-    opt = torch.optim.AdamW([p for p in pm.parameters() if p.requires_grad], lr=1e-4)
-    b = 30
-    x = (ob.expand(b, -1, -1, -1), goal.expand(b, -1), lang.expand(b, -1), cctv.expand(b, -1, -1, -1, -1))
-    target = torch.zeros(b, 8, 4)
-    t = time.perf_counter()
-    n = 5
-    for _ in range(n):
-        loss = waypoint_loss(pm(*x), target)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    sps = n / (time.perf_counter() - t)
-    # The same step with frozen stems, reading cached cell features (how the shipped runs train).
-    fm = InfraVLAPolicy(InfraVLAConfig(freeze_vision_stem=True))
-    with torch.no_grad():
-        f_ob = fm.onboard.stem(x[0], 1)
-        f_cc = fm.cctv.stem(x[3].flatten(0, 1), fm.cfg.cctv_pool).view(b, 4, -1, f_ob.shape[-1])
-    fm.freeze_stems()
-    fm = wrap_lora(fm)
-    opt = torch.optim.AdamW([p for p in fm.parameters() if p.requires_grad], lr=1e-4)
-    t = time.perf_counter()
-    for _ in range(n):
-        loss = waypoint_loss(fm(f_ob, x[1], x[2], f_cc), target)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    sps_frozen = n / (time.perf_counter() - t)
+    sps, sps_frozen = _train_steps_per_s()
     return {
         "latency_ms_no_cctv": round(1000 * no_cl, 2),
         "latency_ms_cctv": round(1000 * yes_cl, 2),
