@@ -1,4 +1,4 @@
-"""Keep an ``infravla eval --json`` summary in a results file of docs/results/ under a run key, so the
+"""Keep an ``infravla eval --out`` report's summary in a results file of docs/results/ under a run key, so the
 tables built by scripts/build_results.py come from the evaluation itself, not from copied figures.
 
     python scripts/add_result.py docs/results/semantic_general.json stage2_seed0.phrasing evals/s2-phrasing.json

@@ -78,6 +78,7 @@ NB_SEM_DART = "2026-12-13-semantic-disturbed-data.md"
 NB_SEM_SEEDS = "2026-12-14-semantic-three-seeds-disturbed.md"
 NB_SPA_528 = "2026-12-18-spatial-shipped-recipe-528-scenes.md"
 NB_SPA_264 = "2026-12-14-spatial-disturbed-data.md"
+NB_SPA_NOUP = "2026-12-20-spatial-shortcut-example.md"
 
 
 def seeds(prefix: str) -> tuple[str, ...]:
@@ -319,6 +320,19 @@ TABLES: tuple[Table, ...] = (
                     "--init runs/spatial-stage1-seedS/policy --recovery data/spatial-dart-528-recovery-seedS",
                 ),
                 NB_SPA_528,
+            ),
+            Row(
+                "noup",
+                "stage 1 without upsampling, 132 scenes, 2500 steps (`spatial-noup`, the shortcut example; not a paper row)",
+                SPA,
+                ("noup_132_2500_seed0",),
+                "-",
+                (
+                    "infravla datagen --task spatial --scenes 132 --seed 0 --workers 2 --out data/spatial-dart-132 "
+                    "--start-jitter-m 0.3 --start-jitter-deg 20 --disturbance 0.5",
+                    "infravla train --config spatial-noup --out runs/spatial-noup",
+                ),
+                NB_SPA_NOUP,
             ),
             Row(
                 "baseline-264",
