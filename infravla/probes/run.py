@@ -172,7 +172,7 @@ def snippet_frames(ds, n: int) -> np.ndarray:
     return snip[np.linspace(0, len(snip) - 1, min(n, len(snip))).astype(int)]
 
 
-def pixel_summary(policy, ds, n: int, with_tokens: bool) -> dict:
+def pixel_summary(policy, ds, n: int, with_tokens: bool, method: str | None = None) -> dict:
     """Pixel attribution (IG for a differentiable policy, occlusion for a black box) on n snippet frames:
     mean view shares, each frame's top view and, for an InfraVLA checkpoint, how often the token
     attribution names the same top view."""
@@ -183,7 +183,7 @@ def pixel_summary(policy, ds, n: int, with_tokens: bool) -> dict:
     for k in snippet_frames(ds, n):
         f = ds[int(k)]
         obs = frame_observation(f, Scenario.from_json(f["scenario"]), sim)
-        pa = pixel_attribution(policy, obs)
+        pa = pixel_attribution(policy, obs, method)
         row = {"frame": int(k), "top_view": pa.top_view(), "view_shares": pa.view_shares}
         if with_tokens:
             agent = policy.policy
