@@ -244,6 +244,36 @@ def _train_steps_per_s(n: int = 5) -> tuple[float, float]:
     return sps, rate(wrap_lora(fm), (f_ob, x[1], x[2], f_cc))
 
 
+def _onnx_latency(models: dict, repeats: int) -> dict:
+    """Median step time (s) of each model exported to ONNX and run by onnxruntime at batch 1 (the whole
+    forward pass: no incremental stem), or {} without the optional extra infravla[onnx]."""
+    try:
+        import onnxruntime
+    except ImportError:
+        return {}
+    from infravla.policy.onnx import INPUTS, export_onnx
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, m in models.items():
+            path = export_onnx(m, Path(tmp) / f"{k}.onnx")
+            sess = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+            feed = {
+                i.name: np.zeros(i.shape, np.uint8 if i.name in ("onboard", "cctv") else np.float32)
+                for i in sess.get_inputs()
+            }
+            assert set(feed) == set(INPUTS)
+            for _ in range(3):
+                sess.run(None, feed)
+            ts = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                sess.run(None, feed)
+                ts.append(time.perf_counter() - t)
+            out[k] = statistics.median(ts)
+    return out
+
+
 def bench_policy(repeats: int = 30) -> dict:
     """Policy step latency (batch 1, CPU) with four CCTV views and without, interleaved in one run: along a
     real rollout (the closed-loop case, CCTV stem incremental) and with every view re-encoded; one
@@ -283,6 +313,18 @@ def bench_policy(repeats: int = 30) -> dict:
     step_ms = _decision_step_ms(env, PolicyRunner(models[True]), repeats)
     env.close()
     sps, sps_frozen = _train_steps_per_s()
+    onnx = _onnx_latency(models, repeats)
+    onnx_figures = (
+        {
+            "onnx_latency_ms_no_cctv": round(1000 * onnx[False], 2),
+            "onnx_latency_ms_cctv": round(1000 * onnx[True], 2),
+            "onnx_latency_ratio_cctv": round(onnx[True] / onnx[False], 2),
+            # the exported CCTV step against torch's closed-loop step without CCTV (the latency target's ratio)
+            "onnx_cctv_over_torch_no_cctv": round(onnx[True] / no_cl, 2),
+        }
+        if onnx
+        else {}
+    )
     return {
         "latency_ms_no_cctv": round(1000 * no_cl, 2),
         "latency_ms_cctv": round(1000 * yes_cl, 2),
@@ -302,6 +344,7 @@ def bench_policy(repeats: int = 30) -> dict:
         "realtime_factor": round((1000 / 3) / step_ms, 1),
         "train_steps_per_s_batch30_lora_cctv": round(sps, 2),
         "train_steps_per_s_batch30_lora_cctv_frozen_stems": round(sps_frozen, 2),
+        **onnx_figures,
         "torch_threads": torch.get_num_threads(),
     }
 

@@ -300,6 +300,20 @@ class Rollout(_Json, _Quiet):
 
 
 @dataclass(kw_only=True)
+class Export(_Json):
+    """Export an InfraVLA checkpoint as an ONNX file that any command takes as a policy (infravla[onnx])."""
+
+    checkpoint: str
+    """a shipped name or a checkpoint folder"""
+    onnx: str
+    """the .onnx file to write"""
+
+    def __post_init__(self):
+        if not self.onnx.endswith(".onnx"):
+            raise CLIError(f"--onnx {self.onnx}: the file name must end in .onnx (that is how it is loaded)")
+
+
+@dataclass(kw_only=True)
 class Checkpoints(_Json):
     """List the checkpoints shipped with the package and the installed policy plugins."""
 
@@ -695,6 +709,18 @@ def cmd_rollout(a: Rollout) -> int:
     return 0
 
 
+def cmd_export(a: Export) -> int:
+    from infravla.policy.checkpoint import load_policy
+    from infravla.policy.onnx import OnnxPolicy, export_onnx
+
+    check_writable_file(a.onnx, "--onnx")
+    model, meta = load_policy(a.checkpoint)
+    path = export_onnx(model, a.onnx, meta.get("task"))
+    spec = OnnxPolicy(path).spec  # it loads back, as a policy
+    _emit({"onnx": str(path), "bytes": path.stat().st_size, "task": meta.get("task"), "horizon": spec.horizon}, a.json)
+    return 0
+
+
 def cmd_checkpoints(a: Checkpoints) -> int:
     from infravla.policy import registry
     from infravla.policy.checkpoint import SHIPPED, shipped_policies
@@ -737,6 +763,7 @@ COMMANDS = {
     "failures": (Failures, cmd_failures),
     "rollout": (Rollout, cmd_rollout),
     "checkpoints": (Checkpoints, cmd_checkpoints),
+    "export": (Export, cmd_export),
     "bench": (Bench, cmd_bench),
 }
 

@@ -285,3 +285,31 @@ def test_pixel_attribution_finds_the_patch_a_policy_reads(differentiable, method
     ne = pa.patch_maps["NE"]
     assert ne.shape == (4, 4) and np.unravel_index(ne.argmax(), ne.shape) == (2, 2)
     assert pa.output_change == pytest.approx((250 - (0 if differentiable else 128)) / 255, rel=1e-3)
+
+
+def test_an_exported_onnx_file_is_a_policy_within_1e4_of_torch(capsys, tmp_path):
+    """infravla export writes the checkpoint as ONNX with its spec; the file is a policy wherever one is
+    taken, and its waypoints match torch's within 1e-4 on recorded probe frames."""
+    from infravla.policy.agent import InfraVLAAgent
+    from infravla.policy.onnx import OnnxPolicy
+    from infravla.sim.env import WarehouseEnv, to_observation
+
+    path = tmp_path / "spatial-stage1.onnx"
+    code, io = run(capsys, "export", "--checkpoint", "spatial-stage1", "--onnx", path, "--json")
+    assert code == 0, io.err
+    assert json.loads(io.out)["task"] == "spatial"
+    d = registry.load(str(path))
+    assert isinstance(d.policy, OnnxPolicy) and d.task == "spatial" and d.policy.spec.reads_cctv
+    torch_agent = registry.load("spatial-stage1").policy
+    assert isinstance(torch_agent, InfraVLAAgent)
+    env = WarehouseEnv("spatial")
+    for sc in gen.spatial_testset()[:3]:
+        obs, _ = env.reset(options={"scenario": sc})
+        o = to_observation(obs, 0, sc, env.config)
+        assert np.abs(d.policy.act(o) - torch_agent.act_batch([o])[0]).max() < 1e-4
+    env.close()
+    code, io = run(capsys, "export", "--checkpoint", "spatial-stage1", "--onnx", tmp_path / "x.bin")
+    assert code == 2 and "must end in .onnx" in io.err
+    (tmp_path / "bad.onnx").write_bytes(b"not onnx")
+    code, io = run(capsys, "eval", "--checkpoint", tmp_path / "bad.onnx", "--task", "spatial", "--quiet")
+    assert code == 2 and "onnxruntime cannot load it" in io.err

@@ -7,6 +7,7 @@ A name is, in this order:
   (Python literals: numbers, strings, booleans, None, lists), returning a policy;
 - an entry point name in the group ``infravla.policies`` (a package declares
   ``[project.entry-points."infravla.policies"] my-policy = "my_pkg.policies:make"``);
+- a file ``*.onnx`` written by ``infravla export`` (run with onnxruntime);
 - a shipped checkpoint's name (``infravla checkpoints``) or a checkpoint folder.
 """
 
@@ -100,6 +101,13 @@ def load(name: str) -> Described:
         except Exception as e:  # noqa: BLE001
             raise PolicyError(f"policy {name}: cannot load the entry point {eps[name].value}: {e}") from None
         return Described(_call_factory(fn, {}, name), name, {"task": getattr(fn, "task", None)})
+    if name.endswith(".onnx"):
+        from infravla.policy.onnx import OnnxPolicy
+
+        if not Path(name).is_file():
+            raise PolicyError(f"policy {name}: no such file")
+        p = OnnxPolicy(name)
+        return Described(p, name, {"task": p.task} if p.task else {})
     from infravla.policy.agent import InfraVLAAgent
     from infravla.policy.checkpoint import load_policy
 
