@@ -5,12 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from infravla.policy.inputs import PolicyRunner, goal_features, instruction_features, to_tensors
+from infravla.policy.inputs import PolicyRunner, observation_inputs, to_tensors
 from infravla.policy.protocol import Observation, PolicySpec
-
-
-def _goal(obs: Observation):
-    return None if obs.goal is None else np.asarray(obs.goal, np.float64)
 
 
 class InfraVLAAgent:
@@ -49,11 +45,7 @@ class InfraVLAAgent:
 
     def features(self, observations: list[Observation]) -> tuple:
         """The model's numpy inputs for a batch: (onboard, goal features, instruction embeddings, cctv)."""
-        ob = np.stack([o.onboard for o in observations])
-        goal = np.stack([goal_features(o.pose, _goal(o)) for o in observations])
-        lang = np.stack([instruction_features(o.instruction) for o in observations])
-        cctv = np.stack([o.cctv_images() for o in observations]) if self.spec.reads_cctv else None
-        return ob, goal, lang, cctv
+        return observation_inputs(observations, self.spec.reads_cctv)
 
     @torch.no_grad()
     def act_batch(self, observations: list[Observation]) -> np.ndarray:

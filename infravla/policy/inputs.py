@@ -34,6 +34,15 @@ def to_tensors(onboard, goal, lang, cctv=None) -> tuple:
     return t + ((torch.as_tensor(np.asarray(cctv)),) if cctv is not None else (None,))
 
 
+def observation_inputs(observations, use_cctv: bool = True) -> tuple:
+    """A batch of ``infravla.Observation``s as the policy's numpy inputs: (onboard, goal, lang, cctv)."""
+    ob = np.stack([o.onboard for o in observations])
+    goal = np.stack([goal_features(o.pose, None if o.goal is None else np.asarray(o.goal)) for o in observations])
+    lang = np.stack([instruction_features(o.instruction) for o in observations])
+    cctv = np.stack([o.cctv_images() for o in observations]) if use_cctv else None
+    return ob, goal, lang, cctv
+
+
 def policy_inputs(obs, use_cctv: bool = True) -> tuple:
     """A WarehouseEnv observation as the policy's numpy inputs, batch of one: (onboard, goal, lang, cctv)."""
     has_goal = bool(np.any(obs["goal"]))

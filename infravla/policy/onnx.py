@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from infravla.files import atomic_path
-from infravla.policy.inputs import goal_features, instruction_features
+from infravla.policy.inputs import observation_inputs
 from infravla.policy.protocol import Observation, PolicyError, PolicySpec
 
 INPUTS = ("onboard", "goal", "instruction", "cctv")
@@ -95,12 +95,12 @@ class OnnxPolicy:
         pass
 
     def _feed(self, obs: Observation) -> dict:
-        goal = None if obs.goal is None else np.asarray(obs.goal, np.float64)
-        cctv = obs.cctv_images()[None] if self.spec.reads_cctv else np.zeros(self._cctv_shape, np.uint8)
+        ob, goal, lang, cctv = observation_inputs([obs], self.spec.reads_cctv)
+        cctv = cctv if cctv is not None else np.zeros(self._cctv_shape, np.uint8)  # the graph's input exists
         return {
-            "onboard": np.asarray(obs.onboard, np.uint8)[None],
-            "goal": goal_features(obs.pose, goal)[None],
-            "instruction": instruction_features(obs.instruction)[None].astype(np.float32),
+            "onboard": ob.astype(np.uint8),
+            "goal": goal.astype(np.float32),
+            "instruction": lang.astype(np.float32),
             "cctv": np.ascontiguousarray(cctv, np.uint8),
         }
 

@@ -15,7 +15,7 @@ offset (the output that decides a route).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -89,17 +89,8 @@ def pixel_attribution(policy, obs: Observation, method: str | None = None) -> Pi
         def forward(x: torch.Tensor) -> torch.Tensor:  # a batch of ceiling-image sets -> lateral offsets
             out = []
             for v in x:
-                o = Observation(
-                    obs.onboard,
-                    tuple(
-                        type(c)(c.name, c.position, c.target, c.fov_deg, img)
-                        for c, img in zip(obs.cctv, v.round().clamp(0, 255).to(torch.uint8).numpy())
-                    ),
-                    obs.pose,
-                    obs.goal,
-                    obs.instruction,
-                    obs.step,
-                )
+                images = v.round().clamp(0, 255).to(torch.uint8).numpy()
+                o = replace(obs, cctv=tuple(replace(c, image=img) for c, img in zip(obs.cctv, images)))
                 out.append(check_action(pol.act(o), spec, d.name, obs.step)[EXECUTED_WAYPOINT - 1, 1])
             return torch.tensor(out, dtype=torch.float32)
 
