@@ -7,15 +7,60 @@ none of torch, pybullet or Rerun.
 
 from __future__ import annotations
 
+import datetime
+import os
+import platform
 import shutil
 import statistics
 import tempfile
 import time
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
 from infravla import floorplan as fp
+
+
+def machine() -> dict:
+    """What a benchmark ran on: figures only compare within one machine (and, for ratios, one run)."""
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+        mem_kb = next(
+            int(x.split()[1]) for x in Path("/proc/meminfo").read_text().splitlines() if x.startswith("MemTotal")
+        )
+    except (OSError, StopIteration, ValueError):
+        mem_kb = 0
+    versions = {}
+    for dist in ("torch", "pybullet", "onnxruntime", "rerun-sdk", "streamlit"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            pass
+    return {
+        "cpu": cpu or platform.processor() or platform.machine(),
+        "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "memory_gib": round(mem_kb / 2**20, 1),
+        "gpu": "none used",
+        "os": platform.platform(terse=True),
+        "python": platform.python_version(),
+        "versions": versions,
+    }
+
+
+def record(name: str, command: str, figures: dict) -> dict:
+    """One benchmark run as saved by ``infravla bench NAME --out FILE``."""
+    return {
+        "bench": name,
+        "command": command,
+        "date": datetime.date.today().isoformat(),
+        "machine": machine(),
+        "figures": figures,
+    }
 
 
 def bench_sim(repeats: int = 30) -> dict:
@@ -581,7 +626,7 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
         shutil.rmtree(tmp, ignore_errors=True)
     warm = runs[1:] or runs
     return {
-        "machine": "this one, headless Chromium with software WebGL (SwiftShader)",
+        "renderer": "headless Chromium with software WebGL (SwiftShader)",
         "page_load_s": round(page_s, 2),
         "runs": runs,
         "first_image_s_warm": warm[-1]["first_image_s"],

@@ -328,6 +328,9 @@ class Bench(_Json):
     """which benchmark"""
     workers: int = 2
     """datagen: worker processes"""
+    out: str | None = None
+    """also write the figures with the machine, the date and the command as one JSON file (docs/results/bench/NAME.json
+    is what docs/benchmarks.md is built from)"""
 
 
 def _check_limit(limit) -> None:
@@ -473,10 +476,16 @@ def cmd_dataset_stats(a: DatasetStats) -> int:
 
 
 def cmd_bench(a: Bench) -> int:
-    from infravla.bench import BENCHES
+    from infravla.bench import BENCHES, record
 
+    if a.out:
+        check_writable_file(a.out, "--out")
     kwargs = {"workers": a.workers} if a.name == "datagen" else {}
-    _emit(BENCHES[a.name](**kwargs), a.json, width=36)
+    figures = BENCHES[a.name](**kwargs)
+    _emit(figures, a.json, width=36)
+    if a.out:
+        command = f"infravla bench {a.name}" + (f" --workers {a.workers}" if a.name == "datagen" else "")
+        _write_report(a.out, record(a.name, command, figures))
     return 0
 
 
