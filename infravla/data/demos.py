@@ -133,6 +133,22 @@ def supervisor_labels(poses: np.ndarray, pursuits: list[PurePursuit], horizon: i
     return out
 
 
+def _record_frame(world, pose: tuple, onboard: list, cctv: list) -> None:
+    """The on-board and ceiling images at ``pose``, when the demonstration records images."""
+    if world is not None:
+        world.set_robot_pose(*pose)
+        onboard.append(world.render_onboard())
+        cctv.append(world.render_cctv())
+
+
+def _disturbance_at(disturbance, step: int, obstacles, x: float, y: float, clearance: float) -> float:
+    """The turn-rate offset injected at ``step``: none past the sequence's end or within ``clearance`` m
+    of an obstacle."""
+    if disturbance is None or step >= len(disturbance) or obstacles.distance(x, y) <= clearance:
+        return 0.0
+    return float(disturbance[step])
+
+
 def run_supervisor(
     scenario: Scenario,
     world=None,
@@ -163,25 +179,17 @@ def run_supervisor(
         poses.append((x, y, yaw))
         if disturbance is not None:  # the relabelling restarts the supervisor from each frame's state
             pursuits.append(copy.copy(pp))
-        if world is not None:
-            world.set_robot_pose(x, y, yaw)
-            onboard.append(world.render_onboard())
-            cctv.append(world.render_cctv())
+        _record_frame(world, (x, y, yaw), onboard, cctv)
         if finished:
             commands.append((0.0, 0.0))
             break
-        offset = 0.0
-        if disturbance is not None and step < len(disturbance) and obstacles.distance(x, y) > disturbance_clearance:
-            offset = float(disturbance[step])
+        offset = _disturbance_at(disturbance, step, obstacles, x, y, disturbance_clearance)
         x, y, yaw, (vs, ws), finished, collision = _drive_interval(pp, x, y, yaw, obstacles, offset, trace)
         commands.append((vs / fp.SUBSTEPS, ws / fp.SUBSTEPS))
         if collision:
             poses.append((x, y, yaw))
             commands.append((0.0, 0.0))
-            if world is not None:
-                world.set_robot_pose(x, y, yaw)
-                onboard.append(world.render_onboard())
-                cctv.append(world.render_cctv())
+            _record_frame(world, (x, y, yaw), onboard, cctv)  # the frame of the collision
             break
         if finished and len(poses) and poses[-1] == (x, y, yaw):
             # Stopped exactly on a frame boundary: that frame is already the last.

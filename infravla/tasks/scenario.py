@@ -266,10 +266,8 @@ def _entries(doc: dict, key: str, allowed: set[str]):
         yield where, entry
 
 
-def _parse(doc) -> Scenario:
-    if not isinstance(doc, dict):
-        raise ScenarioError("<document>", f"must be a JSON object (a scenario), got {type(doc).__name__}")
-    _check_keys(doc, _TOP_FIELDS, "")
+def _header(doc: dict) -> tuple[str, str | None, int | None]:
+    """The schema (checked), the task, the name and the seed."""
     schema = doc.get("schema", SCHEMA)
     if schema != SCHEMA:
         raise ScenarioError("schema", f"unsupported schema {show(schema)} (this version reads {SCHEMA!r})")
@@ -284,10 +282,11 @@ def _parse(doc) -> Scenario:
         raise ScenarioError("seed", f"must be an integer, got {show(seed)}")
     if seed is not None and not -(2**63) <= seed < 2**64:
         raise ScenarioError("seed", f"{show(seed)} is out of range (a 64-bit integer)")
-    if "start" not in doc:
-        raise ScenarioError("start", "is required")
-    start = _pose(doc["start"], "start")
+    return task, name, seed
 
+
+def _objects(doc: dict) -> list[PlacedObject]:
+    """The placed objects: known kinds, each once, on the floor and clear of the shelves."""
     objects: list[PlacedObject] = []
     for where, o in _entries(doc, "objects", {"kind", "x", "y", "yaw"}):
         kind = o.get("kind")
@@ -306,7 +305,11 @@ def _parse(doc) -> Scenario:
                     f"the {geo.OBJECT_NAMES[kind]} at ({obj.x:.2f}, {obj.y:.2f}) is inside shelf {shelf.label.split(':')[1]}",
                 )
         objects.append(obj)
+    return objects
 
+
+def _blockers(doc: dict) -> list[Blocker]:
+    """The blockers: known aisles, each once, each fitting inside its aisle."""
     blockers: list[Blocker] = []
     for where, b in _entries(doc, "blockers", {"aisle", "x"}):
         aisle = b.get("aisle")
@@ -324,7 +327,11 @@ def _parse(doc) -> Scenario:
                 f"{where}.x", f"blocker at x={x:.2f} does not fit in aisle {aisle}: x must lie in [{lo:.2f}, {hi:.2f}]"
             )
         blockers.append(Blocker(aisle, x))
+    return blockers
 
+
+def _check_overlaps(objects: list[PlacedObject], blockers: list[Blocker]) -> None:
+    """No two objects or blockers overlap."""
     # the field path for the CLI, the thing by name for people: "the box overlaps the barrel (objects[0])"
     shapes = [(f"objects[{i}]", f"the {geo.OBJECT_NAMES[o.kind]}", o.shape()) for i, o in enumerate(objects)]
     shapes += [
@@ -336,40 +343,64 @@ def _parse(doc) -> Scenario:
             if wa != wb and _overlaps(a, b):
                 raise ScenarioError(wb, f"{nb} overlaps {na} ({wa})")
 
+
+def _semantic_target(doc: dict, objects: list[PlacedObject]) -> tuple[str, str]:
+    """The target object and the instruction (the template's when none is given); one object per aisle."""
+    if doc.get("goal") is not None:
+        raise ScenarioError("goal", "a semantic scenario names a target object, not a goal pose")
+    by_aisle: dict[str, str] = {}
+    for i, o in enumerate(objects):
+        a = fp.aisle_at(o.x, o.y)
+        if a is not None:
+            if a in by_aisle:
+                raise ScenarioError(
+                    f"objects[{i}]",
+                    f"the {geo.OBJECT_NAMES[o.kind]} and the {geo.OBJECT_NAMES[by_aisle[a]]} are both in aisle {a}; the semantic task has one object per aisle",
+                )
+            by_aisle[a] = o.kind
+    target = doc.get("target")
+    if target is None:
+        raise ScenarioError("target", "is required for the semantic task")
+    if target not in geo.OBJECT_KINDS:
+        raise ScenarioError("target", f"unknown object {show(target)} (known: {', '.join(geo.OBJECT_KINDS)})")
+    if not any(o.kind == target for o in objects):
+        raise ScenarioError("target", f"{show(target)} is not among the scenario's objects")
+    instruction = doc.get("instruction")
+    if instruction is None:
+        instruction = default_instruction(target)
+    if not isinstance(instruction, str) or not instruction.strip():
+        raise ScenarioError("instruction", "must be a non-empty string")
+    return target, instruction
+
+
+def _spatial_goal(doc: dict) -> Pose2D:
+    """The goal pose; a spatial scenario names no target object or instruction."""
+    for key in ("target", "instruction"):
+        if doc.get(key) is not None:
+            raise ScenarioError(key, "a spatial scenario has a goal pose, not a target object or instruction")
+    if doc.get("goal") is None:
+        raise ScenarioError("goal", "is required for the spatial task")
+    return _pose(doc["goal"], "goal")
+
+
+def _parse(doc) -> Scenario:
+    """A validated Scenario from a decoded JSON document; the first problem found is a ScenarioError
+    naming its field."""
+    if not isinstance(doc, dict):
+        raise ScenarioError("<document>", f"must be a JSON object (a scenario), got {type(doc).__name__}")
+    _check_keys(doc, _TOP_FIELDS, "")
+    task, name, seed = _header(doc)
+    if "start" not in doc:
+        raise ScenarioError("start", "is required")
+    start = _pose(doc["start"], "start")
+    objects = _objects(doc)
+    blockers = _blockers(doc)
+    _check_overlaps(objects, blockers)
     target = instruction = goal = None
     if task == "semantic":
-        if doc.get("goal") is not None:
-            raise ScenarioError("goal", "a semantic scenario names a target object, not a goal pose")
-        by_aisle: dict[str, str] = {}
-        for i, o in enumerate(objects):
-            a = fp.aisle_at(o.x, o.y)
-            if a is not None:
-                if a in by_aisle:
-                    raise ScenarioError(
-                        f"objects[{i}]",
-                        f"the {geo.OBJECT_NAMES[o.kind]} and the {geo.OBJECT_NAMES[by_aisle[a]]} are both in aisle {a}; the semantic task has one object per aisle",
-                    )
-                by_aisle[a] = o.kind
-        target = doc.get("target")
-        if target is None:
-            raise ScenarioError("target", "is required for the semantic task")
-        if target not in geo.OBJECT_KINDS:
-            raise ScenarioError("target", f"unknown object {show(target)} (known: {', '.join(geo.OBJECT_KINDS)})")
-        if not any(o.kind == target for o in objects):
-            raise ScenarioError("target", f"{show(target)} is not among the scenario's objects")
-        instruction = doc.get("instruction")
-        if instruction is None:
-            instruction = default_instruction(target)
-        if not isinstance(instruction, str) or not instruction.strip():
-            raise ScenarioError("instruction", "must be a non-empty string")
+        target, instruction = _semantic_target(doc, objects)
     else:
-        for key in ("target", "instruction"):
-            if doc.get(key) is not None:
-                raise ScenarioError(key, "a spatial scenario has a goal pose, not a target object or instruction")
-        if doc.get("goal") is None:
-            raise ScenarioError("goal", "is required for the spatial task")
-        goal = _pose(doc["goal"], "goal")
-
+        goal = _spatial_goal(doc)
     sc = Scenario(task, start, tuple(objects), tuple(blockers), target, instruction, goal, name, seed)
     obstacles = sc.obstacles()
     _check_robot_pose(start, obstacles, "start")

@@ -424,42 +424,23 @@ def _load_resume(out: Path, model, opt) -> tuple[int, list]:
 
 
 def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
+    """Train a policy on ``cfg.data`` (and ``cfg.recovery``) into ``out_dir``: the policy, its LoRA adapters,
+    the learning curve (JSON, PNG and a Rerun recording of the scalars). A run that finds a resume point
+    in ``out_dir`` continues from it and ends with the same weights as an uninterrupted one."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    demos = Dataset(cfg.data, split="train")
-    if len(demos) == 0:
-        raise ValueError(f"{cfg.data}: the training split has no frames")
-    val = Dataset(cfg.data, split="val")
-    parts = [demos]
-    for path in [cfg.recovery] if isinstance(cfg.recovery, str) else cfg.recovery or []:
-        rec = Dataset(path)
-        if rec.meta.get("kind") != "recovery":
-            raise ValueError(f"{path}: not a recovery dataset (infravla mine-recovery writes one)")
-        parts.append(rec)
+    parts, val = _training_data(cfg)
     ds = ConcatFrames(parts)
     weights = frame_weights(cfg, ds)
     model = build_policy(cfg)
-    use_cctv = (model.base_model.model if cfg.lora else model).cfg.use_cctv
-    base_model = model.base_model.model if cfg.lora else model
-    stems = None
-    if base_model.cfg.freeze_vision_stem:
-        stems = [
-            encode_dataset(base_model, p, "train" if i == 0 else None, use_cctv, progress=progress)
-            for i, p in enumerate(parts)
-        ]
-    batcher = FrameBatcher(ds, use_cctv, cfg.goals, stems)
-    val_batcher = _val_batcher(base_model, val, use_cctv, cfg.goals, progress) if len(val) else None
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=cfg.lr)
+    base = model.base_model.model if cfg.lora else model
+    batcher, val_batcher = _batchers(cfg, base, parts, ds, val, progress)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
     start, curve = _load_resume(out, model, opt)
-    aliases = phrasings = None
-    if cfg.instruction_phrasings > 0:
-        phrasings = PhrasingTable()
-    elif cfg.instruction_aliases > 0:
-        aliases = AliasTable()
+    augment = _instruction_augmentation(cfg)
     val_idx = rng.choice(len(val), min(cfg.val_frames, len(val)), replace=False) if len(val) else None
     # Scalars where people watch training: `rerun runs/X/train.rrd` follows a run in progress (a resumed
     # run rewrites the file from its recorded curve first).
@@ -471,27 +452,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     for step in bar:
         step_rng = np.random.default_rng([cfg.seed, step])  # resumable: step k draws the same batch
         idx = step_rng.choice(len(ds), cfg.batch, p=weights)
+        # counterfactual partners ride along in the same batch, after the drawn frames
         paired = np.flatnonzero(ds.partner[idx] >= 0) if cfg.pair_weight > 0 else np.zeros(0, np.int64)
         x, target, _ = batcher(np.concatenate([idx, ds.partner[idx[paired]]]))
-        if phrasings is not None:
-            x = (*x[:2], phrasings.apply(x[2], cfg.instruction_phrasings, cfg.instruction_aliases, step_rng), *x[3:])
-        elif aliases is not None:
-            x = (*x[:2], aliases.apply(x[2], cfg.instruction_aliases, step_rng), *x[3:])
-        if cfg.instruction_noise > 0:
-            x = (*x[:2], noisy_instructions(x[2], cfg.instruction_noise, step_rng), *x[3:])
+        x = (*x[:2], augment(x[2], step_rng), *x[3:])
         lr = learning_rate(cfg, step)
-        for g in opt.param_groups:
-            g["lr"] = lr
-        model.train()
-        pred = model(*x)
-        b = len(idx)
-        loss = waypoint_loss(pred[:b], target[:b], cfg.smooth_weight)
-        if len(paired):
-            loss = loss + cfg.pair_weight * pair_difference_loss(pred[paired], pred[b:], target[paired], target[b:])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        rec = {"step": step + 1, "loss": round(float(loss.detach()), 5)}
+        loss = _optimise(model, opt, cfg, lr, x, target, len(idx), paired)
+        rec = {"step": step + 1, "loss": round(loss, 5)}
         if val_batcher is not None and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps):
             rec.update(_validate(model, val_batcher, val_idx, cfg.smooth_weight))
         curve.append(rec)
@@ -501,13 +468,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
             _save_resume(out, step + 1, model, opt, curve)
             plot_learning_curve(curve, out / "curve.png")  # the picture so far
     scalars.close()
-    base = model.base_model.model if cfg.lora else model
-    if cfg.lora:  # the adapters alone, in peft's own format, before save_policy merges them
-        model.save_pretrained(str(out / "adapters"))
-    task = None if cfg.goals == "base" else ds.task  # the base policy is pretrained for both tasks
-    save_policy(model, out / "policy", meta={"task": task, "train": asdict(cfg), "steps": cfg.steps})
-    (out / "curve.json").write_text(json.dumps(curve) + "\n")
-    plot_learning_curve(curve, out / "curve.png")
+    _save_trained(cfg, model, ds.task, curve, out)
     return {
         "out": str(out),
         "steps": cfg.steps,
@@ -515,6 +476,79 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         "final": curve[-1] if curve else {},
         "use_cctv": base.cfg.use_cctv,
     }
+
+
+def _training_data(cfg: TrainConfig) -> tuple[list[Dataset], Dataset]:
+    """The datasets a run trains on (the demonstrations' train split, then each recovery set) and the
+    demonstrations' validation split."""
+    demos = Dataset(cfg.data, split="train")
+    if len(demos) == 0:
+        raise ValueError(f"{cfg.data}: the training split has no frames")
+    parts = [demos]
+    for path in [cfg.recovery] if isinstance(cfg.recovery, str) else cfg.recovery or []:
+        rec = Dataset(path)
+        if rec.meta.get("kind") != "recovery":
+            raise ValueError(f"{path}: not a recovery dataset (infravla mine-recovery writes one)")
+        parts.append(rec)
+    return parts, Dataset(cfg.data, split="val")
+
+
+def _batchers(cfg: TrainConfig, base, parts: list, ds: ConcatFrames, val: Dataset, progress: bool):
+    """Training and validation batchers; with a frozen stem both read its features, computed once."""
+    use_cctv = base.cfg.use_cctv
+    stems = None
+    if base.cfg.freeze_vision_stem:
+        stems = [
+            encode_dataset(base, p, "train" if i == 0 else None, use_cctv, progress=progress)
+            for i, p in enumerate(parts)
+        ]
+    batcher = FrameBatcher(ds, use_cctv, cfg.goals, stems)
+    val_batcher = _val_batcher(base, val, use_cctv, cfg.goals, progress) if len(val) else None
+    return batcher, val_batcher
+
+
+def _instruction_augmentation(cfg: TrainConfig):
+    """``augment(instructions, step_rng)``: the training-time rewrites of a batch's instruction embeddings
+    (other phrasings or object aliases, then noise), each drawn from the step's generator."""
+    phrasings = PhrasingTable() if cfg.instruction_phrasings > 0 else None
+    aliases = AliasTable() if phrasings is None and cfg.instruction_aliases > 0 else None
+
+    def augment(instructions, step_rng):
+        if phrasings is not None:
+            instructions = phrasings.apply(instructions, cfg.instruction_phrasings, cfg.instruction_aliases, step_rng)
+        elif aliases is not None:
+            instructions = aliases.apply(instructions, cfg.instruction_aliases, step_rng)
+        if cfg.instruction_noise > 0:
+            instructions = noisy_instructions(instructions, cfg.instruction_noise, step_rng)
+        return instructions
+
+    return augment
+
+
+def _optimise(model, opt, cfg: TrainConfig, lr: float, x, target, b: int, paired) -> float:
+    """One optimiser step on a batch whose first ``b`` frames were drawn and whose rest are the partners
+    of the frames at ``paired``; returns the loss."""
+    for g in opt.param_groups:
+        g["lr"] = lr
+    model.train()
+    pred = model(*x)
+    loss = waypoint_loss(pred[:b], target[:b], cfg.smooth_weight)
+    if len(paired):
+        loss = loss + cfg.pair_weight * pair_difference_loss(pred[paired], pred[b:], target[paired], target[b:])
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    return float(loss.detach())
+
+
+def _save_trained(cfg: TrainConfig, model, task: str, curve: list, out: Path) -> None:
+    """The finished run: the adapters alone (peft's format), the merged policy, the curve and its plot."""
+    if cfg.lora:  # before save_policy merges them
+        model.save_pretrained(str(out / "adapters"))
+    task = None if cfg.goals == "base" else task  # the base policy is pretrained for both tasks
+    save_policy(model, out / "policy", meta={"task": task, "train": asdict(cfg), "steps": cfg.steps})
+    (out / "curve.json").write_text(json.dumps(curve) + "\n")
+    plot_learning_curve(curve, out / "curve.png")
 
 
 def _val_batcher(policy, val: Dataset, use_cctv: bool, goals: str, progress: bool) -> FrameBatcher:
