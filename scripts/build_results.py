@@ -1,7 +1,10 @@
-"""Build docs/results.md, and the results block of README.md, from the JSON files in docs/results/.
+"""Build docs/results.md, README.md's results block and docs/benchmarks.md from the JSON files in docs/results/.
 
-    python scripts/build_results.py --write   # rewrite docs/results.md and README.md's results block
-    python scripts/build_results.py --check   # exit 1 if either differs from what --write would write
+    python scripts/build_results.py --write   # rewrite the three
+    python scripts/build_results.py --check   # exit 1 if any differs from what --write would write
+
+docs/benchmarks.md comes from docs/results/bench/*.json (``infravla bench NAME --out FILE``); what it
+shows is declared in scripts/benchmarks_page.py.
 
 Every figure on the page is read from docs/results/*.json (each file is keyed by run name; a run is an
 evaluation summary such as {"rollouts", "sr", "route_share", "clearance_m", "decision_share", ...}).
@@ -24,11 +27,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
+import benchmarks_page  # noqa: E402
 from seed_summary import METRICS, fmt, summarize  # noqa: E402
 
 RESULTS_DIR = ROOT / "docs" / "results"
 PAGE = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
+BENCH_PAGE = ROOT / "docs" / "benchmarks.md"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 # kind: (scale, decimal places, unit) as seed_summary prints them; "int" is printed as is
@@ -793,28 +798,24 @@ def readme_with_block(text: str, block: str) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     g = ap.add_mutually_exclusive_group(required=True)
-    g.add_argument("--write", action="store_true", help="write docs/results.md and README.md's results block")
-    g.add_argument("--check", action="store_true", help="exit 1 if either differs from what --write would write")
+    g.add_argument("--write", action="store_true", help="write the results pages and README.md's results block")
+    g.add_argument("--check", action="store_true", help="exit 1 if any differs from what --write would write")
     a = ap.parse_args(argv)
     cache: dict = {}
-    page = build_page(cache)
     readme_old = README.read_text()
-    readme = readme_with_block(readme_old, build_readme_block(cache))
-    page_old = PAGE.read_text() if PAGE.exists() else ""
-    if a.write:
-        if page != page_old:
-            PAGE.write_text(page)
-        if readme != readme_old:
-            README.write_text(readme)
-        return 0
-    stale = [
-        str(p.relative_to(ROOT)) for p, new, old in ((PAGE, page, page_old), (README, readme, readme_old)) if new != old
+    pages = [
+        (PAGE, build_page(cache)),
+        (README, readme_with_block(readme_old, build_readme_block(cache))),
+        (BENCH_PAGE, benchmarks_page.build(RESULTS_DIR)),
     ]
-    if stale:
-        print(
-            f"build_results: {', '.join(stale)} out of date; run python scripts/build_results.py --write",
-            file=sys.stderr,
-        )
+    changed = [(p, new) for p, new in pages if new != (p.read_text() if p.exists() else "")]
+    if a.write:
+        for p, new in changed:
+            p.write_text(new)
+        return 0
+    if changed:
+        stale = ", ".join(str(p.relative_to(ROOT)) for p, _ in changed)
+        print(f"build_results: {stale} out of date; run python scripts/build_results.py --write", file=sys.stderr)
         return 1
     return 0
 

@@ -78,6 +78,7 @@ def test_links_of_the_built_pages_resolve():
         ROOT / "recordings" / "README.md",
         ROOT / "docs" / "results.md",
         ROOT / "docs" / "guide.md",
+        ROOT / "docs" / "benchmarks.md",
         *sorted((ROOT / "docs" / "notebook").glob("*.md")),
     ]
     bad = []
@@ -100,3 +101,58 @@ def test_notebook_index_lists_every_entry():
     for entry in nb.glob("*.md"):
         if entry.name != "README.md":
             assert f"]({entry.name})" in index, entry.name
+
+
+def _bench_record(name: str, figures: dict) -> dict:
+    from infravla.bench import record
+
+    return record(name, f"infravla bench {name}", figures)
+
+
+def test_benchmarks_page_judges_each_target_on_the_saved_figure(tmp_path):
+    b = _build_results()
+    (tmp_path / "bench").mkdir()
+    figures = {"attribution_s_per_frame": 0.7, "swap_probe_s": 75.0, "probe_end_to_end_s": 20.0}
+    (tmp_path / "bench" / "probes.json").write_text(json.dumps(_bench_record("probes", figures)))
+    page = b.benchmarks_page.build(tmp_path)
+    rows = {line.split("|")[1].strip(" `"): line for line in page.splitlines() if line.startswith("| `")}
+    assert "**met**" in rows["attribution_s_per_frame"]
+    assert "**not met**" in rows["swap_probe_s"] and "| 75.0 |" in rows["swap_probe_s"]
+    assert "**met**" in rows["probe_end_to_end_s"]
+    # a benchmark with no saved run says so instead of showing old figures
+    assert page.count("Not run yet.") == len(b.benchmarks_page.BENCHES) - 1
+
+
+def test_benchmarks_page_covers_every_benchmark():
+    from infravla.bench import BENCHES
+
+    b = _build_results()
+    assert [x.name for x in b.benchmarks_page.BENCHES] == list(BENCHES)
+    for x in b.benchmarks_page.BENCHES:
+        saved = ROOT / "docs" / "results" / "bench" / f"{x.name}.json"
+        assert saved.is_file(), f"no saved run of bench {x.name}: infravla bench {x.name} --out {saved}"
+        figures = json.loads(saved.read_text())["figures"]
+        assert {t.figure for t in x.targets} <= set(figures), x.name
+
+
+def test_bench_out_saves_the_machine_with_the_figures(tmp_path):
+    out = tmp_path / "sim.json"
+    r = subprocess.run(
+        [sys.executable, "-m", "infravla.cli", "bench", "sim", "--out", str(out)], capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    rec = json.loads(out.read_text())
+    assert rec["bench"] == "sim" and rec["command"] == "infravla bench sim"
+    assert rec["machine"]["cores"] >= 1 and rec["machine"]["cpu"]
+    assert rec["figures"]["render_ms_per_cctv_view"] > 0
+    assert list(tmp_path.iterdir()) == [out]  # nothing else left behind
+
+
+def test_bench_out_to_an_unwritable_path_fails_before_the_run(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "infravla.cli", "bench", "policy", "--out", "/proc/nowhere/policy.json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--out" in r.stderr, r.stderr
