@@ -290,7 +290,8 @@ class Rollout(_Json, _Quiet):
     max_steps: int = 150
     """decision steps (3 Hz) before the rollout is cut off"""
     attribution_every: int = 0
-    """log integrated-gradients attribution over the tokens every N steps (0: never; about 1 s each)"""
+    """log attribution every N steps (0: never): integrated gradients over an InfraVLA checkpoint's tokens
+    (about 1 s each), over the ceiling pixels of another differentiable policy, occlusion for a black box"""
     live: str | None = None
     """also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy"""
 
@@ -328,6 +329,9 @@ class Bench(_Json):
     """which benchmark"""
     workers: int = 2
     """datagen: worker processes"""
+    checkpoint: str | None = None
+    """policy, probes, workbench: the policy to measure (a shipped name or folder, module:factory, a plugin,
+    FILE.onnx); policy without it: fresh InfraVLA models with and without CCTV, side by side"""
     out: str | None = None
     """also write the figures with the machine, the date and the command as one JSON file (docs/results/bench/NAME.json
     is what docs/benchmarks.md is built from)"""
@@ -477,14 +481,21 @@ def cmd_dataset_stats(a: DatasetStats) -> int:
 
 def cmd_bench(a: Bench) -> int:
     from infravla.bench import BENCHES, record
+    from infravla.policy import registry
 
     if a.out:
         check_writable_file(a.out, "--out")
-    kwargs = {"workers": a.workers} if a.name == "datagen" else {}
+    kwargs, command = {}, f"infravla bench {a.name}"
+    if a.name == "datagen":
+        kwargs, command = {"workers": a.workers}, f"{command} --workers {a.workers}"
+    if a.checkpoint is not None:
+        if a.name not in ("policy", "probes", "workbench"):
+            raise CLIError(f"--checkpoint: bench {a.name} measures no policy (policy, probes and workbench do)")
+        registry.load(a.checkpoint)  # a policy that does not load is one line before the benchmark runs
+        kwargs, command = {"checkpoint": a.checkpoint}, f"{command} --checkpoint {a.checkpoint}"
     figures = BENCHES[a.name](**kwargs)
     _emit(figures, a.json, width=36)
     if a.out:
-        command = f"infravla bench {a.name}" + (f" --workers {a.workers}" if a.name == "datagen" else "")
         _write_report(a.out, record(a.name, command, figures))
     return 0
 

@@ -449,7 +449,7 @@ def test_a_reload_re_attaches_to_the_running_rollout(at):
 def test_a_users_own_policy_runs_in_the_workbench(tmp_path):
     """A policy that is not part of the package (examples/rule_based.py), named with --policy: offered in
     the selectors of its task, rolled out side by side with a shipped checkpoint, recorded, and its
-    swap view drawn; the attribution page offers only the checkpoints whose tokens it can attribute."""
+    swap view drawn, and one step attributed over its ceiling pixels into a recording."""
     root = str(Path(APP).resolve().parents[1])
     sys.path.insert(0, root)  # examples/ is importable from the project folder, as in the app
     try:
@@ -473,8 +473,16 @@ def test_a_users_own_policy_runs_in_the_workbench(tmp_path):
         verify_recording(tmp_path / "recordings" / "run.rrd")
         at.sidebar.radio(key="page").set_value("Counterfactual swap").run()
         assert not at.exception and not _errors(at)
+        # a black box is attributed over its ceiling pixels by occlusion, drawn and logged like the tokens
         at.sidebar.radio(key="page").set_value("Attribution").run()
+        assert not at.exception and not _errors(at)
+        assert any("Policy: **examples.rule_based:make**" in m.value for m in at.markdown)
+        assert at.selectbox(key="attr_method").options == ["ceiling pixels (occlusion, any policy)"]
+        at.slider(key="attr_step").set_value(2).run()
+        at.button(key="attr_log").click().run()
         assert not at.exception
-        assert any("Checkpoint: **spatial-" in m.value for m in at.markdown)  # not the rule-based policy
+        side = next((tmp_path / "recordings").glob("*.attribution.rrd"))
+        verify_recording(side)
+        assert {"/attribution/pixel_heatmaps", "/attribution/pixel_shares/NW"} <= recording_entities(side)
     finally:
         sys.path.remove(root)

@@ -40,6 +40,16 @@ class PixelAttribution:
     def top_view(self) -> str:
         return max(self.view_shares, key=self.view_shares.get)
 
+    @property
+    def label(self) -> str:
+        return {"integrated_gradients": "integrated gradients", "occlusion": "occlusion"}[self.method]
+
+    def share_maps(self) -> dict[str, np.ndarray]:
+        """Each patch's share of the frame's total |attribution|, so a view's map sums to its share (the
+        unit the token maps are drawn in)."""
+        total = sum(float(m.sum()) for m in self.patch_maps.values()) or 1.0
+        return {k: m / total for k, m in self.patch_maps.items()}
+
     def to_dict(self) -> dict:
         return {
             "method": self.method,
@@ -102,3 +112,28 @@ def pixel_attribution(policy, obs: Observation, method: str | None = None) -> Pi
         raise ValueError(f"method must be integrated_gradients or occlusion, not {method!r}")
     shares, maps = _pooled(attr.detach().numpy(), names)
     return PixelAttribution(method, shares, maps, round(change, 6))
+
+
+def pixel_figure(cctv: np.ndarray, pa: PixelAttribution, pose=None, camera_names=None, sim=None, title=None):
+    """The ceiling views with each patch's share of |attribution| over them, one colour scale and a colour
+    bar, the robot marked where ``pose`` is given: the token attribution's picture
+    (:func:`infravla.probes.attribution.attribution_figure`) for pixel attribution. A matplotlib Figure."""
+    from infravla.plotting import attribution_figure as figure
+    from infravla.probes.attribution import cctv_pixels
+
+    names = list(camera_names or pa.patch_maps)
+    maps = pa.share_maps()
+    robot = None
+    if pose is not None:
+        px = cctv_pixels(float(pose[0]), float(pose[1]), size=int(cctv.shape[1]), sim=sim)
+        robot = [px[i] if i < len(px) else None for i in range(len(names))]
+    return figure(
+        list(cctv[: len(names)]),
+        [maps[n] for n in names],
+        names,
+        robot=robot,
+        ncols=min(2, len(names)),
+        title=title or f"{pa.label} on the ceiling pixels (lateral offset of the executed waypoint)",
+        cbar_label=f"share of |attribution| per {PATCH_PX} px patch",
+        notes=[f"{100 * pa.view_shares[n]:.1f} %" for n in names],
+    )

@@ -18,6 +18,7 @@ logged as (x, -y): north stays up.
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import shutil
@@ -42,7 +43,7 @@ from infravla.policy.registry import as_policy
 from infravla.probes.attribution import attribute, attribution_figure
 from infravla.probes.counterfactual import SwappedViews
 from infravla.sim.config import SimConfig
-from infravla.sim.env import WarehouseEnv
+from infravla.sim.env import WarehouseEnv, to_observation
 from infravla.supervisor.planner import plan as make_plan
 from infravla.tasks.goals import SUCCESS_RADIUS, goal_point
 from infravla.tasks.scenario import Scenario
@@ -152,6 +153,8 @@ class RolloutRecorder:
         attribution_every: int = 0,
         latest: str | Path | None = None,
         tag: str | None = None,
+        policy=None,
+        sim: SimConfig | None = None,
     ):
         import rerun as rr
 
@@ -159,7 +162,10 @@ class RolloutRecorder:
         self.scenario = scenario
         self.title = title or scenario.name or scenario.task
         self.tag = tag
-        self.model = model
+        self.model = model  # an InfraVLA model: attribution over its tokens
+        self.policy = policy  # any other policy that reads the ceiling views: attribution over their pixels
+        self.sim = sim or SimConfig()  # the views' cameras, for the policy's observations
+        self._twin = None
         self.attribution_every = int(attribution_every)
         self.attributions: dict[int, object] = {}
         self.save = Path(save) if save else None
@@ -301,17 +307,47 @@ class RolloutRecorder:
         rec.log("plan/waypoints", rr.Points2D(pts, radii=0.12, colors=colors))
         rec.log("metrics/speed_mps", rr.Scalars(command[0]))
         rec.log("metrics/turn_rate_radps", rr.Scalars(command[1]))
-        if (
-            self.model is not None
-            and self.attribution_every > 0
-            and t % self.attribution_every == 0
-            and self.model.cfg.use_cctv
-        ):
+        if self.attribution_every > 0 and t % self.attribution_every == 0 and self._attributable():
             self.log_attribution(t, seen)
 
-    def log_attribution(self, t: int, seen: dict, output: str = "lateral5"):
-        """Attribute step ``t``'s prediction over its tokens and log the shares and heat maps at ``t``."""
+    def _attributable(self) -> bool:
+        if self.model is not None:
+            return bool(self.model.cfg.use_cctv)
+        return self.policy is not None and bool(self.policy.policy.spec.reads_cctv)
 
+    def _attribution_twin(self):
+        """A policy of its own for attribution: occlusion calls ``act`` many times on one frame, which must
+        not move the state of the policy that drives the rollout."""
+        if self._twin is None:
+            from infravla.policy.registry import load
+
+            try:
+                self._twin = load(self.policy.name)
+            except UserError:  # an object handed over directly, not loadable by name
+                self._twin = copy.deepcopy(self.policy)
+        return self._twin
+
+    def log_attribution(self, t: int, seen: dict, output: str = "lateral5"):
+        """Attribute step ``t``'s prediction and log the shares and heat maps at ``t``: over the tokens of an
+        InfraVLA model, else over the ceiling pixels (``infravla.probes.pixels``; ``output`` is then the
+        executed waypoint's lateral offset)."""
+        if self.model is None:
+            from infravla.probes.pixels import pixel_attribution  # (lazy: captum loads only where used)
+
+            twin = self._attribution_twin()
+            obs = to_observation(seen, t, self.scenario, self.sim, True)
+            pa = pixel_attribution(twin, obs)
+            self.attributions[t] = pa
+            self._time(t)
+            for k, v in pa.view_shares.items():
+                self.rec.log(f"attribution/pixel_shares/{k}", self.rr.Scalars(v))
+            self.rec.log(
+                "attribution/pixel_heatmaps",
+                self.rr.EncodedImage(
+                    contents=_jpeg(pixel_heatmap_grid(seen["cctv"], pa, seen.get("pose"))), media_type="image/jpeg"
+                ),
+            )
+            return pa
         att = attribute(self.model, *policy_inputs(seen, self.model.cfg.use_cctv), output=output)
         self.attributions[t] = att
         self._time(t)
@@ -392,11 +428,19 @@ def heatmap_grid(cctv: np.ndarray, att, pose=None) -> np.ndarray:
     return figure_rgb(attribution_figure(cctv, att, pose, camera_names=CAMERAS, ncols=2))
 
 
+def pixel_heatmap_grid(cctv: np.ndarray, pa, pose=None) -> np.ndarray:
+    """:func:`heatmap_grid` for a pixel attribution (``infravla.probes.pixels``): each patch's share."""
+    from infravla.probes.pixels import pixel_figure  # (lazy: captum loads only where pixels are attributed)
+
+    return figure_rgb(pixel_figure(cctv, pa, pose, camera_names=CAMERAS))
+
+
 def append_attribution(
     recording_id: str, t: int, seen: dict, att, save: str | Path | None = None, live_uri: str | None = None
 ) -> Path | None:
-    """Log one step's attribution into an existing recording (same recording id: the viewer merges it, and
-    ``rerun run.rrd run.attribution.rrd`` shows both); saved atomically to ``save``."""
+    """Log one step's attribution (over the tokens, or a ``PixelAttribution`` over the ceiling pixels) into
+    an existing recording (same recording id: the viewer merges it, and ``rerun run.rrd
+    run.attribution.rrd`` shows both); saved atomically to ``save``."""
     import rerun as rr
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
@@ -412,13 +456,25 @@ def append_attribution(
     rec.set_sinks(*sinks)
     rec.set_time("step", sequence=t)
     rec.set_time("sim_time", duration=t / fp.DECISION_HZ)
-    for k, v in att.shares.items():
-        rec.log(f"attribution/shares/{k.replace('/', '_')}", rr.Scalars(v))
-    if att.token_maps:
+    if hasattr(att, "patch_maps"):  # pixel attribution (any policy): its own entities beside the tokens'
+        for k, v in att.view_shares.items():
+            rec.log(f"attribution/pixel_shares/{k}", rr.Scalars(v))
         rec.log(
-            "attribution/heatmaps",
-            rr.EncodedImage(contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"),
+            "attribution/pixel_heatmaps",
+            rr.EncodedImage(
+                contents=_jpeg(pixel_heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"
+            ),
         )
+    else:
+        for k, v in att.shares.items():
+            rec.log(f"attribution/shares/{k.replace('/', '_')}", rr.Scalars(v))
+        if att.token_maps:
+            rec.log(
+                "attribution/heatmaps",
+                rr.EncodedImage(
+                    contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"
+                ),
+            )
     try:
         rec.flush(timeout_sec=30.0)
         rec.disconnect()
@@ -481,6 +537,8 @@ def record_rollout(
             attribution_every=attribution_every,
             latest=latest,
             tag=tag,
+            policy=policy if model is None else None,
+            sim=env.config,
         )
     except BaseException:
         if own_env:

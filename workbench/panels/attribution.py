@@ -1,5 +1,6 @@
-"""Attribution over the input tokens for one step of a rollout: heat maps over the ceiling views and
-modality shares (integrated gradients, captum)."""
+"""Attribution for one step of a rollout: heat maps over the ceiling views and shares, over an InfraVLA
+checkpoint's input tokens (integrated gradients) or over the ceiling pixels of any policy that reads them
+(integrated gradients for a differentiable one, occlusion for a black box; captum)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,28 @@ import streamlit as st
 
 from infravla.probes.attribution import OUTPUTS
 
+METHODS = {
+    "tokens": "input tokens (integrated gradients)",
+    "integrated_gradients": "ceiling pixels (integrated gradients)",
+    "occlusion": "ceiling pixels (occlusion, any policy)",
+}
+
 OUTPUT_LABELS = {
     "lateral5": "lateral offset of the 5th (executed) waypoint",
     "waypoints": "the whole waypoint vector (squared norm)",
 }
+
+
+def methods_for(d) -> list[str]:
+    """What a loaded policy can be attributed over: an InfraVLA model's tokens; the ceiling pixels of a
+    policy that reads them (by gradients where it is differentiable, by occlusion always)."""
+    out = ["tokens"] if common.model_of(d) is not None else []
+    spec = d.policy.spec
+    if spec.reads_cctv:
+        if spec.differentiable and hasattr(d.policy, "act_torch"):
+            out.append("integrated_gradients")
+        out.append("occlusion")
+    return out
 
 
 def _frame(sc, pose, cfg) -> dict:
@@ -26,12 +45,15 @@ def _frame(sc, pose, cfg) -> dict:
 
 
 def render() -> None:
-    st.header("Attribution over CCTV tokens")
+    st.header("Attribution over the CCTV views")
     st.caption(
-        "Which input tokens the chosen output depends on, by integrated gradients on the token embeddings "
-        "(the baseline is the all-zero sequence, the action tokens keeping their instruction-free value). "
-        "Shares of |attribution| per modality sum to 1; the convergence delta is captum's completeness gap "
-        "and should be small next to the output change. See docs/probes.md for why this method."
+        "Which inputs the chosen output depends on. Over an InfraVLA checkpoint's input tokens: integrated "
+        "gradients on the token embeddings (the baseline is the all-zero sequence, the action tokens keeping "
+        "their instruction-free value); shares of |attribution| per modality sum to 1, and the convergence "
+        "delta is captum's completeness gap, small next to the output change. Over the ceiling pixels, for "
+        "any policy that reads them: integrated gradients from black views, or occlusion of one 16 px patch "
+        "at a time with mid grey (a black box: 256 calls of the policy), pooled per patch; shares per view. "
+        "See docs/probes.md and docs/policies.md."
     )
     last = st.session_state.get("last_rollout")
     sc = common.scenario()
@@ -48,49 +70,61 @@ def render() -> None:
     else:
         use_rollout = False
         st.info("Run a rollout to attribute any of its steps; until then this shows the current scenario's start.")
-    # token attribution reads the InfraVLA model's tokens: the shipped checkpoints and their folders
-    names = [
-        n for n in common.policies((rec.scenario if use_rollout else sc).task) if common.model_of(common.policy(n))
-    ]
+    task = (rec.scenario if use_rollout else sc).task
+    names = [n for n in common.policies(task) if methods_for(common.policy(n))]
     if not names:
-        st.error("no InfraVLA checkpoint for this task (token attribution needs one)")
+        st.error("no policy of this task to attribute")
         return
-    c1, c2, c3 = st.columns([1.5, 1.5, 2.5])  # the output's labels are long: a narrower box cuts them off
+    c1, c2, c3, c4 = st.columns([1.5, 1.5, 2.0, 2.5])  # the output's labels are long: a narrower box cuts them off
     if use_rollout:
         ckpt = ckpt if ckpt in names else names[common.default_checkpoint(rec.scenario.task, names)]
-        c1.markdown(f"Checkpoint: **{ckpt}**")
+        c1.markdown(f"Policy: **{ckpt}**")
         t = c2.slider("Step of the rollout", 0, max(rec.steps - 1, 0), 0, key="attr_step")
         scenario, pose = rec.scenario, rec.poses[t]
     else:
-        ckpt = c1.selectbox("Checkpoint", names, common.default_checkpoint(sc.task, names), key=f"attr_ckpt_{sc.task}")
+        ckpt = c1.selectbox("Policy", names, common.default_checkpoint(sc.task, names), key=f"attr_ckpt_{sc.task}")
         t, scenario, pose = 0, sc, (sc.start.x, sc.start.y, sc.start.yaw)
-    output = c3.selectbox("Output to explain", OUTPUTS, format_func=OUTPUT_LABELS.get, key="attr_output")
-    model = common.model_of(common.policy(ckpt))
-    seen = _frame(scenario, pose, model.cfg)
-    att = _attribute(ckpt, scenario.to_json(), tuple(float(v) for v in pose), output)
-    if not model.cfg.use_cctv:
-        st.info(
-            f"{ckpt} has no ceiling-camera input (the baseline): its attribution is over the on-board view, "
-            "the goal and the instruction only."
-        )
-    from infravla.viz.recording import heatmap_grid
+    d = common.policy(ckpt)
+    method = c3.selectbox("Attribute over", methods_for(d), format_func=METHODS.get, key="attr_method")
+    pose = tuple(float(v) for v in pose)
+    spec = d.policy.spec
+    seen = _frame(scenario, pose, spec)
+    from infravla.viz.recording import heatmap_grid, pixel_heatmap_grid
 
     left, right = st.columns([1.6, 1])
-    with left:
-        if model.cfg.use_cctv:  # (a no-CCTV policy has no ceiling tokens to draw)
-            st.image(
-                heatmap_grid(seen["cctv"], att, pose=tuple(float(v) for v in pose)),
-                width="stretch",
-                caption="ceiling views NW NE / SW SE with |attribution| per CCTV token (one colour scale for all)",
+    if method == "tokens":
+        output = c4.selectbox("Output to explain", OUTPUTS, format_func=OUTPUT_LABELS.get, key="attr_output")
+        att = _attribute(ckpt, scenario.to_json(), pose, output)
+        if not spec.reads_cctv:
+            st.info(
+                f"{ckpt} has no ceiling-camera input (the baseline): its attribution is over the on-board view, "
+                "the goal and the instruction only."
             )
+        with left:
+            if spec.reads_cctv:  # (a no-CCTV policy has no ceiling tokens to draw)
+                st.image(
+                    heatmap_grid(seen["cctv"], att, pose=pose),
+                    width="stretch",
+                    caption="ceiling views NW NE / SW SE with |attribution| per CCTV token (one colour scale for all)",
+                )
+        shares = att.shares
+    else:
+        c4.markdown(f"Output: **{OUTPUT_LABELS['lateral5']}**")
+        att = _pixel_attribute(ckpt, scenario.to_json(), pose, method)
+        with left:
+            st.image(
+                pixel_heatmap_grid(seen["cctv"], att, pose=pose),
+                width="stretch",
+                caption="ceiling views NW NE / SW SE with |attribution| per 16 px patch (one colour scale for all)",
+            )
+        shares = att.view_shares
     with right:
         st.image(seen["onboard"], caption="on-board view", width=220)
-        st.bar_chart(
-            {k: v for k, v in att.shares.items()}, horizontal=True, y_label="", x_label="share of |attribution|"
-        )
+        st.bar_chart(dict(shares), horizontal=True, y_label="", x_label="share of |attribution|")
         m1, m2 = st.columns(2)
         m1.metric("output change from baseline", f"{att.output_change:.3f}")
-        m2.metric("convergence delta", f"{att.delta:.2e}")
+        if method == "tokens":
+            m2.metric("convergence delta", f"{att.delta:.2e}")
     if use_rollout and state.recorder is not None:
         if st.button("Log this step's attribution into the rollout's recording", key="attr_log"):
             from infravla.viz.recording import append_attribution
@@ -113,3 +147,18 @@ def _attribute(ckpt: str, scenario_json: str, pose: tuple, output: str):
     sc = Scenario.from_json(scenario_json)
     seen = _frame(sc, pose, model.cfg)
     return attribute(model, *policy_inputs(seen, model.cfg.use_cctv), output=output)
+
+
+@st.cache_data(max_entries=64, show_spinner="attributing over the ceiling pixels ...")
+def _pixel_attribute(name: str, scenario_json: str, pose: tuple, method: str):
+    from infravla.probes.pixels import pixel_attribution
+    from infravla.sim.config import SimConfig
+    from infravla.sim.env import to_observation
+    from infravla.tasks.scenario import Scenario
+
+    d = common.fresh_policy(name)  # occlusion calls act many times: not on the policy the pages share
+    sc = Scenario.from_json(scenario_json)
+    spec = d.policy.spec
+    seen = _frame(sc, pose, spec)
+    d.policy.reset(sc)
+    return pixel_attribution(d, to_observation(seen, 0, sc, SimConfig.for_policy(spec), True), method)
