@@ -319,10 +319,64 @@ def _onnx_latency(models: dict, repeats: int) -> dict:
     return out
 
 
-def bench_policy(repeats: int = 30) -> dict:
+def bench_given_policy(name: str, repeats: int = 30) -> dict:
+    """Any policy (a checkpoint, ``module:factory``, a plugin, an ONNX file): its step time at batch 1
+    along the observations of a real rollout of its task, and one closed-loop decision step (render +
+    policy + control) in the simulator its spec asks for."""
+    from infravla.eval.rollout import actor, policy_command
+    from infravla.policy.registry import load
+    from infravla.sim.config import SimConfig
+    from infravla.sim.env import WarehouseEnv, to_observation
+    from infravla.tasks import generators as gen
+
+    d = load(name)
+    task = d.meta.get("task") or "semantic"
+    spec = d.policy.spec
+    env = WarehouseEnv(task, SimConfig.for_policy(spec))
+    try:
+        stream = rollout_observations(env, repeats + 3)
+        sc = gen.testset(task, "test")[0]
+        d.policy.reset(sc)
+        ts = []
+        for i, o in enumerate(stream):
+            obs = to_observation(o, i, sc, env.config, spec.reads_cctv)
+            t = time.perf_counter()
+            d.policy.act(obs)
+            if i >= 3:
+                ts.append(time.perf_counter() - t)
+        obs, _ = env.reset(options={"scenario": sc})
+        act = actor(d, env, sc)
+        act(obs, 0)
+        steps = []
+        for t in range(1, repeats + 1):
+            t0 = time.perf_counter()
+            v, w = policy_command(act(obs, t))
+            obs, _, term, trunc, _ = env.step([max(v, 0.2), w])
+            steps.append(time.perf_counter() - t0)
+            if term or trunc:
+                obs, _ = env.reset(options={"scenario": sc})
+                act = actor(d, env, sc)
+    finally:
+        env.close()
+    step_ms = 1000 * statistics.median(steps)
+    return {
+        "policy": name,
+        "task": task,
+        "reads_cctv": bool(spec.reads_cctv),
+        "step_ms": round(1000 * statistics.median(ts), 2),
+        "step_ms_p90": round(1000 * float(np.percentile(ts, 90)), 2),
+        "decision_step_ms": round(step_ms, 2),
+        "realtime_factor": round((1000 / 3) / step_ms, 1),
+    }
+
+
+def bench_policy(repeats: int = 30, checkpoint: str | None = None) -> dict:
     """Policy step latency (batch 1, CPU) with four CCTV views and without, interleaved in one run: along a
     real rollout (the closed-loop case, CCTV stem incremental) and with every view re-encoded; one
-    closed-loop decision step (render + policy + control); training steps per second at batch 30."""
+    closed-loop decision step (render + policy + control); training steps per second at batch 30. With
+    ``checkpoint``, that policy's step instead (``bench_given_policy``)."""
+    if checkpoint is not None:
+        return bench_given_policy(checkpoint, repeats)
     import torch
 
     from infravla.policy.configuration_infravla import InfraVLAConfig
@@ -397,58 +451,57 @@ def bench_policy(repeats: int = 30) -> dict:
 BENCHES["policy"] = bench_policy
 
 
-def bench_probes(task: str = "semantic", checkpoint: str | None = None) -> dict:
+def bench_probes(task: str | None = None, checkpoint: str | None = None) -> dict:
     """Attribution time per frame, the swap probe over the task's probe set, and the whole verdict.
 
-    Timed on a shipped checkpoint of the task when there is one (else a fresh default-size policy:
-    the time depends on the architecture, not the weights).
+    On ``checkpoint`` (any policy) or a shipped checkpoint of ``task`` (default semantic). Attribution is
+    integrated gradients over the tokens for an InfraVLA checkpoint, over the ceiling-view pixels for
+    another differentiable policy, and occlusion for a black box (as ``infravla probe`` does).
     """
-    import tempfile
-
     from infravla.data.store import Dataset
-    from infravla.policy.checkpoint import SHIPPED, load_policy, save_policy
-    from infravla.policy.inputs import goal_features, instruction_features
-    from infravla.policy.modeling_infravla import InfraVLAPolicy
+    from infravla.policy.agent import InfraVLAAgent
+    from infravla.policy.checkpoint import SHIPPED
+    from infravla.policy.registry import load
     from infravla.probes.attribution import attribute
-    from infravla.probes.counterfactual import swap_probe
+    from infravla.probes.counterfactual import dataset_sim, frame_observation, swap_probe
+    from infravla.probes.pixels import pixel_attribution
     from infravla.probes.run import probe_set, run_probes
     from infravla.tasks.scenario import Scenario
 
-    ckpt = checkpoint or next(
-        (n for n in (f"{task}-stage1", f"{task}-stage2") if (SHIPPED / n / "config.json").exists()), None
-    )
-    tmp = None
-    if ckpt is None:
-        tmp = tempfile.mkdtemp()
-        ckpt = str(save_policy(InfraVLAPolicy(), f"{tmp}/fresh", meta={"task": task}))
-    model, _ = load_policy(ckpt)
+    if checkpoint is None:
+        task = task or "semantic"
+        checkpoint = next(n for n in (f"{task}-stage1", f"{task}-stage2") if (SHIPPED / n / "config.json").exists())
+    d = load(checkpoint)
+    task = task or d.meta.get("task") or "semantic"
     t = time.perf_counter()
-    root = probe_set(task)
+    root = probe_set(task, progress=False)
     t_set = time.perf_counter() - t
     ds = Dataset(root)
-    snip = np.flatnonzero(ds.snippet)[:5]
+    sim = dataset_sim(ds)
+    agent = d.policy if isinstance(d.policy, InfraVLAAgent) else None
+    method = (
+        "tokens" if agent is not None else ("integrated_gradients" if d.policy.spec.differentiable else "occlusion")
+    )
     times = []
-    for k in snip:
+    for k in np.flatnonzero(ds.snippet)[:5]:
         f = ds[int(k)]
-        sc = Scenario.from_json(f["scenario"])
-        args = (
-            f["onboard"][None],
-            goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
-            instruction_features(sc.instruction)[None],
-            f["cctv"][None],
-        )
+        obs = frame_observation(f, Scenario.from_json(f["scenario"]), sim)
         t = time.perf_counter()
-        attribute(model, *args)
+        if agent is not None:
+            attribute(agent.model, *agent.features([obs]))
+        else:
+            pixel_attribution(d, obs)
         times.append(time.perf_counter() - t)
     t = time.perf_counter()
-    swap = swap_probe(model, ds)
+    swap = swap_probe(d, ds)
     swap_s = time.perf_counter() - t
     t = time.perf_counter()
-    run_probes(ckpt, task, progress=False)
+    run_probes(checkpoint, task, progress=False)
     probe_s = time.perf_counter() - t
     return {
         "task": task,
-        "checkpoint": str(ckpt) if tmp is None else "fresh default-size policy",
+        "checkpoint": str(checkpoint),
+        "attribution": method,
         "attribution_s_per_frame": round(float(np.median(times[1:] or times)), 3),
         "swap_probe_s": round(swap_s, 2),
         "swap_probe_pairs": swap["n_pairs"],
@@ -465,7 +518,7 @@ BENCHES["probes"] = bench_probes
 RSS_GROWTH_BOUND_MB = 64  # the app process after its first rollout, over the next 19 (measured: 24 MB)
 
 
-def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spatial-stage1") -> dict:
+def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str | None = None) -> dict:
     """The workbench's rollout path (the same RolloutJob, recorder and live viewer the app uses, without
     the browser): time from "Run" to the first frame flushed to the viewer's server, a 60-step rollout
     streamed with all four ceiling views, and memory over 20 rollouts in a row.
@@ -477,7 +530,7 @@ def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spat
     import gc
 
     from infravla.policy import language
-    from infravla.policy.checkpoint import load_policy
+    from infravla.policy.registry import load
     from infravla.tasks import generators as gen
     from infravla.viz.jobs import EnvPool, RolloutJob, RunSpec
     from infravla.viz.processes import rss_mb
@@ -486,13 +539,14 @@ def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str = "spat
     tmp = Path(tempfile.mkdtemp(prefix="infravla-bench-wb-"))
     viewer = LiveViewer()
     try:
-        model, meta = load_policy(checkpoint)
-        scenarios = gen.testset(meta["task"], "test")
+        checkpoint = checkpoint or "spatial-stage1"
+        model = load(checkpoint)
+        task = model.meta.get("task") or "spatial"
+        scenarios = gen.testset(task, "test")
         language.embed([s.instruction for s in scenarios if s.instruction])  # the app loads these with the checkpoint
         pool = EnvPool()
-        pool.warm(
-            meta["task"], model.cfg.cctv_size, model.cfg.onboard_size
-        )  # the app's pool is warm after its first rollout
+        spec = model.policy.spec
+        pool.warm(task, spec.cctv_size, spec.onboard_size)  # the app's pool is warm after its first rollout
 
         def run(sc, n):
             job = RolloutJob(

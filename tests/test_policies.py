@@ -15,6 +15,7 @@ from infravla.cli import main
 from infravla.policy import registry
 from infravla.policy.protocol import PolicyError
 from infravla.tasks import generators as gen
+from infravla.viz.recording import recording_entities
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -120,10 +121,11 @@ def test_a_factory_policy_runs_in_eval_and_rollout(capsys, policies):
     rrd = policies / "r.rrd"
     code, io = run(
         capsys, "rollout", "--checkpoint", "userpolicies:good", "--scenario", policies / "scenarios" / "one.json",
-        "--out", rrd, "--max-steps", "3", "--quiet",
+        "--out", rrd, "--max-steps", "3", "--attribution-every", "2", "--quiet",
     )  # fmt: skip
     assert code == 0, io.err
-    assert rrd.stat().st_size > 0
+    # a black box's attribution is over its ceiling pixels (occlusion), logged beside the rollout
+    assert {"/attribution/pixel_heatmaps", "/attribution/pixel_shares/SE"} <= recording_entities(rrd)
 
 
 @pytest.mark.parametrize(
@@ -271,7 +273,8 @@ class _Bright:
 
 @pytest.mark.parametrize("differentiable,method", [(True, "integrated_gradients"), (False, "occlusion")])
 def test_pixel_attribution_finds_the_patch_a_policy_reads(differentiable, method):
-    from infravla.probes.pixels import pixel_attribution
+    from infravla.plotting import figure_rgb
+    from infravla.probes.pixels import pixel_attribution, pixel_figure
     from infravla.sim.config import SimConfig
     from infravla.sim.env import camera_views
 
@@ -285,6 +288,10 @@ def test_pixel_attribution_finds_the_patch_a_policy_reads(differentiable, method
     ne = pa.patch_maps["NE"]
     assert ne.shape == (4, 4) and np.unravel_index(ne.argmax(), ne.shape) == (2, 2)
     assert pa.output_change == pytest.approx((250 - (0 if differentiable else 128)) / 255, rel=1e-3)
+    # drawn in the token maps' unit: a view's patches sum to its share
+    assert pa.share_maps()["NE"].sum() == pytest.approx(pa.view_shares["NE"])
+    picture = figure_rgb(pixel_figure(images, pa, pose=(0.0, 0.0, 0.0)))
+    assert picture.ndim == 3 and picture.shape[2] == 3 and picture.std() > 0
 
 
 def test_an_exported_onnx_file_is_a_policy_within_1e4_of_torch(capsys, tmp_path):
@@ -313,3 +320,15 @@ def test_an_exported_onnx_file_is_a_policy_within_1e4_of_torch(capsys, tmp_path)
     (tmp_path / "bad.onnx").write_bytes(b"not onnx")
     code, io = run(capsys, "eval", "--checkpoint", tmp_path / "bad.onnx", "--task", "spatial", "--quiet")
     assert code == 2 and "onnxruntime cannot load it" in io.err
+
+
+def test_bench_measures_any_policy(capsys, policies):
+    code, io = run(capsys, "bench", "policy", "--checkpoint", "userpolicies:good", "--json")
+    assert code == 0, io.err
+    r = json.loads(io.out)
+    assert r["policy"] == "userpolicies:good" and r["task"] == "spatial" and r["reads_cctv"]
+    assert 0 < r["step_ms"] < r["decision_step_ms"] and r["realtime_factor"] > 0
+    code, io = run(capsys, "bench", "sim", "--checkpoint", "userpolicies:good")
+    assert code == 2 and "measures no policy" in io.err and io.err.count("\n") == 1
+    code, io = run(capsys, "bench", "policy", "--checkpoint", "userpolicies:missing")
+    assert code == 2 and "module userpolicies has no missing" in io.err

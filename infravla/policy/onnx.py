@@ -63,7 +63,7 @@ def export_onnx(model, path: str | Path, task: str | None = None) -> Path:
     with atomic_path(path) as tmp:
         with contextlib.redirect_stdout(sys.stderr):  # the exporter's progress lines: stdout is the result's
             prog = torch.onnx.export(
-                Batch1(model), args, input_names=list(INPUTS), output_names=["waypoints"], dynamo=True
+                Batch1(model).eval(), args, input_names=list(INPUTS), output_names=["waypoints"], dynamo=True
             )
         proto = prog.model_proto
         meta = {"infravla.spec": json.dumps(dataclasses.asdict(spec)), "infravla.task": task or ""}
