@@ -1,6 +1,7 @@
 """Any policy, not only ours: the public protocol, loading by factory and by plugin, the examples' probe
 verdicts, and policies that answer wrongly ending in one line and exit 2 with nothing half-written."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -317,6 +318,18 @@ def test_an_exported_onnx_file_is_a_policy_within_1e4_of_torch(capsys, tmp_path)
     env.close()
     code, io = run(capsys, "export", "--checkpoint", "spatial-stage1", "--onnx", tmp_path / "x.bin")
     assert code == 2 and "must end in .onnx" in io.err
+    # a checkpoint that grounds typed instructions to its vocabulary exports too (the vocabulary's
+    # embeddings become constants), and grounds a paraphrase as torch does
+    path = tmp_path / "semantic-stage2.onnx"
+    code, io = run(capsys, "export", "--checkpoint", "semantic-stage2", "--onnx", path)
+    assert code == 0, io.err
+    onnx_policy, torch_agent = registry.load(str(path)).policy, registry.load("semantic-stage2").policy
+    env = WarehouseEnv("semantic")
+    sc = dataclasses.replace(gen.semantic_testset()[0], instruction="could you go to the box please")
+    obs, _ = env.reset(options={"scenario": sc})
+    o = to_observation(obs, 0, sc, env.config)
+    assert np.abs(onnx_policy.act(o) - torch_agent.act_batch([o])[0]).max() < 1e-4
+    env.close()
     (tmp_path / "bad.onnx").write_bytes(b"not onnx")
     code, io = run(capsys, "eval", "--checkpoint", tmp_path / "bad.onnx", "--task", "spatial", "--quiet")
     assert code == 2 and "onnxruntime cannot load it" in io.err

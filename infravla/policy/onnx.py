@@ -40,6 +40,7 @@ def export_onnx(model, path: str | Path, task: str | None = None) -> Path:
     from infravla.policy.agent import InfraVLAAgent
 
     model = model.eval()
+    model.ground(torch.zeros(1, 384))  # the grounding vocabulary's embeddings: computed now, constants in the graph
     spec = InfraVLAAgent(model).spec
     cfg = model.cfg
 
