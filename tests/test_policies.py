@@ -201,30 +201,50 @@ def test_the_shipped_checkpoint_is_one_implementation(policies):
         registry.load("no_such_pkg.sub:make")
 
 
+def _cli(*args, cwd=ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
 def test_the_examples_get_the_verdicts_they_deserve(tmp_path):
     """examples/rule_based.py reads the blockers off the ceiling views and passes the probes; the same
-    rules with the views ignored (a copycat) are flagged. On a tiny probe set, one closed-loop pair for the
-    camera reader."""
+    rules with the views ignored (a copycat) are flagged. examples/tiny_cnn.py, trained from scratch by its
+    own script: the shipped weights read the cameras, and the script's --blind training (black ceiling
+    views) is flagged. On a tiny probe set, one closed-loop pair for the camera readers; the training
+    script on a tiny budget."""
     data = tmp_path / "probe"
-    r = subprocess.run(
-        [sys.executable, "-m", "infravla.cli", "datagen", "--task", "spatial", "--scenes", "4", "--seed", "3",
-         "--workers", "1", "--out", str(data), "--quiet"],
-        capture_output=True, text=True, cwd=ROOT,
-    )  # fmt: skip
+    r = _cli("-m", "infravla.cli", "datagen", "--task", "spatial", "--scenes", "4", "--seed", "3", "--workers", "1",
+             "--out", data, "--quiet")  # fmt: skip
     assert r.returncode == 0, r.stderr
+    blind = tmp_path / "blind.safetensors"
+    r = _cli("examples/train_tiny_cnn.py", data, "--blind", "--steps", "40", "--out", blind)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["blind"] is True and blind.is_file()
     verdicts = {}
-    for ref, closed_loop in (("examples.rule_based:make", "1"), ("examples.rule_based:make(look=False)", "0")):
-        r = subprocess.run(
-            [sys.executable, "-m", "infravla.cli", "probe", "--checkpoint", ref, "--task", "spatial",
-             "--data", str(data), "--closed-loop", closed_loop, "--quiet", "--json"],
-            capture_output=True, text=True, cwd=ROOT,
-        )  # fmt: skip
+    for ref, closed_loop in (
+        ("examples.rule_based:make", "1"),
+        ("examples.rule_based:make(look=False)", "0"),
+        ("examples.tiny_cnn:make", "1"),
+        (f"examples.tiny_cnn:make(weights='{blind}')", "0"),
+    ):
+        r = _cli("-m", "infravla.cli", "probe", "--checkpoint", ref, "--task", "spatial", "--data", data,
+                 "--closed-loop", closed_loop, "--quiet", "--json")  # fmt: skip
         assert r.returncode in (0, 1), r.stderr
-        verdicts[ref] = (r.returncode, json.loads(r.stdout)["verdict"])
+        verdicts[ref.split("(")[0] + ("(blind)" if "look=False" in ref or "blind" in ref else "")] = (
+            r.returncode,
+            json.loads(r.stdout)["verdict"],
+        )
     assert verdicts == {
         "examples.rule_based:make": (0, "uses_cameras"),
-        "examples.rule_based:make(look=False)": (1, "shortcut"),
+        "examples.rule_based:make(blind)": (1, "shortcut"),
+        "examples.tiny_cnn:make": (0, "uses_cameras"),
+        "examples.tiny_cnn:make(blind)": (1, "shortcut"),
     }
+    # the training script's own bad input: one line, exit 2, nothing written
+    r = _cli("examples/train_tiny_cnn.py", tmp_path / "nowhere", "--out", tmp_path / "w.safetensors")
+    assert r.returncode == 2 and "not an infravla datagen folder" in r.stderr and r.stderr.count("\n") == 1
+    r = _cli("examples/train_tiny_cnn.py", data, "--out", tmp_path / "w.bin")
+    assert r.returncode == 2 and ".safetensors" in r.stderr
+    assert not (tmp_path / "w.safetensors").exists()
 
 
 def test_waypoints_of_the_rule_based_example_follow_the_protocol():
