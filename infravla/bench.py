@@ -111,27 +111,46 @@ def bench_sim(repeats: int = 30) -> dict:
     }
 
 
-def bench_datagen(workers: int = 2, scenes: int | None = None) -> dict:
+def _datagen_run(task: str, n: int, workers: int, ray: str | None = None) -> tuple[float, dict]:
+    from infravla.data.datagen import DatagenConfig, generate
+
+    tmp = Path(tempfile.mkdtemp(prefix=f"infravla-bench-{task}-"))
+    try:
+        t = time.perf_counter()
+        s = generate(DatagenConfig(task, n, seed=12345), tmp, workers=workers, progress=False, ray=ray)
+        return time.perf_counter() - t, s
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def bench_datagen(workers: int = 2, scenes: int | None = None, ray: str | None = None) -> dict:
     """Trajectories per minute with W workers on a small run of each task, and the projected time
-    for the paper-size datasets (150 semantic scenes, 264 spatial scenes)."""
-    from infravla.data.datagen import PAPER_SCENES, DatagenConfig, generate
+    for the paper-size datasets (150 semantic scenes, 264 spatial scenes). With ``ray`` (an address or
+    "local"), the same runs as Ray tasks beside the process pool, in one run: their throughput ratio and
+    the seconds per scene on Ray (what docs/scale.md projects from)."""
+    from infravla.data.datagen import PAPER_SCENES
 
     out = {"workers": workers}
     for task in ("semantic", "spatial"):
         n = scenes or (4 * workers if task == "semantic" else 3 * workers)
-        tmp = Path(tempfile.mkdtemp(prefix=f"infravla-bench-{task}-"))
-        try:
-            t = time.perf_counter()
-            s = generate(DatagenConfig(task, n, seed=12345), tmp, workers=workers, progress=False)
-            dt = time.perf_counter() - t
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+        dt, s = _datagen_run(task, n, workers)
         per_min = s["trajectories"] / (dt / 60)
         traj_per_scene = s["trajectories"] / n
         out[f"{task}_scenes"] = n
         out[f"{task}_seconds"] = round(dt, 2)
         out[f"trajectories_per_minute_{task}"] = round(per_min, 1)
         out[f"projected_minutes_{task}"] = round(PAPER_SCENES[task] * traj_per_scene / per_min, 2)
+        if ray is not None:
+            from infravla.scale import ray_cluster
+
+            with ray_cluster(ray) as r:
+                cpus = int(r.cluster_resources().get("CPU", 0))
+                dt_ray, s_ray = _datagen_run(task, n, workers, ray=ray)
+            out["ray_cpus"] = cpus
+            out[f"ray_{task}_seconds"] = round(dt_ray, 2)
+            out[f"ray_trajectories_per_minute_{task}"] = round(s_ray["trajectories"] / (dt_ray / 60), 1)
+            out[f"ray_over_pool_throughput_{task}"] = round(dt / dt_ray, 3)
+            out[f"ray_cpu_seconds_per_scene_{task}"] = round(dt_ray * cpus / n, 2)
     return out
 
 

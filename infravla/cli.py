@@ -140,7 +140,14 @@ class Demo(_Json):
 
 
 @dataclass(kw_only=True)
-class Datagen(_Json, _Quiet):
+class _Ray:
+    ray: str | None = None
+    """run the tasks on Ray (pip install 'infravla[ray]'): --ray alone starts one on this machine (on
+    127.0.0.1 only), --ray HOST:PORT or --ray auto joins a running cluster (docs/scale.md)"""
+
+
+@dataclass(kw_only=True)
+class Datagen(_Json, _Quiet, _Ray):
     """Generate (or resume) a counterfactual demonstration dataset."""
 
     out: str
@@ -212,7 +219,7 @@ class MineRecovery(_Json, _Quiet):
 
 
 @dataclass(kw_only=True)
-class Probe(_Json, _Quiet):
+class Probe(_Json, _Quiet, _Ray):
     """Shortcut detection: exit 0 if the policy uses its cameras, 1 if not, 2 on error."""
 
     checkpoint: str
@@ -237,7 +244,7 @@ class Probe(_Json, _Quiet):
 
 
 @dataclass(kw_only=True)
-class Eval(_Json, _Quiet):
+class Eval(_Json, _Quiet, _Ray):
     """Closed-loop evaluation of a checkpoint."""
 
     checkpoint: str
@@ -257,6 +264,9 @@ class Eval(_Json, _Quiet):
     """passes over the scenarios; after the first, each start moves by a seeded <= 1 mm / 0.1 deg"""
     step_limit_s: float | None = None
     """stop with an error (exit 2) when the policy takes longer than this for one step (s; None: no limit)"""
+    independent_rollouts: bool = False
+    """each rollout from a fresh policy state, so its result does not depend on the rollouts before it
+    (always so with --ray; off, one InfraVLA agent's caches carry over, as the shipped tables were run)"""
 
     def __post_init__(self):
         _at_least(self.max_steps, 1, "--max-steps")
@@ -320,7 +330,7 @@ class Checkpoints(_Json):
 
 
 @dataclass(kw_only=True)
-class Bench(_Json):
+class Bench(_Json, _Ray):
     """Run a benchmark and print its figures."""
 
     name: tyro.conf.Positional[
@@ -335,6 +345,14 @@ class Bench(_Json):
     out: str | None = None
     """also write the figures with the machine, the date and the command as one JSON file (docs/results/bench/NAME.json
     is what docs/benchmarks.md is built from)"""
+
+
+def _check_ray(address: str | None) -> None:
+    """--ray: Ray installed and the cluster answering, said before any work."""
+    if address is not None:
+        from infravla.scale import check_address
+
+        check_address(address)
 
 
 def _check_limit(limit) -> None:
@@ -459,7 +477,8 @@ def cmd_datagen(a: Datagen) -> int:
     from infravla.data.datagen import generate
 
     _check_out_dir(a.out)
-    s = generate(a.data, a.out, workers=a.workers, progress=not a.quiet)
+    _check_ray(a.ray)
+    s = generate(a.data, a.out, workers=a.workers, progress=not a.quiet, ray=a.ray)
     if a.json:
         _emit(s, True)
     else:
@@ -488,6 +507,11 @@ def cmd_bench(a: Bench) -> int:
     kwargs, command = {}, f"infravla bench {a.name}"
     if a.name == "datagen":
         kwargs, command = {"workers": a.workers}, f"{command} --workers {a.workers}"
+        if a.ray is not None:
+            _check_ray(a.ray)
+            kwargs["ray"], command = a.ray, f"{command} --ray" + ("" if a.ray == "local" else f" {a.ray}")
+    elif a.ray is not None:
+        raise CLIError(f"--ray: bench {a.name} has no Ray variant (bench datagen has)")
     if a.checkpoint is not None:
         if a.name not in ("policy", "probes", "workbench"):
             raise CLIError(f"--checkpoint: bench {a.name} measures no policy (policy, probes and workbench do)")
@@ -580,6 +604,7 @@ def cmd_probe(a: Probe) -> int:
         check_writable_file(a.out, "--out")
     if a.png:
         check_writable_file(a.png, "--png")
+    _check_ray(a.ray)
     r = run_probes(
         a.checkpoint,
         a.task,
@@ -588,6 +613,7 @@ def cmd_probe(a: Probe) -> int:
         closed_loop=a.closed_loop,
         pixel_frames=a.pixel_frames,
         progress=not a.quiet,
+        ray=a.ray,
     )
     first = r["attribution"].pop("_first", None) if r["attribution"] else None
     if a.png and first is not None:
@@ -626,12 +652,11 @@ def _scenario_files(folder: str) -> list:
 
 
 def cmd_eval(a: Eval) -> int:
-    from tqdm import tqdm
-
-    from infravla.eval.rollout import jittered, repeated_metrics, rollout
+    from infravla.eval.rollout import repeated_metrics
     from infravla.policy import registry
     from infravla.tasks import generators as gen
 
+    _check_ray(a.ray)
     if a.out:
         check_writable_file(a.out, "--out")
     scenarios = _scenario_files(a.scenarios) if a.scenarios else None
@@ -649,21 +674,23 @@ def cmd_eval(a: Eval) -> int:
     if len(tasks) != 1:
         raise CLIError(f"the scenarios mix tasks: {sorted(tasks)}")
     _same_task(meta, next(iter(tasks)), "the scenarios' task")
+    from infravla.eval.evaluate import evaluate  # (imports pybullet, which prints a line: after the checks)
     from infravla.sim.config import SimConfig
-    from infravla.sim.env import WarehouseEnv  # (imports pybullet, which prints a line: after the checks)
 
-    env = WarehouseEnv(scenarios[0].task, SimConfig.for_policy(policy.policy.spec), max_steps=a.max_steps)
-    runs = [(r, jittered(sc, r)) for r in range(a.repeats) for sc in scenarios]
-    records = []
-    try:
-        for r, sc in tqdm(runs, desc="eval", disable=a.quiet):
-            rec = rollout(env, sc, policy, step_limit_s=a.step_limit_s)
-            if a.repeats > 1:
-                rec.extra["repeat"] = r
-            records.append(rec)
-    finally:
-        env.close()
+    records = evaluate(
+        policy,
+        scenarios,
+        SimConfig.for_policy(policy.policy.spec),
+        max_steps=a.max_steps,
+        repeats=a.repeats,
+        step_limit_s=a.step_limit_s,
+        independent=a.independent_rollouts or a.ray is not None,
+        ray=a.ray,
+        progress=not a.quiet,
+    )
     result = {**repeated_metrics(records, a.repeats), "checkpoint": str(a.checkpoint)}
+    if a.independent_rollouts or a.ray is not None:
+        result["independent_rollouts"] = True
     if a.out:
         _write_report(a.out, {**result, "records": [r.to_dict() for r in records]})
     _emit(result, a.json)
@@ -793,10 +820,13 @@ def _summary(cls) -> str:
     return " ".join((cls.__doc__ or "").split("\n\n")[0].split())
 
 
-def usage() -> str:
-    w = max(map(len, COMMANDS))
-    lines = ["usage: infravla COMMAND [OPTIONS]   (infravla COMMAND --help lists a command's options)", ""]
-    lines += [f"  {name:<{w}}  {_summary(cls)}" for name, (cls, _) in COMMANDS.items()]
+def usage(group: str | None = None) -> str:
+    """The commands (or a group's, e.g. ``infravla scenario --help``), one line each."""
+    names = [n for n in COMMANDS if group is None or n.split()[0] == group]
+    w = max(map(len, names))
+    head = f"infravla {group} SUBCOMMAND" if group else "infravla COMMAND"
+    lines = [f"usage: {head} [OPTIONS]   (add --help after a command for its options)", ""]
+    lines += [f"  {name:<{w}}  {_summary(COMMANDS[name][0])}" for name in names]
     return "\n".join(lines)
 
 
@@ -888,9 +918,20 @@ def _field_path(cls, e: UserError) -> str:
     return _prefixed(_nested(cls).get(owner, ""), str(e))
 
 
+def _bare_ray(args: list[str]) -> list[str]:
+    """``--ray`` with no address (last, or before another option) means a Ray on this machine."""
+    out = list(args)
+    for i, a in enumerate(out):
+        if a == "--ray" and (i + 1 == len(out) or out[i + 1].startswith("--")):
+            out.insert(i + 1, "local")
+            break
+    return out
+
+
 def parse(cls, args: list[str], prog: str, default=None):
     """``cls`` from the command line via tyro; a parse error or a rejected value becomes one CLIError."""
     _load_lazy_types(cls)
+    args = _bare_ray(args)
     if any(a in ("-h", "--help") for a in args):
         return tyro.cli(cls, args=args, prog=prog, default=default)  # prints the help and exits 0
     err, columns = io.StringIO(), os.environ.get("COLUMNS")
@@ -946,6 +987,10 @@ def main(argv: list[str] | None = None) -> int:
         if not argv or argv[0] in ("-h", "--help"):
             print(usage())
             return 0 if argv else 2
+        if len(argv) == 2 and argv[1] in ("-h", "--help") and argv[0] not in COMMANDS:
+            if any(n.split()[0] == argv[0] and " " in n for n in COMMANDS):  # a group: its subcommands
+                print(usage(argv[0]))
+                return 0
         name, rest = _find_command(argv)
         cls, fn = COMMANDS[name]
         default = _train_default(rest) if cls is Train else None

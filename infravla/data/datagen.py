@@ -18,6 +18,7 @@ import math
 import multiprocessing as mp
 import shutil
 import signal
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -29,7 +30,8 @@ from infravla.data import store
 from infravla.data.demos import HORIZON, run_supervisor
 from infravla.data.snippets import SNIPPET_RULES, snippet_masks
 from infravla.errors import ConfigError, check_types, require
-from infravla.files import atomic_write_json
+from infravla.files import atomic_path, atomic_write_json
+from infravla.scale import map_tasks, node_id, ray_cluster
 from infravla.sim.config import SimConfig
 from infravla.supervisor.planner import plan, route_aisles
 from infravla.tasks import generators as gen
@@ -255,6 +257,27 @@ def _work(args):
     return generate_scene(cfg, index, Path(root))
 
 
+def scene_on_ray(args) -> tuple[dict, bytes]:
+    """A Ray task: scene ``index`` generated in a folder of the worker's own and returned as the summary
+    and the file's bytes (the driver writes it: nodes need no shared file system)."""
+    cfg, index = args
+    with tempfile.TemporaryDirectory(prefix="infravla-scene-") as tmp:
+        r = generate_scene(cfg, index, Path(tmp))
+        return {**r, "node": node_id()}, (Path(tmp) / store.SCENES / store.scene_filename(index)).read_bytes()
+
+
+def _generate_on_ray(cfg: DatagenConfig, root: Path, todo: list[int], account) -> set[str]:
+    """Every scene of ``todo`` as a Ray task; each written (atomically) as it arrives. Returns the nodes."""
+    nodes = set()
+    for _, (r, data) in map_tasks(scene_on_ray, [(cfg, i) for i in todo]):
+        final = root / store.SCENES / store.scene_filename(r["index"])
+        with atomic_path(final, tmp_dir=root / store.PARTIAL) as tmp:
+            tmp.write_bytes(data)
+        nodes.add(r.pop("node"))
+        account(r)
+    return nodes
+
+
 def prepare(cfg: DatagenConfig, root: Path) -> list[int]:
     """Create or check the dataset folder; return the scene indices still to generate."""
     root.mkdir(parents=True, exist_ok=True)
@@ -280,8 +303,12 @@ def prepare(cfg: DatagenConfig, root: Path) -> list[int]:
     return [i for i in range(cfg.scenes) if store.scene_filename(i) not in done]
 
 
-def generate(cfg: DatagenConfig, root: str | Path, workers: int = 1, progress: bool = True) -> dict:
-    """Generate (or resume) a dataset; returns a summary of what this call generated."""
+def generate(
+    cfg: DatagenConfig, root: str | Path, workers: int = 1, progress: bool = True, ray: str | None = None
+) -> dict:
+    """Generate (or resume) a dataset; returns a summary of what this call generated. With ``ray`` (an
+    address or "local", ``infravla.scale``) the scenes are Ray tasks instead of ``workers`` processes: the
+    same files' content, whatever the number of nodes."""
     root = Path(root)
     todo = prepare(cfg, root)
     summary = {
@@ -303,7 +330,10 @@ def generate(cfg: DatagenConfig, root: str | Path, workers: int = 1, progress: b
         bar.update(1)
 
     try:
-        if workers <= 1:
+        if ray is not None and todo:
+            with ray_cluster(ray):
+                summary["ray_nodes"] = len(_generate_on_ray(cfg, root, todo, account))
+        elif workers <= 1:
             for i in todo:
                 account(generate_scene(cfg, i, root))
         else:

@@ -21,13 +21,16 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm import tqdm
 
 from infravla import floorplan as fp
 from infravla.data.store import Dataset
 from infravla.errors import UserError
+from infravla.eval.evaluate import driver_context, fresh, worker_env, worker_policy
 from infravla.eval.rollout import DECISION_MARGIN_M, rollout
 from infravla.policy.protocol import Observation, check_action
 from infravla.policy.registry import as_policy
+from infravla.scale import map_tasks, ray_cluster
 from infravla.sim.config import SimConfig
 from infravla.sim.env import WarehouseEnv, to_observation
 from infravla.sim.world import Warehouse
@@ -350,33 +353,34 @@ def swap_follows(a: Scenario, b: Scenario, rec) -> dict:
 
 
 def closed_loop_swap(
-    policy, pairs: list[tuple[Scenario, Scenario]], sim=None, max_steps: int = 150, progress: bool = False
+    policy,
+    pairs: list[tuple[Scenario, Scenario]],
+    sim=None,
+    max_steps: int = 150,
+    progress: bool = False,
+    ray: str | None = None,
 ) -> dict:
     """The swap probe along closed-loop rollouts: drive scenario A while the policy sees B's ceiling views
     (B's scene rendered with the robot where it is in A), and check whose A* route it takes.
 
     A vote for the cameras is a rollout that takes B's A* route (semantic: ends on the side of the hall
     where B's object stands); for A's, a vote for the on-board view. Rollouts that take neither count
-    in neither.
+    in neither. With ``ray`` (``infravla.scale``) each rollout is a Ray task from a fresh policy state.
     """
-    from tqdm import tqdm
-
     policy = as_policy(policy)
     if not policy.policy.spec.reads_cctv:
         return {"uses_cctv_input": False, "closed_loop_swap_score": None, "rollouts": []}
     sim = sim or SimConfig.for_policy(policy.policy.spec)
-    env = WarehouseEnv(pairs[0][0].task, sim, max_steps=max_steps)
-    records = []
-    try:
-        for a, b in tqdm(pairs, desc="closed-loop swap", disable=not progress):
-            swapped = SwappedViews(env, b)
-            try:
-                rec = rollout(swapped, a, policy, max_steps=max_steps)
-            finally:
-                swapped.close()
-            records.append({"a": a.name, "b": b.name, **swap_follows(a, b, rec), "success_in_a": rec.success})
-    finally:
-        env.close()
+    if ray is not None:
+        records = _closed_loop_swap_on_ray(policy, pairs, sim, max_steps, progress, ray)
+    else:
+        env = WarehouseEnv(pairs[0][0].task, sim, max_steps=max_steps)
+        records = []
+        try:
+            for a, b in tqdm(pairs, desc="closed-loop swap", disable=not progress):
+                records.append(_swap_rollout(env, a, b, policy, max_steps))
+        finally:
+            env.close()
     decided = [r for r in records if r["follows"] != "neither"]
     score = sum(r["follows"] == "cctv" for r in decided) / len(decided) if decided else None
     return {
@@ -385,6 +389,34 @@ def closed_loop_swap(
         "decided": len(decided),
         "rollouts": records,
     }
+
+
+def _swap_rollout(env, a: Scenario, b: Scenario, policy, max_steps: int) -> dict:
+    swapped = SwappedViews(env, b)
+    try:
+        rec = rollout(swapped, a, policy, max_steps=max_steps)
+    finally:
+        swapped.close()
+    return {"a": a.name, "b": b.name, **swap_follows(a, b, rec), "success_in_a": rec.success}
+
+
+def swap_rollout_on_ray(args) -> dict:
+    """A Ray task: one closed-loop swap rollout (A driven with B's views) from a fresh policy state."""
+    name, a_json, b_json, sim, max_steps, context = args
+    a, b = Scenario.from_json(a_json), Scenario.from_json(b_json)
+    policy = fresh(worker_policy(name, context))
+    return _swap_rollout(worker_env(a.task, sim, max_steps), a, b, policy, max_steps)
+
+
+def _closed_loop_swap_on_ray(policy, pairs, sim, max_steps, progress, address) -> list[dict]:
+    context = driver_context()
+    tasks = [(policy.name, a.to_json(), b.to_json(), sim.to_dict(), max_steps, context) for a, b in pairs]
+    records: list = [None] * len(tasks)
+    with ray_cluster(address):
+        for i, rec in tqdm(map_tasks(swap_rollout_on_ray, tasks), total=len(tasks), desc="closed-loop swap (ray)",
+                           disable=not progress):  # fmt: skip
+            records[i] = rec
+    return records
 
 
 def counterfactual_of(scenario: Scenario) -> Scenario:

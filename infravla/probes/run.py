@@ -73,8 +73,10 @@ def wilson_lower(successes: int, n: int, confidence: float) -> float:
     return (centre - margin) / (1 + z * z / n)
 
 
-def probe_set(task: str, sim=None, scenes: int | None = None, seed: int = PROBE_SEED, progress: bool = True) -> Path:
-    """The task's probe dataset (generated on first use into the cache, then reused)."""
+def probe_set(
+    task: str, sim=None, scenes: int | None = None, seed: int = PROBE_SEED, progress: bool = True, ray=None
+) -> Path:
+    """The task's probe dataset (generated on first use into the cache, on Ray with ``ray``, then reused)."""
 
     if task not in PROBE_SCENES:
         raise ProbeError(f"unknown task {task!r} (semantic or spatial)")
@@ -82,7 +84,9 @@ def probe_set(task: str, sim=None, scenes: int | None = None, seed: int = PROBE_
     cfg = DatagenConfig(task, scenes or PROBE_SCENES[task], seed=seed, sim=sim)
     key = hashlib.sha256(json.dumps(cfg.to_meta(), sort_keys=True).encode()).hexdigest()[:12]
     root = Path(os.environ.get("INFRAVLA_CACHE", Path.home() / ".cache" / "infravla")) / "probe_sets" / f"{task}-{key}"
-    generate(cfg, root, workers=min(2, os.cpu_count() or 1), progress=progress)  # resumes / no-ops when complete
+    generate(
+        cfg, root, workers=min(2, os.cpu_count() or 1), progress=progress, ray=ray
+    )  # resumes / no-ops when complete
     return root
 
 
@@ -106,7 +110,11 @@ def run_probes(
     closed_loop: int = 4,
     pixel_frames: int = 0,
     progress: bool = True,
+    ray: str | None = None,
 ) -> dict:
+    """Every probe of ``checkpoint`` on ``task``'s probe set (or ``data``) and the verdict. With ``ray``
+    (``infravla.scale``) the probe set is generated and the closed-loop swaps run as Ray tasks (each from
+    a fresh policy state); the frame probes run here."""
 
     th = thresholds or Thresholds()
     described = checkpoint if isinstance(checkpoint, Described) else registry.load(checkpoint)
@@ -115,7 +123,7 @@ def run_probes(
         raise ProbeError(f"the checkpoint was trained on the {described.task} task, not {task}")
     t0 = time.perf_counter()
     if data is None:
-        data = probe_set(task, SimConfig.for_policy(spec), progress=progress)
+        data = probe_set(task, SimConfig.for_policy(spec), progress=progress, ray=ray)
     ds = Dataset(data)
     if ds.task != task:
         raise ProbeError(f"{data} is a {ds.task} dataset, not {task}")
@@ -140,7 +148,7 @@ def run_probes(
             return ds.trajectory_scenario(i)
 
         pairs = counterfactual_pairs(ds, closed_loop)
-        closed = closed_loop_swap(described, [(scen(a), scen(b)) for a, b in pairs], progress=progress)
+        closed = closed_loop_swap(described, [(scen(a), scen(b)) for a, b in pairs], progress=progress, ray=ray)
     v = verdict(swap, abl, th)
     return {
         "checkpoint": described.name,
