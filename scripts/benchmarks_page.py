@@ -9,6 +9,7 @@ command on the otherwise idle machine and rebuild: the page names that machine.
 from __future__ import annotations
 
 import json
+import math
 import operator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,7 +47,13 @@ BENCHES = (
         "Data generation",
         "Trajectories per minute with `--workers W` on a small run of each task, and the minutes it "
         "projects for the paper-size datasets (150 semantic, 264 spatial scenes). The small runs include "
-        "the workers' start-up, so the projections are conservative.",
+        "the workers' start-up, so the projections are conservative. With `--ray`, the same runs as Ray "
+        "tasks on a Ray started on this machine, in the same run: throughput against the process pool, "
+        "and the CPU-seconds one scene costs, from which the projection below is computed.",
+        (
+            Target("ray_over_pool_throughput_semantic", ">=", 0.8, "issue 40: Ray keeps 0.8 of the pool's throughput"),
+            Target("ray_over_pool_throughput_spatial", ">=", 0.8, "issue 40"),
+        ),
     ),
     Bench(
         "visibility",
@@ -141,6 +148,38 @@ def _machine_md(m: dict) -> str:
     )
 
 
+PAPER_SCENES = {"semantic": 150, "spatial": 264}
+PROJECTED_CPUS = (2, 8, 32, 128, 512)
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.1f} min"
+
+
+def _projection(f: dict) -> list[str]:
+    """Time to generate the paper-size and ten-times-larger datasets on C CPUs (Ray tasks), from the
+    measured CPU-seconds per scene: scenes are independent, one per task, so C CPUs take ceil(scenes / C)
+    rounds of one scene each, as long as the driver keeps up with writing the files (about 3 MB per
+    scene)."""
+    if not all(f"ray_cpu_seconds_per_scene_{t}" in f for t in PAPER_SCENES):
+        return []
+    head = " | ".join(f"{c} CPUs" for c in PROJECTED_CPUS)
+    out = [
+        "",
+        "Projected time on a Ray cluster of C CPUs like this machine's, from the measured CPU-seconds per scene: "
+        "ceil(scenes / C) rounds of one scene per CPU, Ray's own start and the driver's writing left out:",
+        "",
+        f"| dataset | scenes | {head} |",
+        "|---|---|" + "---|" * len(PROJECTED_CPUS),
+    ]
+    for task, n in PAPER_SCENES.items():
+        per = f[f"ray_cpu_seconds_per_scene_{task}"]
+        for label, scenes in (("paper size", n), ("ten times", 10 * n)):
+            cells = " | ".join(_duration(math.ceil(scenes / c) * per) for c in PROJECTED_CPUS)
+            out.append(f"| {task}, {label} | {scenes} | {cells} |")
+    return out
+
+
 def build(results_dir: Path) -> str:
     """The page's text. A benchmark without a saved run is listed as not run."""
     runs = {}
@@ -176,6 +215,8 @@ def build(results_dir: Path) -> str:
             if key == "targets":  # the bench's own wording of its targets; the column says it per figure
                 continue
             lines.append(f"| `{key}` | {_value(v)} | {_target_cell(targets.get(key), v)} |")
+        if b.name == "datagen":
+            lines += _projection(r["figures"])
         missing = [t.figure for t in b.targets if t.figure not in r["figures"]]
         if missing:
             lines += ["", f"Targets without a figure in this run: {', '.join(f'`{k}`' for k in missing)}."]

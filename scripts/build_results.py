@@ -643,6 +643,40 @@ TABLES = TABLES + (
 )
 
 # The README's one table: (table id, row id, the columns shown beside the paper's figure)
+NB_ONNX = "2026-12-20-onnx-parity-and-ray.md"
+TABLES = TABLES + (
+    Table(
+        "onnx",
+        "The exported ONNX file against its torch checkpoint (not in the paper)",
+        "`infravla export` writes the merged policy; onnxruntime runs its whole forward pass each step, while "
+        "torch updates the ceiling tokens incrementally, so the two agree to float rounding (waypoints within "
+        "1e-4). One pass over the test split and `infravla probe` on each path.",
+        "python scripts/onnx_parity.py semantic-stage2 spatial-stage2 --out docs/results/onnx_parity.json "
+        "(infravla eval --split test, one pass, and infravla probe, on the checkpoint and on its export)",
+        "paper",
+        (
+            SR,
+            Col("probe verdict", ("verdict",), "int"),
+            Col("swap score", ("swap_score",)),
+            Col("closed-loop swap", ("closed_loop_swap_score",)),
+            Col("outcomes as torch's", ("same_outcome_share",)),
+        ),
+        tuple(
+            Row(
+                f"{ckpt}-{path}",
+                f"`{ckpt}`" + (", torch" if path == "torch" else ", exported, onnxruntime"),
+                "onnx_parity.json",
+                (f"{ckpt}/{path}",),
+                "-",
+                "infravla export --checkpoint CKPT --onnx CKPT.onnx" if path == "onnx" else "shipped",
+                NB_ONNX,
+            )
+            for ckpt in ("semantic-stage2", "spatial-stage2")
+            for path in ("torch", "onnx")
+        ),
+    ),
+)
+
 README_ROWS = (
     ("table-ii", "baseline", ("SR", "clearance")),
     ("table-ii", "stage1", ("SR", "clearance")),

@@ -64,6 +64,7 @@ def main(argv=None) -> int:
                 records[path] = e.pop("records")
                 results[f"{ckpt}/{path}"] = {
                     **{k: v for k, v in e.items() if not isinstance(v, (dict, list))},
+                    "checkpoint": ckpt if path == "torch" else f"{Path(ckpt).name}.onnx",
                     "verdict": p["verdict"],
                     "swap_score": p["swap_score"],
                     "closed_loop_swap_score": p.get("closed_loop_swap_score"),

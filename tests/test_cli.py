@@ -167,3 +167,10 @@ def test_train_options_override_the_config_and_help_shows_its_values():
     for option in ("--steps", "--policy.d-model", "--policy.cctv-read-only", "--recovery", "--no-lora"):
         assert option in text, option
     assert "data/spatial-dart-528" in text and "10000" in text  # the config's values are the defaults
+
+
+def test_a_command_group_lists_its_subcommands_on_help():
+    r = subprocess.run([sys.executable, "-m", "infravla.cli", "dataset", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "dataset stats" in r.stdout and "content hash" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "infravla.cli", "scenario"], capture_output=True, text=True)
+    assert r.returncode == 2 and "choose one of" in r.stderr and "sample" in r.stderr

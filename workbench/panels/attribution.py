@@ -75,7 +75,7 @@ def render() -> None:
     if not names:
         st.error("no policy of this task to attribute")
         return
-    c1, c2, c3, c4 = st.columns([1.5, 1.5, 2.0, 2.5])  # the output's labels are long: a narrower box cuts them off
+    c1, c2, c3, c4 = st.columns([1.3, 1.3, 1.8, 3.2])  # the output's labels are long: a narrower box cuts them off
     if use_rollout:
         ckpt = ckpt if ckpt in names else names[common.default_checkpoint(rec.scenario.task, names)]
         c1.markdown(f"Policy: **{ckpt}**")
