@@ -325,6 +325,24 @@ class Export(_Json):
 
 
 @dataclass(kw_only=True)
+class Sweep(_Json, _Quiet, _Ray):
+    """A whole recipe (data, stage 1, recovery, stage 2, evaluation, probe) per training seed, as Ray
+    tasks; a rerun of the same command resumes (docs/scale.md)."""
+
+    recipe: tyro.conf.Positional[str]
+    """a shipped recipe's name (infravla/configs/recipes: spatial) or a recipe JSON file"""
+    out: str
+    """the sweep's folder: every step's output, its markers and results.json (on a cluster, a folder
+    every node sees)"""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """the training seeds"""
+
+    def __post_init__(self):
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise CLIError(f"--seeds {' '.join(map(str, self.seeds))}: give distinct seeds")
+
+
+@dataclass(kw_only=True)
 class Checkpoints(_Json):
     """List the checkpoints shipped with the package and the installed policy plugins."""
 
@@ -495,6 +513,17 @@ def cmd_dataset_stats(a: DatasetStats) -> int:
     from infravla.data.store import Dataset
 
     _emit(Dataset(a.dir).stats(), a.json)
+    return 0
+
+
+def cmd_sweep(a: Sweep) -> int:
+    from infravla.sweep import Recipe, sweep
+
+    recipe = Recipe.load(a.recipe)
+    _check_out_dir(a.out)
+    _check_ray(a.ray)
+    results = sweep(recipe, list(a.seeds), a.out, ray=a.ray or "local", progress=not a.quiet)
+    _emit({"out": a.out, "results": str(Path(a.out) / "results.json"), "gathered": sorted(results)}, a.json)
     return 0
 
 
@@ -812,6 +841,7 @@ COMMANDS = {
     "checkpoints": (Checkpoints, cmd_checkpoints),
     "export": (Export, cmd_export),
     "bench": (Bench, cmd_bench),
+    "sweep": (Sweep, cmd_sweep),
 }
 
 

@@ -3,6 +3,7 @@ evaluation records as one machine, tasks on both nodes, a worker killed and a no
 without changing a byte, and no Ray process listening or connecting anywhere but 127.0.0.1."""
 
 import ipaddress
+import json
 import os
 import signal
 import threading
@@ -158,3 +159,94 @@ def test_ray_options_on_the_command_line(cluster, tmp_path, capsys):
     code = main(["eval", "--checkpoint", "spatial-stage1", "--ray", "127.0.0.1:1", "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and "--ray 127.0.0.1:1: cannot connect to a Ray cluster there" in err and err.count("\n") == 1
+
+
+TINY_RECIPE = {
+    "about": "the shipped spatial recipe's steps on a tiny budget",
+    "steps": [
+        {"name": "data", "per_seed": False, "args": ["datagen", "--task", "spatial", "--scenes", "2", "--seed", "0",
+                                                     "--workers", "1", "--out", "{out}/data", "--quiet"]},
+        {"name": "stage1", "args": ["train", "--config", "spatial-stage1", "--data", "{out}/data", "--seed", "{seed}",
+                                    "--steps", "3", "--batch", "4", "--out", "{out}/stage1-seed{seed}", "--quiet"]},
+        {"name": "recovery", "args": ["mine-recovery", "--checkpoint", "{out}/stage1-seed{seed}/policy", "--data",
+                                      "{out}/data", "--out", "{out}/recovery-seed{seed}", "--k", "1", "--seed",
+                                      "{seed}", "--quiet"]},
+        {"name": "stage2", "args": ["train", "--config", "spatial-stage2", "--data", "{out}/data", "--seed", "{seed}",
+                                    "--init", "{out}/stage1-seed{seed}/policy", "--recovery", "{out}/recovery-seed{seed}",
+                                    "--steps", "3", "--batch", "4", "--out", "{out}/stage2-seed{seed}", "--quiet"]},
+        {"name": "eval", "result": True, "args": ["eval", "--checkpoint", "{out}/stage2-seed{seed}/policy", "--split",
+                                                  "test", "--max-steps", "2", "--out", "{out}/eval-seed{seed}.json",
+                                                  "--quiet"]},
+        {"name": "probe", "result": True, "exit_ok": [0, 1],
+         "args": ["probe", "--checkpoint", "{out}/stage2-seed{seed}/policy", "--task", "spatial", "--data",
+                  "{out}/data", "--closed-loop", "0", "--out", "{out}/probe-seed{seed}.json", "--quiet"]},
+    ],
+}  # fmt: skip
+
+
+def _figures(results: dict, tag: str) -> dict:
+    return {k: v for k, v in results[tag].items() if k not in ("checkpoint", "data", "seconds")}
+
+
+@pytest.fixture(scope="module")
+def swept(cluster, tmp_path_factory):
+    from infravla.sweep import Recipe, sweep
+
+    out = tmp_path_factory.mktemp("sweep")
+    return out, sweep(Recipe.from_dict(TINY_RECIPE), [0, 1], out, ray="local", progress=False)
+
+
+def test_a_sweep_runs_each_seed_and_gathers_the_results(swept):
+    from infravla.sweep import Recipe, sweep
+
+    out, results = swept
+    assert sorted(results) == ["eval_seed0", "eval_seed1", "probe_seed0", "probe_seed1"]
+    assert results["eval_seed0"]["rollouts"] == 72 and results["probe_seed1"]["verdict"] in ("shortcut", "uses_cameras")
+    assert json.loads((out / "results.json").read_text()) == results
+    assert (out / ".sweep" / "data.done").is_file() and (out / ".sweep" / "stage2_seed1.done").is_file()
+    # the seeds trained differently, and a rerun finds every step done and changes nothing
+    assert (out / "stage1-seed0" / "policy").is_dir() and (out / "stage1-seed1" / "policy").is_dir()
+    stamp = (out / "stage2-seed0" / "policy" / "model.safetensors").stat().st_mtime_ns
+    assert sweep(Recipe.from_dict(TINY_RECIPE), [0, 1], out, ray="local", progress=False) == results
+    assert (out / "stage2-seed0" / "policy" / "model.safetensors").stat().st_mtime_ns == stamp
+
+
+def test_a_bad_recipe_is_one_line_before_any_work(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    for doc, said in (
+        ({"steps": []}, "a non-empty list of steps"),
+        ({"steps": [{"name": "a", "args": ["eval", "{nope}"]}]}, "unknown placeholder 'nope'"),
+        ({"steps": [{"name": "a", "args": ["datagen"], "per_seed": False, "cpus": 0}]}, "cpus: must be an integer"),
+        ({"steps": [{"name": "a", "args": ["x"]}, {"name": "a", "args": ["y"]}]}, "used twice"),
+    ):
+        bad.write_text(json.dumps(doc))
+        code = main(["sweep", str(bad), "--out", str(tmp_path / "o"), "--quiet"])
+        err = capsys.readouterr().err
+        assert code == 2 and said in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_driver_resumes_to_the_same_results(swept, tmp_path):
+    """The driver (infravla sweep, its own Ray) killed once its first steps are done, then rerun with the
+    same command: it ends with seed 0's results of the uninterrupted sweep."""
+    import subprocess
+    import sys
+
+    _, uninterrupted = swept
+    recipe, out = tmp_path / "tiny.json", tmp_path / "out"
+    recipe.write_text(json.dumps(TINY_RECIPE))
+    cmd = [sys.executable, "-m", "infravla.cli", "sweep", str(recipe), "--seeds", "0", "--out", str(out), "--quiet"]
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (out / ".sweep" / "stage1_seed0.done").exists():
+        time.sleep(0.5)
+    os.killpg(p.pid, signal.SIGKILL)  # the driver and the Ray it started
+    p.wait()
+    assert not (out / "results.json").exists()
+    r = subprocess.run(cmd + ["--json"], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    again = json.loads((out / "results.json").read_text())
+    for tag in ("eval_seed0", "probe_seed0"):
+        assert _figures(again, tag) == _figures(uninterrupted, tag)
