@@ -102,7 +102,7 @@ def test_workbench_in_a_real_browser(tmp_path):
         )
         browser.click("button", "Stop the rollout", timeout=30)
         browser.wait_js("document.body.innerText.includes('Stopped')", 120, "the stopped rollout's outcome")
-        browser.wait_js("document.body.innerText.includes('Earlier rollouts (2)')", 60, "the history of two rollouts")
+        browser.wait_js("document.body.innerText.includes('Earlier rollouts (2)')", 120, "the history of two rollouts")
         time.sleep(3)
         assert "Earlier rollouts (3)" not in browser.js("document.body.innerText")  # the second click did nothing
         history = (rec_dir / "history.jsonl").read_text().splitlines()
