@@ -207,9 +207,23 @@ def stop_job() -> None:
         job.stop.set()
 
 
+def report_finished(job) -> bool:
+    """The first time a page sees the tab's job finished: it becomes the last rollout (the attribution
+    and swap pages read it). True if it just did."""
+    if job is None or not job.done or st.session_state.get("job_reported"):
+        return False
+    st.session_state["job_reported"] = True
+    st.session_state["last_rollout"] = {"runs": job.runs, "states": job.states}
+    return True
+
+
 def running_status() -> None:
     """The sidebar's line about the tab's rollout: what runs, how far, and a Stop button, on every page."""
     job = current_job()
+    if report_finished(job):
+        # a second trigger beside the Rollout page's progress fragment: the whole page redraws the
+        # finished run (its outcome, the history), even if that fragment's own rerun request was lost
+        st.rerun(scope="app")
     if job is None or job.done:
         return
     labels = ", ".join(f"{spec.label} (step {state.step})" for spec, state in zip(job.runs, job.states))

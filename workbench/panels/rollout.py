@@ -158,17 +158,9 @@ def progress() -> None:
                 show_outcome(state, spec)
     if job.done and not st.session_state.get("job_reported"):
         # the whole page: the Run button comes back, the history lists the run. Asked again at every tick
-        # until the page has drawn the finished job (``report_finished``), so a rerun request lost to
-        # another fragment's rerun (the sidebar's Stop) cannot leave the page stale
-        st.rerun()
-
-
-def report_finished(job) -> None:
-    """Once the whole page runs with the job finished: it becomes the last rollout (the attribution and
-    swap pages read it)."""
-    if job is not None and job.done and not st.session_state.get("job_reported"):
-        st.session_state["job_reported"] = True
-        st.session_state["last_rollout"] = {"runs": job.runs, "states": job.states}
+        # until a whole page has drawn the finished job (``common.report_finished``), so a rerun request
+        # lost beside another fragment's rerun (the sidebar's Stop) cannot leave the page stale
+        st.rerun(scope="app")
 
 
 def render() -> None:
@@ -231,7 +223,7 @@ def render() -> None:
             f"adds about {0.73 * (max_steps // attr + 1):.0f} s over {max_steps} steps (0.73 s per attributed step)"
         )
     job = common.current_job()
-    report_finished(job)
+    common.report_finished(job)
     running = job is not None and not job.done
     b1, b2, _ = st.columns([1, 1, 4])
     if b1.button("Run", type="primary", disabled=running, key="run"):
