@@ -145,21 +145,25 @@ def history() -> None:
 
 
 def progress() -> None:
-    """Polled every half second while a job runs (the worker threads never call Streamlit)."""
+    """Polled every half second while a job runs (the worker threads never call Streamlit): the runs'
+    progress and outcomes, and the history, which a finished run has joined by the time it shows done."""
     job = common.current_job()
     if job is None:
         st.info("Press **Run** to start a rollout; it streams into the viewer as it runs.")
-        return
-    cols = st.columns(len(job.runs))
-    for col, spec, state in zip(cols, job.runs, job.states):
-        with col:
-            st.progress(min(state.step / job.max_steps, 1.0), text=f"{spec.label}: step {state.step} / {job.max_steps}")
-            if state.done:
-                show_outcome(state, spec)
-    if job.done and not st.session_state.get("job_reported"):
-        # the whole page: the Run button comes back, the history lists the run. Asked again at every tick
-        # until a whole page has drawn the finished job (``common.report_finished``), so a rerun request
-        # lost beside another fragment's rerun (the sidebar's Stop) cannot leave the page stale
+    else:
+        cols = st.columns(len(job.runs))
+        for col, spec, state in zip(cols, job.runs, job.states):
+            with col:
+                st.progress(
+                    min(state.step / job.max_steps, 1.0), text=f"{spec.label}: step {state.step} / {job.max_steps}"
+                )
+                if state.done:
+                    show_outcome(state, spec)
+    history()  # here, not after the fragment: the list never lags behind the outcome shown above it
+    if job is not None and job.done and not st.session_state.get("job_reported"):
+        # the whole page: the Run button comes back. Asked again at every tick until a whole page has
+        # drawn the finished job (``common.report_finished``), in case a request is lost beside another
+        # fragment's rerun (the sidebar's Stop)
         st.rerun(scope="app")
 
 
@@ -237,4 +241,3 @@ def render() -> None:
         with col:
             st.iframe(common.viewer(i).url, height=720)
     st.fragment(progress, run_every=0.5 if running else None)()
-    history()
