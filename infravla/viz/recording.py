@@ -336,30 +336,12 @@ class RolloutRecorder:
 
             twin = self._attribution_twin()
             obs = to_observation(seen, t, self.scenario, self.sim, True)
-            pa = pixel_attribution(twin, obs)
-            self.attributions[t] = pa
-            self._time(t)
-            for k, v in pa.view_shares.items():
-                self.rec.log(f"attribution/pixel_shares/{k}", self.rr.Scalars(v))
-            self.rec.log(
-                "attribution/pixel_heatmaps",
-                self.rr.EncodedImage(
-                    contents=_jpeg(pixel_heatmap_grid(seen["cctv"], pa, seen.get("pose"))), media_type="image/jpeg"
-                ),
-            )
-            return pa
-        att = attribute(self.model, *policy_inputs(seen, self.model.cfg.use_cctv), output=output)
+            att = pixel_attribution(twin, obs)
+        else:
+            att = attribute(self.model, *policy_inputs(seen, self.model.cfg.use_cctv), output=output)
         self.attributions[t] = att
         self._time(t)
-        for k, v in att.shares.items():
-            self.rec.log(f"attribution/shares/{k.replace('/', '_')}", self.rr.Scalars(v))
-        if att.token_maps:
-            self.rec.log(
-                "attribution/heatmaps",
-                self.rr.EncodedImage(
-                    contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"
-                ),
-            )
+        write_attribution(self.rec, att, seen)
         return att
 
     def on_step(self, step) -> None:
@@ -435,6 +417,26 @@ def pixel_heatmap_grid(cctv: np.ndarray, pa, pose=None) -> np.ndarray:
     return figure_rgb(pixel_figure(cctv, pa, pose, camera_names=CAMERAS))
 
 
+def write_attribution(rec, att, seen: dict) -> None:
+    """One step's attribution into recording ``rec`` at its current time: the shares and the heat maps,
+    over the tokens (``attribution/shares``, ``attribution/heatmaps``) or, for a ``PixelAttribution``,
+    over the ceiling pixels (``attribution/pixel_shares``, ``attribution/pixel_heatmaps``)."""
+    import rerun as rr
+
+    pose = seen.get("pose")
+    if hasattr(att, "patch_maps"):  # pixel attribution (any policy): its own entities beside the tokens'
+        for k, v in att.view_shares.items():
+            rec.log(f"attribution/pixel_shares/{k}", rr.Scalars(v))
+        image = pixel_heatmap_grid(seen["cctv"], att, pose)
+        rec.log("attribution/pixel_heatmaps", rr.EncodedImage(contents=_jpeg(image), media_type="image/jpeg"))
+        return
+    for k, v in att.shares.items():
+        rec.log(f"attribution/shares/{k.replace('/', '_')}", rr.Scalars(v))
+    if att.token_maps:
+        image = heatmap_grid(seen["cctv"], att, pose)
+        rec.log("attribution/heatmaps", rr.EncodedImage(contents=_jpeg(image), media_type="image/jpeg"))
+
+
 def append_attribution(
     recording_id: str, t: int, seen: dict, att, save: str | Path | None = None, live_uri: str | None = None
 ) -> Path | None:
@@ -456,25 +458,7 @@ def append_attribution(
     rec.set_sinks(*sinks)
     rec.set_time("step", sequence=t)
     rec.set_time("sim_time", duration=t / fp.DECISION_HZ)
-    if hasattr(att, "patch_maps"):  # pixel attribution (any policy): its own entities beside the tokens'
-        for k, v in att.view_shares.items():
-            rec.log(f"attribution/pixel_shares/{k}", rr.Scalars(v))
-        rec.log(
-            "attribution/pixel_heatmaps",
-            rr.EncodedImage(
-                contents=_jpeg(pixel_heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"
-            ),
-        )
-    else:
-        for k, v in att.shares.items():
-            rec.log(f"attribution/shares/{k.replace('/', '_')}", rr.Scalars(v))
-        if att.token_maps:
-            rec.log(
-                "attribution/heatmaps",
-                rr.EncodedImage(
-                    contents=_jpeg(heatmap_grid(seen["cctv"], att, seen.get("pose"))), media_type="image/jpeg"
-                ),
-            )
+    write_attribution(rec, att, seen)
     try:
         rec.flush(timeout_sec=30.0)
         rec.disconnect()
