@@ -23,6 +23,8 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+from tqdm import tqdm
+
 from infravla.errors import UserError
 
 LOCAL = "local"
@@ -120,6 +122,17 @@ def map_tasks(
     finally:
         for ref in pending:  # the driver stopped early (an error, Ctrl-C): stop what is still running
             ray.cancel(ref, force=True)
+
+
+def run_tasks(fn: Callable, items: list, address: str | None, desc: str, progress: bool = True, **options) -> list:
+    """``map_tasks`` in Ray at ``address`` (``ray_cluster``): the results in the order of ``items``, with a
+    progress bar that moves as tasks finish."""
+    results: list = [None] * len(items)
+    with ray_cluster(address), tqdm(total=len(items), desc=desc, disable=not progress) as bar:
+        for i, result in map_tasks(fn, items, **options):
+            results[i] = result
+            bar.update(1)
+    return results
 
 
 def node_id() -> str:

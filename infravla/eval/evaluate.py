@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from infravla.eval.rollout import RolloutRecord, jittered, rollout
 from infravla.policy.protocol import Described
-from infravla.scale import map_tasks, ray_cluster
+from infravla.scale import run_tasks
 from infravla.sim.config import SimConfig
 from infravla.sim.env import WarehouseEnv
 from infravla.tasks.scenario import Scenario
@@ -113,13 +113,4 @@ def rollout_on_ray(args) -> RolloutRecord:
 def _evaluate_on_ray(policy: Described, runs, sim, max_steps, step_limit_s, address, progress) -> list[RolloutRecord]:
     context = driver_context()
     tasks = [(policy.name, sc.to_json(), sim.to_dict(), max_steps, step_limit_s, context) for _, sc in runs]
-    records: list = [None] * len(tasks)
-    with ray_cluster(address):
-        bar = tqdm(total=len(tasks), desc="eval (ray)", disable=not progress)
-        try:
-            for i, rec in map_tasks(rollout_on_ray, tasks):
-                records[i] = rec
-                bar.update(1)
-        finally:
-            bar.close()
-    return records
+    return run_tasks(rollout_on_ray, tasks, address, "eval (ray)", progress)

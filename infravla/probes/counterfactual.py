@@ -30,7 +30,7 @@ from infravla.eval.evaluate import driver_context, fresh, worker_env, worker_pol
 from infravla.eval.rollout import DECISION_MARGIN_M, rollout
 from infravla.policy.protocol import Observation, check_action
 from infravla.policy.registry import as_policy
-from infravla.scale import map_tasks, ray_cluster
+from infravla.scale import run_tasks
 from infravla.sim.config import SimConfig
 from infravla.sim.env import WarehouseEnv, to_observation
 from infravla.sim.world import Warehouse
@@ -411,12 +411,7 @@ def swap_rollout_on_ray(args) -> dict:
 def _closed_loop_swap_on_ray(policy, pairs, sim, max_steps, progress, address) -> list[dict]:
     context = driver_context()
     tasks = [(policy.name, a.to_json(), b.to_json(), sim.to_dict(), max_steps, context) for a, b in pairs]
-    records: list = [None] * len(tasks)
-    with ray_cluster(address):
-        for i, rec in tqdm(map_tasks(swap_rollout_on_ray, tasks), total=len(tasks), desc="closed-loop swap (ray)",
-                           disable=not progress):  # fmt: skip
-            records[i] = rec
-    return records
+    return run_tasks(swap_rollout_on_ray, tasks, address, "closed-loop swap (ray)", progress)
 
 
 def counterfactual_of(scenario: Scenario) -> Scenario:
