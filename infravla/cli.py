@@ -517,12 +517,15 @@ def cmd_dataset_stats(a: DatasetStats) -> int:
 
 
 def cmd_sweep(a: Sweep) -> int:
+    # main by its module's name: under `python -m infravla.cli` this file runs as __main__, whose
+    # functions Ray would pickle by value rather than import in the worker
+    from infravla.cli import main as run
     from infravla.sweep import Recipe, sweep
 
     recipe = Recipe.load(a.recipe)
     _check_out_dir(a.out)
     _check_ray(a.ray)
-    results = sweep(recipe, list(a.seeds), a.out, ray=a.ray or "local", progress=not a.quiet)
+    results = sweep(recipe, list(a.seeds), a.out, run, ray=a.ray or "local", progress=not a.quiet)
     _emit({"out": a.out, "results": str(Path(a.out) / "results.json"), "gathered": sorted(results)}, a.json)
     return 0
 

@@ -25,6 +25,7 @@ import contextlib
 import io
 import json
 import string
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,23 +102,26 @@ def _args(step: Step, out: Path, seed: int) -> list[str]:
     return [a.format(out=out, seed=seed) for a in step.args]
 
 
+def _tag(step: Step, seed: int) -> str:
+    """A step's name in the markers and in results.json: ``data``, ``eval_seed0``."""
+    return f"{step.name}_seed{seed}" if step.per_seed else step.name
+
+
 def _out_file(args: list[str]) -> str | None:
     return args[args.index("--out") + 1] if "--out" in args[:-1] else None
 
 
 def run_step(task) -> int:
     """A Ray task: one step's command, in this worker, unless its marker says it finished before."""
-    name, args, cpus, exit_ok, marker = task
+    run, name, args, cpus, exit_ok, marker = task
     if Path(marker).is_file():
         return json.loads(Path(marker).read_text())["exit"]
-    import torch
-
-    from infravla.cli import main  # (lazy: the CLI, the one implementation of every step, imports this module)
+    import torch  # (in the worker: the driver needs no torch to run a sweep)
 
     torch.set_num_threads(cpus)
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        code = main(list(args))
+        code = run(list(args))
     if code not in exit_ok:
         said = (err.getvalue().strip().splitlines() or [""])[-1]
         raise UserError(f"sweep step {name}: infravla {' '.join(args)} exited {code}: {said}")
@@ -125,41 +129,46 @@ def run_step(task) -> int:
     return code
 
 
-def sweep(recipe: Recipe, seeds: list[int], out: str | Path, ray: str | None = "local", progress: bool = True) -> dict:
-    """Run ``recipe`` for every seed (module doc); returns the gathered results (also ``out/results.json``)."""
+def sweep(
+    recipe: Recipe,
+    seeds: list[int],
+    out: str | Path,
+    run: Callable[[list[str]], int],
+    ray: str | None = "local",
+    progress: bool = True,
+) -> dict:
+    """Run ``recipe`` for every seed (module doc); returns the gathered results (also ``out/results.json``).
+    ``run`` runs one ``infravla`` command line and returns its exit code: the CLI passes its own ``main``,
+    so this module needs no import of the CLI that imports it."""
     out = Path(out).resolve()
     (out / ".sweep").mkdir(parents=True, exist_ok=True)
     shared = [s for s in recipe.steps if not s.per_seed]
     per_seed = [s for s in recipe.steps if s.per_seed]
 
-    def task(step: Step, seed: int):
-        args = _args(step, out, seed)
-        tag = step.name if not step.per_seed else f"{step.name}_seed{seed}"
-        return tag, (tag, args, step.cpus, step.exit_ok, str(out / ".sweep" / f"{tag}.done"))
+    def task(step: Step, seed: int) -> tuple:
+        tag = _tag(step, seed)
+        return run, tag, _args(step, out, seed), step.cpus, step.exit_ok, str(out / ".sweep" / f"{tag}.done")
 
-    results: dict = {}
     bar = tqdm(total=len(shared) + len(per_seed) * len(seeds), desc="sweep", unit="step", disable=not progress)
     with ray_cluster(ray):
         # the shared steps first (every seed needs the dataset), then the k-th step of every seed side by
         # side, round by round (the seeds' steps cost alike, so little waiting is lost to the rounds)
         for step in shared:
-            _, t = task(step, 0)
-            list(map_tasks(run_step, [t], num_cpus=step.cpus))
+            list(map_tasks(run_step, [task(step, 0)], num_cpus=step.cpus))
             bar.update(1)
         for step in per_seed:
-            tasks = [task(step, seed) for seed in seeds]
-            for _ in map_tasks(run_step, [t for _, t in tasks], num_cpus=step.cpus):
+            for _ in map_tasks(run_step, [task(step, seed) for seed in seeds], num_cpus=step.cpus):
                 bar.update(1)
     bar.close()
+    results: dict = {}
     for step in recipe.steps:
         if not step.result:
             continue
-        for seed in seeds if step.per_seed else [None]:
-            tag = step.name if seed is None else f"{step.name}_seed{seed}"
-            path = _out_file(_args(step, out, seed or 0))
+        for seed in seeds if step.per_seed else seeds[:1]:
+            path = _out_file(_args(step, out, seed))
             if path and Path(path).is_file():
                 doc = json.loads(Path(path).read_text())
-                results[tag] = {k: v for k, v in doc.items() if k != "records"}
+                results[_tag(step, seed)] = {k: v for k, v in doc.items() if k != "records"}
     atomic_write_json(out / "results.json", results)
     return results
 

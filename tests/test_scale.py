@@ -193,7 +193,7 @@ def swept(cluster, tmp_path_factory):
     from infravla.sweep import Recipe, sweep
 
     out = tmp_path_factory.mktemp("sweep")
-    return out, sweep(Recipe.from_dict(TINY_RECIPE), [0, 1], out, ray="local", progress=False)
+    return out, sweep(Recipe.from_dict(TINY_RECIPE), [0, 1], out, main, ray="local", progress=False)
 
 
 def test_a_sweep_runs_each_seed_and_gathers_the_results(swept):
@@ -207,7 +207,7 @@ def test_a_sweep_runs_each_seed_and_gathers_the_results(swept):
     # the seeds trained differently, and a rerun finds every step done and changes nothing
     assert (out / "stage1-seed0" / "policy").is_dir() and (out / "stage1-seed1" / "policy").is_dir()
     stamp = (out / "stage2-seed0" / "policy" / "model.safetensors").stat().st_mtime_ns
-    assert sweep(Recipe.from_dict(TINY_RECIPE), [0, 1], out, ray="local", progress=False) == results
+    assert sweep(Recipe.from_dict(TINY_RECIPE), [0, 1], out, main, ray="local", progress=False) == results
     assert (out / "stage2-seed0" / "policy" / "model.safetensors").stat().st_mtime_ns == stamp
 
 
