@@ -253,22 +253,26 @@ def _closed_loop_latency(runners: dict, stream: list) -> dict:
     return {k: statistics.median(v) for k, v in lat.items()}
 
 
-def _decision_step_ms(env, runner, repeats: int) -> float:
-    """One closed-loop decision step (render + policy + control), median in ms."""
+def _decision_step_ms(env, make_act, repeats: int, scenario=None) -> float:
+    """One closed-loop decision step (render + policy + control), median in ms. ``make_act()`` gives the
+    policy as ``act(obs, step) -> waypoints`` for a fresh start of ``scenario`` (default: the first semantic
+    test scenario), as a rollout does after each reset."""
     from infravla.eval.rollout import policy_command
     from infravla.tasks import generators as gen
 
-    obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
-    runner(obs)
+    scenario = scenario or gen.testset("semantic", "test")[0]
+    obs, _ = env.reset(options={"scenario": scenario})
+    act = make_act()
+    act(obs, 0)
     ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        wp = runner(obs)
-        v, w = policy_command(wp)
+    for t in range(1, repeats + 1):
+        t0 = time.perf_counter()
+        v, w = policy_command(act(obs, t))
         obs, _, term, trunc, _ = env.step([max(v, 0.2), w])
-        ts.append(time.perf_counter() - t)
+        ts.append(time.perf_counter() - t0)
         if term or trunc:
-            obs, _ = env.reset(options={"scenario": gen.testset("semantic", "test")[0]})
+            obs, _ = env.reset(options={"scenario": scenario})
+            act = make_act()
     return 1000 * statistics.median(ts)
 
 
@@ -342,7 +346,7 @@ def bench_given_policy(name: str, repeats: int = 30) -> dict:
     """Any policy (a checkpoint, ``module:factory``, a plugin, an ONNX file): its step time at batch 1
     along the observations of a real rollout of its task, and one closed-loop decision step (render +
     policy + control) in the simulator its spec asks for."""
-    from infravla.eval.rollout import actor, policy_command
+    from infravla.eval.rollout import actor
     from infravla.policy.registry import load
     from infravla.sim.config import SimConfig
     from infravla.sim.env import WarehouseEnv, to_observation
@@ -363,21 +367,9 @@ def bench_given_policy(name: str, repeats: int = 30) -> dict:
             d.policy.act(obs)
             if i >= 3:
                 ts.append(time.perf_counter() - t)
-        obs, _ = env.reset(options={"scenario": sc})
-        act = actor(d, env, sc)
-        act(obs, 0)
-        steps = []
-        for t in range(1, repeats + 1):
-            t0 = time.perf_counter()
-            v, w = policy_command(act(obs, t))
-            obs, _, term, trunc, _ = env.step([max(v, 0.2), w])
-            steps.append(time.perf_counter() - t0)
-            if term or trunc:
-                obs, _ = env.reset(options={"scenario": sc})
-                act = actor(d, env, sc)
+        step_ms = _decision_step_ms(env, lambda: actor(d, env, sc), repeats, sc)
     finally:
         env.close()
-    step_ms = 1000 * statistics.median(steps)
     return {
         "policy": name,
         "task": task,
@@ -428,7 +420,8 @@ def bench_policy(repeats: int = 30, checkpoint: str | None = None) -> dict:
         "read_only_batched_stem": cl["ro_batched"],
         "read_only_16_tokens_per_view_batched_stem": cl["ro16_batched"],
     }
-    step_ms = _decision_step_ms(env, PolicyRunner(models[True]), repeats)
+    runner = PolicyRunner(models[True])
+    step_ms = _decision_step_ms(env, lambda: lambda obs, t: runner(obs), repeats)
     env.close()
     sps, sps_frozen = _train_steps_per_s()
     onnx = _onnx_latency(models, repeats)
