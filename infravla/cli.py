@@ -709,6 +709,7 @@ def cmd_eval(a: Eval) -> int:
     from infravla.eval.evaluate import evaluate  # (imports pybullet, which prints a line: after the checks)
     from infravla.sim.config import SimConfig
 
+    independent = a.independent_rollouts or a.ray is not None  # Ray's rollouts are always independent
     records = evaluate(
         policy,
         scenarios,
@@ -716,12 +717,12 @@ def cmd_eval(a: Eval) -> int:
         max_steps=a.max_steps,
         repeats=a.repeats,
         step_limit_s=a.step_limit_s,
-        independent=a.independent_rollouts or a.ray is not None,
+        independent=independent,
         ray=a.ray,
         progress=not a.quiet,
     )
     result = {**repeated_metrics(records, a.repeats), "checkpoint": str(a.checkpoint)}
-    if a.independent_rollouts or a.ray is not None:
+    if independent:
         result["independent_rollouts"] = True
     if a.out:
         _write_report(a.out, {**result, "records": [r.to_dict() for r in records]})
@@ -863,13 +864,17 @@ def usage(group: str | None = None) -> str:
     return "\n".join(lines)
 
 
+def _groups() -> set[str]:
+    """The commands that have subcommands (``scenario``, ``dataset``)."""
+    return {c.split()[0] for c in COMMANDS if " " in c}
+
+
 def _find_command(argv: list[str]) -> tuple[str, list[str]]:
     for n in (2, 1):
         name = " ".join(argv[:n])
         if name in COMMANDS:
             return name, argv[n:]
-    groups = sorted({c.split()[0] for c in COMMANDS if " " in c})
-    if argv and argv[0] in groups:
+    if argv and argv[0] in _groups():
         subs = [c.split()[1] for c in COMMANDS if c.split()[0] == argv[0]]
         given = f" {argv[1]!r}" if len(argv) > 1 else ""
         raise CLIError(f"infravla {argv[0]}:{given or ' a subcommand is needed'}: choose one of {', '.join(subs)}")
@@ -1020,10 +1025,9 @@ def main(argv: list[str] | None = None) -> int:
         if not argv or argv[0] in ("-h", "--help"):
             print(usage())
             return 0 if argv else 2
-        if len(argv) == 2 and argv[1] in ("-h", "--help") and argv[0] not in COMMANDS:
-            if any(n.split()[0] == argv[0] and " " in n for n in COMMANDS):  # a group: its subcommands
-                print(usage(argv[0]))
-                return 0
+        if len(argv) == 2 and argv[1] in ("-h", "--help") and argv[0] in _groups():  # a group: its subcommands
+            print(usage(argv[0]))
+            return 0
         name, rest = _find_command(argv)
         cls, fn = COMMANDS[name]
         default = _train_default(rest) if cls is Train else None

@@ -84,9 +84,8 @@ def probe_set(
     cfg = DatagenConfig(task, scenes or PROBE_SCENES[task], seed=seed, sim=sim)
     key = hashlib.sha256(json.dumps(cfg.to_meta(), sort_keys=True).encode()).hexdigest()[:12]
     root = Path(os.environ.get("INFRAVLA_CACHE", Path.home() / ".cache" / "infravla")) / "probe_sets" / f"{task}-{key}"
-    generate(
-        cfg, root, workers=min(2, os.cpu_count() or 1), progress=progress, ray=ray
-    )  # resumes / no-ops when complete
+    # resumes, or does nothing when the set is complete
+    generate(cfg, root, workers=min(2, os.cpu_count() or 1), progress=progress, ray=ray)
     return root
 
 
