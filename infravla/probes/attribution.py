@@ -205,6 +205,15 @@ def cctv_pixels(
     return out
 
 
+def robot_marks(pose, cctv: np.ndarray, views: list[int], sim=None) -> list | None:
+    """Where the robot at ``pose`` appears in each of the drawn ``views`` of ``cctv`` (None where it does
+    not, and no marks without a pose): the marks of an attribution figure."""
+    if pose is None:
+        return None
+    px = cctv_pixels(float(pose[0]), float(pose[1]), size=int(cctv.shape[1]), sim=sim)
+    return [px[i] if i < len(px) else None for i in views]
+
+
 def attribution_figure(
     cctv: np.ndarray,
     att: Attribution,
@@ -222,10 +231,7 @@ def attribution_figure(
     shares = token_share_maps(att)
     names = [n for n in camera_names if f"cctv/{n}" in shares]
     idx = [camera_names.index(n) for n in names]
-    robot = None
-    if pose is not None:
-        px = cctv_pixels(float(pose[0]), float(pose[1]), size=int(cctv.shape[1]), sim=sim)
-        robot = [px[i] if i < len(px) else None for i in idx]
+    robot = robot_marks(pose, cctv, idx, sim)
     title = (
         title
         if title is not None

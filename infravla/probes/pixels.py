@@ -22,8 +22,10 @@ import torch
 from captum.attr import IntegratedGradients, Occlusion
 
 from infravla.eval.rollout import EXECUTED_WAYPOINT
+from infravla.plotting import attribution_figure as figure
 from infravla.policy.protocol import Observation, check_action
 from infravla.policy.registry import as_policy
+from infravla.probes.attribution import robot_marks
 
 PATCH_PX = 16  # the patch the ceiling views are tokenised at (InfraVLA's 2x2-pooled 8 px cells)
 IG_STEPS = 32
@@ -118,15 +120,9 @@ def pixel_figure(cctv: np.ndarray, pa: PixelAttribution, pose=None, camera_names
     """The ceiling views with each patch's share of |attribution| over them, one colour scale and a colour
     bar, the robot marked where ``pose`` is given: the token attribution's picture
     (:func:`infravla.probes.attribution.attribution_figure`) for pixel attribution. A matplotlib Figure."""
-    from infravla.plotting import attribution_figure as figure
-    from infravla.probes.attribution import cctv_pixels
-
     names = list(camera_names or pa.patch_maps)
     maps = pa.share_maps()
-    robot = None
-    if pose is not None:
-        px = cctv_pixels(float(pose[0]), float(pose[1]), size=int(cctv.shape[1]), sim=sim)
-        robot = [px[i] if i < len(px) else None for i in range(len(names))]
+    robot = robot_marks(pose, cctv, list(range(len(names))), sim)
     return figure(
         list(cctv[: len(names)]),
         [maps[n] for n in names],
