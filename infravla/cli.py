@@ -120,6 +120,29 @@ class ScenarioTestset(_Json):
 
 
 @dataclass(kw_only=True)
+class FacilityValidate(_Json):
+    """Exit 0 if FILE is a valid facility (and say which aisles each ceiling camera sees), else 2."""
+
+    file: tyro.conf.Positional[str]
+    """a facility JSON file or a bundled facility's name (docs/facility.md)"""
+
+
+@dataclass(kw_only=True)
+class FacilityRender(_Json):
+    """Write a facility's plan and each ceiling camera's view of its empty hall as PNGs."""
+
+    file: tyro.conf.Positional[str]
+    """a facility JSON file or a bundled facility's name"""
+    out: str
+    """the folder to write the PNGs to"""
+
+
+@dataclass(kw_only=True)
+class FacilityList(_Json):
+    """The bundled facilities, one line each."""
+
+
+@dataclass(kw_only=True)
 class Render(_Json):
     """Write the ceiling, on-board and plan views of a scenario as PNGs."""
 
@@ -456,6 +479,56 @@ def cmd_scenario_testset(a: ScenarioTestset) -> int:
         _emit({"out": str(out), "task": a.task, "split": a.split, "scenarios": len(scs)}, True)
     else:
         print(f"wrote {len(scs)} {a.task} {a.split} scenarios to {out}")
+    return 0
+
+
+def cmd_facility_validate(a: FacilityValidate) -> int:
+    from infravla.floorplan import load_facility
+
+    f = load_facility(a.file)
+    seen = f.aisles_in_view()
+    blind = [a_ for a_ in f.aisles if not any(a_ in v for v in seen.values())]
+    if a.json:
+        _emit(
+            {"file": a.file, "valid": True, "name": f.name, "aisles": list(f.aisles), "cameras": seen, "unseen": blind},
+            True,
+        )
+        return 0
+    print(f"ok: {a.file} is a valid facility: {f.name}, {len(f.aisles)} aisles, {len(f.cameras)} ceiling cameras")
+    for cam, aisles in seen.items():
+        print(f"  camera {cam} sees {', '.join(aisles) or 'no aisle'}")
+    if blind:
+        print(f"  warning: no camera sees aisle {', '.join(blind)}: a policy cannot read a blocker there")
+    return 0
+
+
+def cmd_facility_render(a: FacilityRender) -> int:
+    from infravla.floorplan import load_facility
+    from infravla.viz.plan import render_facility
+
+    f = load_facility(a.file)
+    _check_out_dir(a.out)
+    paths = [str(p) for p in render_facility(f, a.out)]
+    print(json.dumps({"out": a.out, "images": paths}, indent=2) if a.json else "\n".join(paths))
+    return 0
+
+
+def cmd_facility_list(a: FacilityList) -> int:
+    from infravla.floorplan import bundled_facilities, load_facility
+
+    rows = []
+    for name in bundled_facilities():
+        f = load_facility(name)
+        rows.append(
+            {"name": name, "hall_m": [f.hall_length, f.hall_width], "aisles": len(f.aisles), "cameras": len(f.cameras)}
+        )
+    if a.json:
+        _emit(rows, True)
+    else:
+        for r in rows:
+            print(
+                f"{r['name']:<12} {r['hall_m'][0]:g} m x {r['hall_m'][1]:g} m, {r['aisles']} aisles, {r['cameras']} cameras"
+            )
     return 0
 
 
@@ -830,6 +903,9 @@ COMMANDS = {
     "scenario sample": (ScenarioSample, cmd_scenario_sample),
     "scenario validate": (ScenarioValidate, cmd_scenario_validate),
     "scenario testset": (ScenarioTestset, cmd_scenario_testset),
+    "facility validate": (FacilityValidate, cmd_facility_validate),
+    "facility render": (FacilityRender, cmd_facility_render),
+    "facility list": (FacilityList, cmd_facility_list),
     "render": (Render, cmd_render),
     "demo": (Demo, cmd_demo),
     "datagen": (Datagen, cmd_datagen),

@@ -16,7 +16,7 @@ from infravla import floorplan as fp
 
 # Object kinds of the semantic task: distinct in shape *and* colour (paper §IV-B).
 # Each: footprint (box half-extents or disc radius), height, RGBA colour, display name.
-OBJECT_KINDS = ("barrel", "forklift", "box", "traffic_cone")
+OBJECT_KINDS = fp.OBJECT_KINDS  # barrel, forklift, box, traffic_cone
 OBJECT_NAMES = {"barrel": "barrel", "forklift": "forklift", "box": "box", "traffic_cone": "traffic cone"}
 
 
@@ -92,10 +92,10 @@ def object_shape(kind: str, x: float, y: float, yaw: float = 0.0) -> Shape:
     return Shape(spec.shape, x, y, spec.half_extents[0], spec.half_extents[1], yaw, f"object:{kind}")
 
 
-def blocker_shapes(aisle: str, x: float) -> list[Shape]:
+def blocker_shapes(aisle: str, x: float, facility: fp.Facility = fp.PAPER) -> list[Shape]:
     """The barrier across ``aisle`` at ``x`` and the forklift parked west of it (travel is west→east)."""
-    r = fp.AISLES[aisle]
-    barrier = Shape("box", x, r.center[1], BLOCKER_BARRIER_THICKNESS / 2, fp.AISLE_WIDTH / 2, 0.0, f"blocker:{aisle}")
+    r = facility.aisles[aisle]
+    barrier = Shape("box", x, r.center[1], BLOCKER_BARRIER_THICKNESS / 2, r.size[1] / 2, 0.0, f"blocker:{aisle}")
     fk = OBJECT_SPECS["forklift"]
     fx = x - BLOCKER_BARRIER_THICKNESS / 2 - BLOCKER_FORKLIFT_GAP - fk.half_extents[0]
     forklift = Shape("box", fx, r.center[1], fk.half_extents[0], fk.half_extents[1], 0.0, f"blocker:{aisle}")
@@ -109,25 +109,31 @@ def blocker_extent(x: float) -> tuple[float, float]:
     return x0, x + BLOCKER_BARRIER_THICKNESS / 2
 
 
-SHELF_SHAPES: tuple[Shape, ...] = tuple(rect_shape(r, f"shelf:{n}") for n, r in fp.SHELVES.items())
+def shelf_shapes(facility: fp.Facility) -> tuple[Shape, ...]:
+    """A facility's shelves as obstacle shapes."""
+    return tuple(rect_shape(r, f"shelf:{n}") for n, r in facility.shelves.items())
 
 
-def wall_distance(x, y):
+SHELF_SHAPES: tuple[Shape, ...] = shelf_shapes(fp.PAPER)
+
+
+def wall_distance(x, y, floor: fp.Rect = fp.FLOOR):
     """Distance from points inside the hall to its outer walls."""
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
-    return np.minimum.reduce([x - fp.X_MIN, fp.X_MAX - x, y - fp.Y_MIN, fp.Y_MAX - y])
+    return np.minimum.reduce([x - floor.x0, floor.x1 - x, y - floor.y0, floor.y1 - y])
 
 
 @dataclass
 class Obstacles:
-    """Every static obstacle of one scenario (shelves, objects, blockers) plus the walls."""
+    """Every static obstacle of one scenario (shelves, objects, blockers) plus the walls of its hall."""
 
     shapes: list[Shape] = field(default_factory=lambda: list(SHELF_SHAPES))
+    floor: fp.Rect = fp.FLOOR
 
     def distance(self, x, y, labels: str | None = None):
         """Distance to the nearest obstacle; ``labels`` restricts to shapes whose label starts with it."""
-        d = wall_distance(x, y) if labels is None else np.full(np.shape(x), np.inf)
+        d = wall_distance(x, y, self.floor) if labels is None else np.full(np.shape(x), np.inf)
         for sh in self.shapes:
             if labels is None or sh.label.startswith(labels):
                 d = np.minimum(d, sh.distance(x, y))

@@ -296,14 +296,11 @@ class _Bright:
 def test_pixel_attribution_finds_the_patch_a_policy_reads(differentiable, method):
     from infravla.plotting import figure_rgb
     from infravla.probes.pixels import pixel_attribution, pixel_figure
-    from infravla.sim.config import SimConfig
     from infravla.sim.env import camera_views
 
     images = np.full((4, 64, 64, 3), 60, np.uint8)
     images[1, 32:48, 32:48] = 250
-    obs = infravla.Observation(
-        np.zeros((16, 16, 3), np.uint8), camera_views(SimConfig(cctv_size=64), images), (0.0, 0.0, 0.0), None, "x", 0
-    )
+    obs = infravla.Observation(np.zeros((16, 16, 3), np.uint8), camera_views(images), (0.0, 0.0, 0.0), None, "x", 0)
     pa = pixel_attribution(_Bright(differentiable), obs)
     assert pa.method == method and pa.top_view() == "NE" and pa.view_shares["NE"] > 0.99
     ne = pa.patch_maps["NE"]

@@ -368,7 +368,7 @@ def test_recorder_leaves_no_temporary_file(tmp_path):
     "setting,names",
     [
         ("--sim.cctv-size=-5", ["--sim.cctv-size", "-5"]),
-        ("--sim.cctv-fov-deg=nan", ["--sim.cctv-fov-deg", "nan is not a finite number"]),
+        ("--sim.onboard-far-m=nan", ["--sim.onboard-far-m", "nan is not a finite number"]),
         ("--sim.onboard-fov-deg=180", ["--sim.onboard-fov-deg", "(0, 180)"]),
     ],
 )

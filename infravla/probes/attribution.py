@@ -12,7 +12,6 @@ so they lie in [0, 1] and sum to 1; the signed sums are reported beside them.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -175,34 +174,17 @@ def token_share_maps(att: Attribution) -> dict[str, np.ndarray]:
 
 
 def cctv_pixels(
-    x: float, y: float, z: float = fp.ROBOT_HEIGHT, size: int | None = None, sim=None
+    x: float, y: float, z: float = fp.ROBOT_HEIGHT, size: int | None = None, sim=None, facility: fp.Facility = fp.PAPER
 ) -> list[tuple[float, float] | None]:
-    """Where the world point (x, y, z) falls in each ceiling view (pixel u, v; None: behind the camera or
-    outside the image), by the pinhole model the simulator renders with (pybullet's look-at view with z
-    up, a square image of the field of view ``sim.cctv_fov_deg``; ``sim`` a
+    """Where the world point (x, y, z) falls in each ceiling view of ``facility`` (pixel u, v; None: behind
+    the camera or outside the image), by the pinhole model the simulator renders with (pybullet's look-at
+    view with z up, a square image of the camera's field of view; ``sim`` a
     :class:`infravla.sim.config.SimConfig`, the default one if None; ``size`` its ``cctv_size`` if None).
     Occlusion is not checked."""
 
     sim = sim or SimConfig()
     size = size or sim.cctv_size
-    t = math.tan(math.radians(sim.cctv_fov_deg) / 2)
-    out = []
-    for cam in fp.ceiling_cameras(sim.cctv_aim_fraction):
-        eye = np.asarray(cam.eye, float)
-        fwd = np.subtract(cam.target, eye)
-        fwd /= np.linalg.norm(fwd)
-        right = np.cross(fwd, (0.0, 0.0, 1.0))
-        right /= np.linalg.norm(right)
-        up = np.cross(right, fwd)
-        d = np.array([x, y, z], float) - eye
-        depth = float(d @ fwd)
-        if depth <= 1e-6:
-            out.append(None)
-            continue
-        u = (float(d @ right) / depth / t + 1) / 2 * size
-        v = (1 - float(d @ up) / depth / t) / 2 * size
-        out.append((u, v) if 0 <= u < size and 0 <= v < size else None)
-    return out
+    return [cam.pixel(x, y, z, size) for cam in facility.cameras]
 
 
 def robot_marks(pose, cctv: np.ndarray, views: list[int], sim=None) -> list | None:

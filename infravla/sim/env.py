@@ -34,12 +34,11 @@ from infravla.tasks.scenario import Scenario
 _CHARSET = "".join(chr(c) for c in range(32, 127))
 
 
-def camera_views(config: SimConfig, images) -> tuple[CameraView, ...]:
-    """The ceiling images (N, S, S, 3) of a scene rendered with ``config``, each with its camera."""
-    cams = fp.ceiling_cameras(config.cctv_aim_fraction)
+def camera_views(images, facility: fp.Facility = fp.PAPER) -> tuple[CameraView, ...]:
+    """The ceiling images (N, S, S, 3) of a scene in ``facility``, each with its camera."""
     return tuple(
-        CameraView(c.name, tuple(map(float, c.eye)), tuple(map(float, c.target)), float(config.cctv_fov_deg), img)
-        for c, img in zip(cams, images)
+        CameraView(c.name, tuple(map(float, c.eye)), tuple(map(float, c.target)), float(c.fov_deg), img)
+        for c, img in zip(facility.cameras, images)
     )
 
 
@@ -47,7 +46,7 @@ def to_observation(obs: dict, step: int, scenario: Scenario, config: SimConfig, 
     """A WarehouseEnv observation (or a recorded frame in the same form) as a policy's ``Observation``."""
     return Observation(
         onboard=np.asarray(obs["onboard"]),
-        cctv=camera_views(config, obs["cctv"]) if reads_cctv else (),
+        cctv=camera_views(obs["cctv"], scenario.floorplan) if reads_cctv else (),
         pose=tuple(float(v) for v in obs["pose"]),
         goal=None if scenario.goal is None else tuple(float(v) for v in obs["goal"]),
         instruction=scenario.instruction or None,
@@ -72,17 +71,7 @@ class WarehouseEnv(gym.Env):
         self.max_steps = max_steps
         self.render_mode = render_mode
         self.world = Warehouse(self.config)
-        c, o = self.config.cctv_size, self.config.onboard_size
-        big = np.float32(1e3)
-        self.observation_space = spaces.Dict(
-            {
-                "onboard": spaces.Box(0, 255, (o, o, 3), np.uint8),
-                "cctv": spaces.Box(0, 255, (len(fp.CAMERA_NAMES), c, c, 3), np.uint8),
-                "pose": spaces.Box(-big, big, (3,), np.float32),
-                "goal": spaces.Box(-big, big, (3,), np.float32),
-                "instruction": spaces.Text(max_length=200, min_length=0, charset=_CHARSET),
-            }
-        )
+        self.observation_space = self._observation_space(self.world.facility)
         self.action_space = spaces.Box(
             np.array([0.0, -fp.ROBOT_MAX_TURN_RATE], np.float32),
             np.array([fp.ROBOT_MAX_SPEED, fp.ROBOT_MAX_TURN_RATE], np.float32),
@@ -91,6 +80,19 @@ class WarehouseEnv(gym.Env):
         self._obstacles = None
         self._pose = (0.0, 0.0, 0.0)
         self._steps = 0
+
+    def _observation_space(self, facility: fp.Facility) -> spaces.Dict:
+        c, o = self.config.cctv_size, self.config.onboard_size
+        big = np.float32(1e3)
+        return spaces.Dict(
+            {
+                "onboard": spaces.Box(0, 255, (o, o, 3), np.uint8),
+                "cctv": spaces.Box(0, 255, (len(facility.cameras), c, c, 3), np.uint8),
+                "pose": spaces.Box(-big, big, (3,), np.float32),
+                "goal": spaces.Box(-big, big, (3,), np.float32),
+                "instruction": spaces.Text(max_length=200, min_length=0, charset=_CHARSET),
+            }
+        )
 
     # --- gym API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -113,6 +115,8 @@ class WarehouseEnv(gym.Env):
             raise ValueError(f"this environment runs the {self.task} task; the scenario is {scenario.task}")
         self.scenario = scenario
         self._obstacles = scenario.obstacles()
+        if scenario.floorplan is not self.world.facility:  # another hall: other cameras, another space
+            self.observation_space = self._observation_space(scenario.floorplan)
         self.world.load(scenario)
         self._pose = (scenario.start.x, scenario.start.y, scenario.start.yaw)
         self._steps = 0

@@ -67,24 +67,18 @@ class _Part:
 class Warehouse:
     """One pybullet client holding the hall, a scenario's objects and blockers, and the robot."""
 
-    def __init__(self, config: SimConfig | None = None):
+    def __init__(self, config: SimConfig | None = None, facility: fp.Facility | None = None):
         self.config = config or SimConfig()
         self.client = p.connect(p.DIRECT)
         self.robot_client = p.connect(p.DIRECT)  # holds only the robot, for the per-step ceiling pass
         self._static: list[int] = []
+        self._hall: list[int] = []
         self._scenario_bodies: list[int] = []
         self.body_labels: dict[int, str] = {}  # body uid -> "object:barrel", "blocker:EN", "robot", ...
-        self._cams = fp.ceiling_cameras(self.config.cctv_aim_fraction)
-        self._cctv_views = [
-            p.computeViewMatrix(c.eye, c.target, (0, 0, 1), physicsClientId=self.client) for c in self._cams
-        ]
-        self._cctv_proj = p.computeProjectionMatrixFOV(
-            self.config.cctv_fov_deg, 1.0, 0.5, 60.0, physicsClientId=self.client
-        )
         self._onboard_proj = p.computeProjectionMatrixFOV(
             self.config.onboard_fov_deg, 1.0, 0.05, self.config.onboard_far_m, physicsClientId=self.client
         )
-        self._build_hall()
+        self._build_hall(facility or fp.PAPER)
         robot_parts = [
             _Part(p.GEOM_CYLINDER, (fp.ROBOT_RADIUS, fp.ROBOT_HEIGHT), (0, 0, fp.ROBOT_HEIGHT / 2), ROBOT_RGBA),
             _Part(p.GEOM_BOX, (0.12, 0.12, 0.03), (0.2, 0, fp.ROBOT_HEIGHT + 0.03), ROBOT_NOSE_RGBA),
@@ -102,7 +96,7 @@ class Warehouse:
 
     @property
     def camera_poses(self) -> list[fp.CameraPose]:
-        return list(self._cams)
+        return list(self.facility.cameras)
 
     def close(self) -> None:
         for cid in (self.client, self.robot_client):
@@ -161,37 +155,56 @@ class Warehouse:
         self.body_labels[uid] = label
         return uid
 
-    def _build_hall(self) -> None:
-        (cx, cy), (w, h) = fp.FLOOR.center, fp.FLOOR.size
+    def _build_hall(self, facility: fp.Facility) -> None:
+        """The floor, shelves and walls of ``facility`` (replacing another's) and its ceiling cameras."""
+        for uid in self._hall:
+            p.removeBody(uid, physicsClientId=self.client)
+            self.body_labels.pop(uid, None)
+        self._hall = []
+        self.facility = facility
+        floor = facility.floor
+        (cx, cy), (w, h) = floor.center, floor.size
         parts = [_Part(p.GEOM_BOX, (w / 2, h / 2, 0.01), (0, 0, 0), FLOOR_RGBA)]
         # Painted lines along each aisle's centre: a cue a real warehouse has, cheap to render.
-        for name, r in fp.AISLES.items():
+        for name, r in facility.aisles.items():
             (ax, ay), (aw, _) = r.center, r.size
             parts.append(_Part(p.GEOM_BOX, (aw / 2, 0.05, 0.002), (ax - cx, ay - cy, 0.011), LINE_RGBA))
-        self._static.append(self._body(parts, (cx, cy, -0.01), "floor"))
-        for name, r in fp.SHELVES.items():
+        self._hall.append(self._body(parts, (cx, cy, -0.01), "floor"))
+        sh_h = facility.shelf_height
+        for name, r in facility.shelves.items():
             (sx, sy), (sw, sh) = r.center, r.size
-            parts = [_Part(p.GEOM_BOX, (sw / 2, sh / 2, fp.SHELF_HEIGHT / 2), (0, 0, 0), SHELF_RGBA)]
+            parts = [_Part(p.GEOM_BOX, (sw / 2, sh / 2, sh_h / 2), (0, 0, 0), SHELF_RGBA)]
             # Orange beams on the long faces at two levels: racking as it looks from the ceiling.
             for z in (0.8, 1.6):
-                parts.append(
-                    _Part(p.GEOM_BOX, (sw / 2, sh / 2 + 0.01, 0.05), (0, 0, z - fp.SHELF_HEIGHT / 2), SHELF_BEAM_RGBA)
-                )
-            self._static.append(self._body(parts, (sx, sy, fp.SHELF_HEIGHT / 2), f"shelf:{name}"))
-        t = fp.WALL_THICKNESS
+                if z < sh_h:
+                    parts.append(
+                        _Part(p.GEOM_BOX, (sw / 2, sh / 2 + 0.01, 0.05), (0, 0, z - sh_h / 2), SHELF_BEAM_RGBA)
+                    )
+            self._hall.append(self._body(parts, (sx, sy, sh_h / 2), f"shelf:{name}"))
+        t, wall_h = facility.wall_thickness, facility.wall_height
         for wx, wy, hx, hy in (
-            (cx, fp.Y_MAX + t / 2, w / 2 + t, t / 2),
-            (cx, fp.Y_MIN - t / 2, w / 2 + t, t / 2),
-            (fp.X_MAX + t / 2, cy, t / 2, h / 2),
-            (fp.X_MIN - t / 2, cy, t / 2, h / 2),
+            (cx, floor.y1 + t / 2, w / 2 + t, t / 2),
+            (cx, floor.y0 - t / 2, w / 2 + t, t / 2),
+            (floor.x1 + t / 2, cy, t / 2, h / 2),
+            (floor.x0 - t / 2, cy, t / 2, h / 2),
         ):
-            self._static.append(
+            self._hall.append(
                 self._body(
-                    [_Part(p.GEOM_BOX, (hx, hy, fp.WALL_HEIGHT / 2), (0, 0, 0), WALL_RGBA)],
-                    (wx, wy, fp.WALL_HEIGHT / 2),
+                    [_Part(p.GEOM_BOX, (hx, hy, wall_h / 2), (0, 0, 0), WALL_RGBA)],
+                    (wx, wy, wall_h / 2),
                     "wall",
                 )
             )
+        self._cctv_views = [
+            p.computeViewMatrix(c.eye, c.target, (0, 0, 1), physicsClientId=self.client) for c in facility.cameras
+        ]
+        # Far plane: 60 m in the paper's hall; a larger hall's far corner stays in range.
+        far = max(60.0, math.hypot(w, h, max(c.eye[2] for c in facility.cameras)) + 1.0)
+        self._cctv_projs = [
+            p.computeProjectionMatrixFOV(c.fov_deg, 1.0, 0.5, far, physicsClientId=self.client)
+            for c in facility.cameras
+        ]
+        self._static_cctv = None
 
     def _object_parts(self, kind: str) -> list[_Part]:
         spec = geo.OBJECT_SPECS[kind]
@@ -233,7 +246,10 @@ class Warehouse:
         raise KeyError(kind)
 
     def load(self, scenario: Scenario) -> None:
-        """Replace the previous scenario's objects and blockers with this one's."""
+        """Replace the previous scenario's objects and blockers with this one's (and the hall, when the
+        scenario is set in another facility)."""
+        if scenario.floorplan is not self.facility:
+            self._build_hall(scenario.floorplan)
         for uid in self._scenario_bodies:
             p.removeBody(uid, physicsClientId=self.client)
             self.body_labels.pop(uid, None)
@@ -243,7 +259,7 @@ class Warehouse:
                 self._body(self._object_parts(o.kind), (o.x, o.y, 0), f"object:{o.kind}", o.yaw)
             )
         for b in scenario.blockers:
-            barrier, forklift = b.shapes()
+            barrier, forklift = b.shapes(self.facility)
             hb = geo.BLOCKER_BARRIER_HEIGHT
             stripes = [
                 _Part(p.GEOM_BOX, (barrier.hx, barrier.hy, hb / 2), (0, 0, hb / 2), geo.BLOCKER_BARRIER_RGBA),
@@ -260,7 +276,8 @@ class Warehouse:
         p.resetBasePositionAndOrientation(self.robot, (0, 0, -100.0), (0, 0, 0, 1), physicsClientId=self.client)
         s = self.config.cctv_size
         self._static_cctv = [
-            self._render(s, v, self._cctv_proj, True, self.client, depth=True) for v in self._cctv_views
+            self._render(s, v, proj, True, self.client, depth=True)
+            for v, proj in zip(self._cctv_views, self._cctv_projs)
         ]
         self.set_robot_pose(*scenario.start.as_array())
 
@@ -305,8 +322,8 @@ class Warehouse:
             raise RuntimeError("load a scenario before rendering")
         s = self.config.cctv_size
         rgbs, segs = [], []
-        for (srgb, sdep, sseg), view in zip(self._static_cctv, self._cctv_views):
-            rrgb, rdep, rseg = self._render(s, view, self._cctv_proj, True, self.robot_client, depth=True)
+        for (srgb, sdep, sseg), view, proj in zip(self._static_cctv, self._cctv_views, self._cctv_projs):
+            rrgb, rdep, rseg = self._render(s, view, proj, True, self.robot_client, depth=True)
             near = (rseg >= 0) & (rdep < sdep)
             rgbs.append(np.where(near[..., None], rrgb, srgb))
             if segmentation:
@@ -318,7 +335,7 @@ class Warehouse:
     def render_cctv_full(self, segmentation: bool = False):
         """The ceiling views rendered in one pass of the whole scene (the reference for the fast path)."""
         s = self.config.cctv_size
-        outs = [self._render(s, v, self._cctv_proj, segmentation) for v in self._cctv_views]
+        outs = [self._render(s, v, proj, segmentation) for v, proj in zip(self._cctv_views, self._cctv_projs)]
         if segmentation:
             return np.stack([o[0] for o in outs]), np.stack([o[1] for o in outs])
         return np.stack(outs)

@@ -12,12 +12,15 @@ A scenario is a small JSON document (schema ``infravla.scenario/1``)::
       "blockers": [{"aisle": "EN", "x": 17.5}, ...],
       "target": "box",                           # semantic: which object to reach
       "instruction": "move toward the box",      # semantic: the language goal
-      "goal": {"x": 22.0, "y": -3.0, "yaw": 0.0} # spatial: the 2D goal pose
+      "goal": {"x": 22.0, "y": -3.0, "yaw": 0.0}, # spatial: the 2D goal pose
+      "facility": "paper"                        # optional: a bundled facility or a facility file
     }
 
 World frame: origin at the hall's centre, x east, y north, yaw counter-clockwise from +x.
-``objects`` kinds: barrel, forklift, box, traffic_cone (each at most once). A blocker seals the
-aisle it names (WN, WS, EN, ES) at ``x``, the centre of its barrier; its forklift stands west of it.
+``objects`` kinds: those the facility may hold (the paper's: barrel, forklift, box, traffic_cone; each
+at most once). A blocker seals the aisle it names (the paper's: WN, WS, EN, ES) at ``x``, the centre of
+its barrier; its forklift stands west of it. ``facility`` names the warehouse (``infravla.floorplan``):
+``paper`` when absent, and then not written, so the paper's scenario files keep their bytes.
 
 ``Scenario.from_dict`` rejects an invalid document with a ``ScenarioError`` that names the field
 and the reason. Whether the goal can be reached is the supervisor's question
@@ -38,7 +41,9 @@ from infravla.errors import UserError, is_finite, parse_json, show
 
 SCHEMA = "infravla.scenario/1"
 TASKS = ("semantic", "spatial")
-_TOP_FIELDS = {"schema", "task", "name", "seed", "start", "objects", "blockers", "target", "instruction", "goal"}
+_TOP_FIELDS = {
+    "schema", "task", "name", "seed", "start", "objects", "blockers", "target", "instruction", "goal", "facility",
+}  # fmt: skip
 
 
 class ScenarioError(UserError):
@@ -94,8 +99,8 @@ class Blocker:
     def to_dict(self) -> dict:
         return {"aisle": self.aisle, "x": self.x}
 
-    def shapes(self) -> list[geo.Shape]:
-        return geo.blocker_shapes(self.aisle, self.x)
+    def shapes(self, facility: fp.Facility = fp.PAPER) -> list[geo.Shape]:
+        return geo.blocker_shapes(self.aisle, self.x, facility)
 
 
 def default_instruction(kind: str) -> str:
@@ -113,14 +118,21 @@ class Scenario:
     goal: Pose2D | None = None
     name: str | None = None
     seed: int | None = None
+    facility: str = fp.DEFAULT_FACILITY
 
     # --- derived geometry -----------------------------------------------------------------
+    @property
+    def floorplan(self) -> fp.Facility:
+        """The facility this scenario is set in (loaded once, cached)."""
+        return fp.load_facility(self.facility)
+
     def obstacles(self) -> geo.Obstacles:
-        shapes = list(geo.SHELF_SHAPES)
+        f = self.floorplan
+        shapes = list(geo.shelf_shapes(f)) if f is not fp.PAPER else list(geo.SHELF_SHAPES)
         shapes += [o.shape() for o in self.objects]
         for b in self.blockers:
-            shapes += b.shapes()
-        return geo.Obstacles(shapes)
+            shapes += b.shapes(f)
+        return geo.Obstacles(shapes, f.floor)
 
     def target_object(self) -> PlacedObject:
         if self.task != "semantic" or self.target is None:
@@ -147,6 +159,8 @@ class Scenario:
             d["instruction"] = self.instruction
         else:
             d["goal"] = self.goal.to_dict() if self.goal else None
+        if self.facility != fp.DEFAULT_FACILITY:  # the paper's scenarios keep their bytes (and hashes)
+            d["facility"] = self.facility
         return d
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -218,11 +232,12 @@ def _pose(doc, where: str) -> Pose2D:
 
 
 def _check_robot_pose(p: Pose2D, obstacles: geo.Obstacles, where: str) -> None:
-    if not fp.FLOOR.contains(p.x, p.y, margin=fp.ROBOT_RADIUS):
+    f = obstacles.floor
+    if not f.contains(p.x, p.y, margin=fp.ROBOT_RADIUS):
         raise ScenarioError(
             where,
             f"({p.x:.2f}, {p.y:.2f}) is off the floor: the robot (radius {fp.ROBOT_RADIUS} m) must fit inside "
-            f"x in [{fp.X_MIN}, {fp.X_MAX}], y in [{fp.Y_MIN}, {fp.Y_MAX}]",
+            f"x in [{f.x0:g}, {f.x1:g}], y in [{f.y0:g}, {f.y1:g}]",
         )
     d = float(obstacles.distance(p.x, p.y))
     if d < fp.ROBOT_RADIUS:
@@ -248,9 +263,9 @@ def _overlaps(a: geo.Shape, b: geo.Shape) -> bool:
     return bool((b.distance(pa[:, 0], pa[:, 1]) <= 0).any() or (a.distance(pb[:, 0], pb[:, 1]) <= 0).any())
 
 
-def _inside_floor(sh: geo.Shape) -> bool:
+def _inside_floor(sh: geo.Shape, floor: fp.Rect) -> bool:
     x0, y0, x1, y1 = sh.bounds()
-    return x0 >= fp.X_MIN and x1 <= fp.X_MAX and y0 >= fp.Y_MIN and y1 <= fp.Y_MAX
+    return x0 >= floor.x0 and x1 <= floor.x1 and y0 >= floor.y0 and y1 <= floor.y1
 
 
 def _entries(doc: dict, key: str, allowed: set[str]):
@@ -285,20 +300,34 @@ def _header(doc: dict) -> tuple[str, str | None, int | None]:
     return task, name, seed
 
 
-def _objects(doc: dict) -> list[PlacedObject]:
-    """The placed objects: known kinds, each once, on the floor and clear of the shelves."""
+def _facility(doc: dict) -> fp.Facility:
+    """The facility the scenario names (``paper`` when it names none)."""
+    name = doc.get("facility", fp.DEFAULT_FACILITY)
+    if not isinstance(name, str) or not name:
+        raise ScenarioError("facility", f"must be a facility's name or the path of its file, got {show(name)}")
+    try:
+        return fp.load_facility(name)
+    except fp.FacilityError as e:
+        raise ScenarioError("facility", str(e)) from None
+
+
+def _objects(doc: dict, facility: fp.Facility) -> list[PlacedObject]:
+    """The placed objects: kinds the facility holds, each once, on the floor and clear of the shelves."""
     objects: list[PlacedObject] = []
+    shelves = geo.SHELF_SHAPES if facility is fp.PAPER else geo.shelf_shapes(facility)
     for where, o in _entries(doc, "objects", {"kind", "x", "y", "yaw"}):
         kind = o.get("kind")
-        if kind not in geo.OBJECT_KINDS:
-            raise ScenarioError(f"{where}.kind", f"unknown object {show(kind)} (known: {', '.join(geo.OBJECT_KINDS)})")
+        if kind not in facility.object_kinds:
+            known = ", ".join(facility.object_kinds)
+            extra = f" (facility {facility.name} holds: {known})" if kind in geo.OBJECT_KINDS else f" (known: {known})"
+            raise ScenarioError(f"{where}.kind", f"unknown object {show(kind)}{extra}")
         if any(p.kind == kind for p in objects):
             raise ScenarioError(f"{where}.kind", f"{kind!r} appears twice; each object kind may appear once")
         obj = PlacedObject(kind, _number(o, "x", where), _number(o, "y", where), _number(o, "yaw", where, default=0.0))
         sh = obj.shape()
-        if not _inside_floor(sh):
+        if not _inside_floor(sh, facility.floor):
             raise ScenarioError(where, f"the {geo.OBJECT_NAMES[kind]} at ({obj.x:.2f}, {obj.y:.2f}) is off the floor")
-        for shelf in geo.SHELF_SHAPES:
+        for shelf in shelves:
             if _overlaps(sh, shelf):
                 raise ScenarioError(
                     where,
@@ -308,18 +337,20 @@ def _objects(doc: dict) -> list[PlacedObject]:
     return objects
 
 
-def _blockers(doc: dict) -> list[Blocker]:
-    """The blockers: known aisles, each once, each fitting inside its aisle."""
+def _blockers(doc: dict, facility: fp.Facility) -> list[Blocker]:
+    """The blockers: the facility's aisles, each once, each fitting inside its aisle."""
     blockers: list[Blocker] = []
     for where, b in _entries(doc, "blockers", {"aisle", "x"}):
         aisle = b.get("aisle")
-        if aisle not in fp.AISLE_NAMES:
-            raise ScenarioError(f"{where}.aisle", f"unknown aisle {show(aisle)} (known: {', '.join(fp.AISLE_NAMES)})")
+        if not isinstance(aisle, str) or aisle not in facility.aisles:
+            raise ScenarioError(
+                f"{where}.aisle", f"unknown aisle {show(aisle)} (known: {', '.join(facility.aisle_names)})"
+            )
         if any(p.aisle == aisle for p in blockers):
             raise ScenarioError(f"{where}.aisle", f"aisle {aisle} is blocked twice")
         x = _number(b, "x", where)
         x0, x1 = geo.blocker_extent(x)
-        r = fp.AISLES[aisle]
+        r = facility.aisles[aisle]
         if x0 < r.x0 or x1 > r.x1:
             lo = r.x0 + (x - x0)
             hi = r.x1 - (x1 - x)
@@ -330,12 +361,14 @@ def _blockers(doc: dict) -> list[Blocker]:
     return blockers
 
 
-def _check_overlaps(objects: list[PlacedObject], blockers: list[Blocker]) -> None:
+def _check_overlaps(objects: list[PlacedObject], blockers: list[Blocker], facility: fp.Facility) -> None:
     """No two objects or blockers overlap."""
     # the field path for the CLI, the thing by name for people: "the box overlaps the barrel (objects[0])"
     shapes = [(f"objects[{i}]", f"the {geo.OBJECT_NAMES[o.kind]}", o.shape()) for i, o in enumerate(objects)]
     shapes += [
-        (f"blockers[{i}]", f"the blocker in aisle {b.aisle}", s) for i, b in enumerate(blockers) for s in b.shapes()
+        (f"blockers[{i}]", f"the blocker in aisle {b.aisle}", s)
+        for i, b in enumerate(blockers)
+        for s in b.shapes(facility)
     ]
     for i in range(len(shapes)):
         for j in range(i + 1, len(shapes)):
@@ -344,13 +377,13 @@ def _check_overlaps(objects: list[PlacedObject], blockers: list[Blocker]) -> Non
                 raise ScenarioError(wb, f"{nb} overlaps {na} ({wa})")
 
 
-def _semantic_target(doc: dict, objects: list[PlacedObject]) -> tuple[str, str]:
+def _semantic_target(doc: dict, objects: list[PlacedObject], facility: fp.Facility) -> tuple[str, str]:
     """The target object and the instruction (the template's when none is given); one object per aisle."""
     if doc.get("goal") is not None:
         raise ScenarioError("goal", "a semantic scenario names a target object, not a goal pose")
     by_aisle: dict[str, str] = {}
     for i, o in enumerate(objects):
-        a = fp.aisle_at(o.x, o.y)
+        a = facility.aisle_at(o.x, o.y)
         if a is not None:
             if a in by_aisle:
                 raise ScenarioError(
@@ -361,8 +394,8 @@ def _semantic_target(doc: dict, objects: list[PlacedObject]) -> tuple[str, str]:
     target = doc.get("target")
     if target is None:
         raise ScenarioError("target", "is required for the semantic task")
-    if target not in geo.OBJECT_KINDS:
-        raise ScenarioError("target", f"unknown object {show(target)} (known: {', '.join(geo.OBJECT_KINDS)})")
+    if target not in facility.object_kinds:
+        raise ScenarioError("target", f"unknown object {show(target)} (known: {', '.join(facility.object_kinds)})")
     if not any(o.kind == target for o in objects):
         raise ScenarioError("target", f"{show(target)} is not among the scenario's objects")
     instruction = doc.get("instruction")
@@ -393,15 +426,16 @@ def _parse(doc) -> Scenario:
     if "start" not in doc:
         raise ScenarioError("start", "is required")
     start = _pose(doc["start"], "start")
-    objects = _objects(doc)
-    blockers = _blockers(doc)
-    _check_overlaps(objects, blockers)
+    facility = _facility(doc)
+    objects = _objects(doc, facility)
+    blockers = _blockers(doc, facility)
+    _check_overlaps(objects, blockers, facility)
     target = instruction = goal = None
     if task == "semantic":
-        target, instruction = _semantic_target(doc, objects)
+        target, instruction = _semantic_target(doc, objects, facility)
     else:
         goal = _spatial_goal(doc)
-    sc = Scenario(task, start, tuple(objects), tuple(blockers), target, instruction, goal, name, seed)
+    sc = Scenario(task, start, tuple(objects), tuple(blockers), target, instruction, goal, name, seed, facility.source)
     obstacles = sc.obstacles()
     _check_robot_pose(start, obstacles, "start")
     if goal is not None:

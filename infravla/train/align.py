@@ -97,7 +97,7 @@ def render_views(n_scenes: int, seed: int, ceiling_size: int, onboard_size: int,
 
     world = Warehouse()
     rng = np.random.default_rng(np.random.SeedSequence([seed, 31]))
-    cams = fp.ceiling_cameras(world.config.cctv_aim_fraction)
+    cams = world.camera_poses
     out = {ceiling_size: ([], [], []), onboard_size: ([], [], [])}
     for i in tqdm(range(n_scenes), desc="render alignment views", disable=not progress):
         sc = gen.sample_semantic(seed + 1000, i)[0] if i % 2 == 0 else _scatter_scene(rng)
@@ -106,7 +106,7 @@ def render_views(n_scenes: int, seed: int, ceiling_size: int, onboard_size: int,
             float(rng.uniform(-20, 20)), float(rng.choice([-3.0, 0.0, 3.0])), float(rng.uniform(-3, 3))
         )
         uid_to_kind = {world.bodies_labelled(f"object:{k}")[0]: j for j, k in enumerate(KINDS)}
-        views = [(c.eye, c.target, ceiling_size, world.config.cctv_fov_deg, True) for c in cams]
+        views = [(c.eye, c.target, ceiling_size, c.fov_deg, True) for c in cams]
         for _ in range(2):
             c = cams[int(rng.integers(4))]
             eye = (c.eye[0] + rng.uniform(-1.5, 1.5), c.eye[1] + rng.uniform(-1.5, 1.5), rng.uniform(5.0, 9.0))

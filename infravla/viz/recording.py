@@ -203,18 +203,13 @@ class RolloutRecorder:
     # --- static geometry, logged once ---------------------------------------------------------
     def _log_static(self) -> None:
         rr, rec, sc = self.rr, self.rec, self.scenario
+        f = sc.floorplan
 
         hall = _plan(
-            [
-                [fp.X_MIN, fp.Y_MIN],
-                [fp.X_MAX, fp.Y_MIN],
-                [fp.X_MAX, fp.Y_MAX],
-                [fp.X_MIN, fp.Y_MAX],
-                [fp.X_MIN, fp.Y_MIN],
-            ]
+            [[f.x_min, f.y_min], [f.x_max, f.y_min], [f.x_max, f.y_max], [f.x_min, f.y_max], [f.x_min, f.y_min]]
         )
         rec.log("plan/hall", rr.LineStrips2D([hall], colors=[[120, 120, 120]], draw_order=0.0), static=True)
-        shelves = [_outline(geo.rect_shape(r, n)) for n, r in fp.SHELVES.items()]
+        shelves = [_outline(geo.rect_shape(r, n)) for n, r in f.shelves.items()]
         rec.log("plan/shelves", rr.LineStrips2D(shelves, colors=[[90, 90, 90]], radii=0.08), static=True)
         if sc.objects:
             rec.log(
@@ -232,15 +227,17 @@ class RolloutRecorder:
         if sc.blockers:
             strips, colors, labels = [], [], []
             for b in sc.blockers:
-                barrier, forklift = b.shapes()
+                barrier, forklift = b.shapes(f)
                 strips += [_outline(barrier), _outline(forklift)]
                 colors += [_rgb(geo.BLOCKER_BARRIER_RGBA), _rgb(geo.OBJECT_SPECS["forklift"].rgba)]
                 labels += [f"blocked {b.aisle}", ""]
             rec.log("plan/blockers", rr.LineStrips2D(strips, colors=colors, labels=labels, radii=0.1), static=True)
-        cams = fp.ceiling_cameras()
+        cams = f.cameras
         rec.log(
             "plan/cameras",
-            rr.Points2D(_plan([c.eye[:2] for c in cams]), labels=list(CAMERAS), colors=[[160, 60, 160]], radii=0.3),
+            rr.Points2D(
+                _plan([c.eye[:2] for c in cams]), labels=[c.name for c in cams], colors=[[160, 60, 160]], radii=0.3
+            ),
             static=True,
         )
         gx, gy = goal_point(sc)
