@@ -201,13 +201,13 @@ def bench_visibility(scenes: int = 200) -> dict:
 BENCHES["visibility"] = bench_visibility
 
 
-def rollout_observations(env, n: int, scenario_index: int = 0) -> list:
-    """Up to ``n`` observations of the supervisor driving a test scenario of ``env``'s task (what a policy
-    sees in closed loop: the robot is all that moves in the ceiling views)."""
+def rollout_observations(env, n: int, scenario_index: int = 0, scenario=None) -> list:
+    """Up to ``n`` observations of the supervisor driving a test scenario of ``env``'s task (or
+    ``scenario``): what a policy sees in closed loop, where the robot is all that moves in the ceiling views."""
     from infravla.eval.rollout import PlanFollower, policy_command
     from infravla.tasks import generators as gen
 
-    sc = gen.testset(env.task, "test")[scenario_index]
+    sc = scenario or gen.testset(env.task, "test")[scenario_index]
     obs, _ = env.reset(options={"scenario": sc})
     follower, stream = PlanFollower(sc), []
     for _ in range(n):
@@ -461,6 +461,93 @@ def bench_policy(repeats: int = 30, checkpoint: str | None = None) -> dict:
 
 
 BENCHES["policy"] = bench_policy
+
+VIEW_COUNTS = (4, 8, 16)
+
+
+def paper_hall_with_cameras(n: int, folder) -> str:
+    """A facility file: the paper's hall with ``n`` ceiling cameras (4, 8 or 16): its four corner cameras,
+    then cameras on the long walls at the paper's height, evenly along the hall, each looking across it at
+    the aisle on the far side. Returns the file's path (the facility's name is ``paper-N``)."""
+    import json
+    from pathlib import Path
+
+    from infravla import floorplan as fp
+
+    doc = fp.PAPER.to_dict()
+    doc["name"] = f"paper-{n}"
+    extra = n - len(fp.PAPER.cameras)
+    per_wall = extra // 2
+    for k in range(extra):
+        side, i = k % 2, k // 2
+        x = fp.X_MIN + (i + 1) * fp.HALL_LENGTH / (per_wall + 1)
+        y = fp.Y_MAX - 0.3 if side == 0 else fp.Y_MIN + 0.3
+        doc["cameras"].append(
+            {
+                "name": f"C{k + 1}",
+                "eye": [x, y, 7.89],
+                "target": [x, -y * 0.45, 0.0],
+                "fov_deg": 50.0,
+                "resolution": 128,
+            }
+        )
+    path = Path(folder) / f"paper-{n}.json"
+    path.write_text(json.dumps(doc))
+    return str(path)
+
+
+def bench_views(repeats: int = 30) -> dict:
+    """Policy step latency against the number of ceiling views (issue 41): fresh InfraVLA models reading 4,
+    8 and 16 views, in the paper's token layout and with read-only CCTV tokens, beside the model without
+    CCTV, interleaved in one run along the same rollout in the paper's hall (cameras added on its long
+    walls: ``paper_hall_with_cameras``), batch 1 on the CPU, CCTV stems incremental as in closed loop."""
+    import torch
+
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.policy.inputs import PolicyRunner
+    from infravla.policy.modeling_infravla import InfraVLAPolicy
+    from infravla.sim.env import WarehouseEnv
+    from infravla.tasks import generators as gen
+    from infravla.tasks.scenario import Scenario
+
+    torch.manual_seed(0)
+    base = gen.testset("semantic", "test")[0]
+    streams = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in VIEW_COUNTS:
+            sc = base if n == 4 else Scenario.from_dict({**base.to_dict(), "facility": paper_hall_with_cameras(n, tmp)})
+            env = WarehouseEnv("semantic")
+            streams[n] = rollout_observations(env, repeats + 3, scenario=sc)
+            env.close()
+    length = min(len(v) for v in streams.values())
+    runners = {(0, "none"): PolicyRunner(InfraVLAPolicy(InfraVLAConfig(use_cctv=False)).eval())}
+    for n in VIEW_COUNTS:
+        for layout, ro in (("paper", False), ("read_only", True)):
+            runners[(n, layout)] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(n_cctv=n, cctv_read_only=ro)).eval())
+        # a lever beside it: the stem's batched variant, every changed view in one convolution per layer
+        # (IncrementalStem.batch_views; it rounds differently from the release, so it is not the default)
+        runners[(n, "read_only_batched_stem")] = PolicyRunner(runners[(n, "read_only")].model, batch_views=True)
+    lat = {k: [] for k in runners}
+    with torch.no_grad():
+        for i in range(length):
+            for (n, layout), r in runners.items():
+                t = time.perf_counter()
+                r(streams[n or 4][i])
+                if i >= 3:
+                    lat[(n, layout)].append(time.perf_counter() - t)
+    med = {k: statistics.median(v) for k, v in lat.items()}
+    none = med[(0, "none")]
+    figures = {"latency_ms_0_views": round(1000 * none, 2)}
+    for n in VIEW_COUNTS:
+        for layout in ("paper", "read_only", "read_only_batched_stem"):
+            figures[f"latency_ms_{n}_views_{layout}"] = round(1000 * med[(n, layout)], 2)
+            figures[f"latency_ratio_{n}_views_{layout}"] = round(med[(n, layout)] / none, 2)
+    figures["steps_timed"] = length - 3
+    figures["torch_threads"] = torch.get_num_threads()
+    return figures
+
+
+BENCHES["views"] = bench_views
 
 
 def bench_probes(task: str | None = None, checkpoint: str | None = None) -> dict:

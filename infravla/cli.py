@@ -375,7 +375,7 @@ class Bench(_Json, _Ray):
     """Run a benchmark and print its figures."""
 
     name: tyro.conf.Positional[
-        Literal["sim", "datagen", "visibility", "policy", "probes", "workbench", "workbench-browser"]
+        Literal["sim", "datagen", "visibility", "policy", "views", "probes", "workbench", "workbench-browser"]
     ]
     """which benchmark"""
     workers: int = 2

@@ -84,6 +84,16 @@ BENCHES = (
         ),
     ),
     Bench(
+        "views",
+        "Policy step against the number of ceiling cameras",
+        "Fresh InfraVLA models reading 4, 8 and 16 ceiling views, in the paper's token layout and with "
+        "read-only CCTV tokens, beside the model without CCTV (0 views), interleaved in one run along the same "
+        "rollout: batch 1 on the CPU, CCTV stems incremental as in closed loop. The 8- and 16-camera halls "
+        "are the paper's with cameras added on its long walls (`infravla.bench.paper_hall_with_cameras`). "
+        "The paper: inference time doubles with four added views and grows with their number.",
+        (Target("latency_ratio_16_views_read_only", "<=", 2.0, "issue 41: 16 views at most 2x the step without CCTV"),),
+    ),
+    Bench(
         "probes",
         "Shortcut probes",
         "Integrated-gradients attribution per frame, the counterfactual swap probe over the task's probe "
@@ -180,6 +190,27 @@ def _projection(f: dict) -> list[str]:
     return out
 
 
+def _views_chart(f: dict) -> list[str]:
+    """The step time against the number of views as a chart (Mermaid, drawn where the page is read)."""
+    counts = [0] + [n for n in (4, 8, 16) if f"latency_ms_{n}_views_paper" in f]
+    line = lambda layout: [f["latency_ms_0_views"]] + [f[f"latency_ms_{n}_views_{layout}"] for n in counts[1:]]  # noqa: E731
+    top = max(line("paper") + [2 * f["latency_ms_0_views"]])
+    return [
+        "",
+        "Step time (ms) against the number of ceiling views: the paper's layout, read-only tokens, and the",
+        "target (twice the step without CCTV):",
+        "",
+        "```mermaid",
+        "xychart-beta",
+        '    x-axis "ceiling views" [' + ", ".join(map(str, counts)) + "]",
+        f'    y-axis "ms per step" 0 --> {math.ceil(top * 1.1)}',
+        "    line [" + ", ".join(str(v) for v in line("paper")) + "]",
+        "    line [" + ", ".join(str(v) for v in line("read_only")) + "]",
+        "    line [" + ", ".join(str(round(2 * f["latency_ms_0_views"], 2)) for _ in counts) + "]",
+        "```",
+    ]
+
+
 def build(results_dir: Path) -> str:
     """The page's text. A benchmark without a saved run is listed as not run."""
     runs = {}
@@ -217,6 +248,8 @@ def build(results_dir: Path) -> str:
             lines.append(f"| `{key}` | {_value(v)} | {_target_cell(targets.get(key), v)} |")
         if b.name == "datagen":
             lines += _projection(r["figures"])
+        if b.name == "views":
+            lines += _views_chart(r["figures"])
         missing = [t.figure for t in b.targets if t.figure not in r["figures"]]
         if missing:
             lines += ["", f"Targets without a figure in this run: {', '.join(f'`{k}`' for k in missing)}."]

@@ -259,3 +259,27 @@ def test_which_aisles_each_camera_sees():
     cam = fp.PAPER.cameras[0]
     u, v = cam.pixel(*cam.target, 128)
     assert math.isclose(u, 64, abs_tol=1e-6) and math.isclose(v, 64, abs_tol=1e-6)
+
+
+def test_the_supervisor_plans_in_the_hall_a_scenario_names(small_file):
+    from infravla.supervisor.planner import plan, route_aisles
+
+    sc = Scenario.from_dict(
+        {
+            "task": "spatial",
+            "facility": str(small_file),
+            "start": {"x": -12, "y": 0, "yaw": 0},
+            "goal": {"x": 12, "y": -2.5, "yaw": 0},
+            "blockers": [{"aisle": "AS", "x": 3.0}],
+        }
+    )
+    pl = plan(sc)
+    assert route_aisles(pl.path, sc.floorplan) == ["AN"]  # around the blocked aisle, in the small hall
+    assert pl.path[:, 0].max() <= 15 and sc.obstacles().distance(pl.path[:, 0], pl.path[:, 1]).min() > 0.35
+    r = cli("demo", _write(small_file.parent / "sc.json", sc.to_json()), "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["aisles"] == ["AN"], r.stderr
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path

@@ -58,7 +58,7 @@ class Demonstration:
 
     @property
     def aisles(self) -> list[str]:
-        return route_aisles(self.trace[:, :2])
+        return route_aisles(self.trace[:, :2], self.scenario.floorplan)
 
     def waypoints(self, horizon: int = HORIZON) -> np.ndarray:
         if self.labels is not None and self.labels.shape[1] == horizon:
@@ -79,7 +79,7 @@ class Demonstration:
             "shelf_clearance_m": round(self.shelf_clearance, 3),
             "final_goal_distance_m": round(float(goal_distance(self.scenario, *self.poses[-1, :2])), 3),
             "aisles": self.aisles,
-            "planned_aisles": route_aisles(self.plan.path),
+            "planned_aisles": route_aisles(self.plan.path, self.scenario.floorplan),
         }
 
 

@@ -191,8 +191,8 @@ def rollout(
         collision=bool(info["collision"]),
         steps=len(preds),
         shelf_clearance_m=float(shelf),
-        aisles=route_aisles(poses_a[:, :2]),
-        astar_aisles=route_aisles(make_plan(scenario).path),
+        aisles=route_aisles(poses_a[:, :2], scenario.floorplan),
+        astar_aisles=route_aisles(make_plan(scenario).path, scenario.floorplan),
         extra={"stopped": True} if stopped else {},
     )
 

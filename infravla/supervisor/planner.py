@@ -42,23 +42,27 @@ class Grid:
     dist: np.ndarray  # (ny, nx) distance to the nearest obstacle or wall, m
     blocked: np.ndarray  # (ny, nx) bool
     cost: np.ndarray  # (ny, nx) >= 1
+    x0: float = fp.X_MIN  # the hall's south-west corner, where cell (0, 0) begins
+    y0: float = fp.Y_MIN
 
     @classmethod
     def build(cls, obstacles: geo.Obstacles) -> Grid:
-        nx = int(round(fp.HALL_LENGTH / RESOLUTION))
-        ny = int(round(fp.HALL_WIDTH / RESOLUTION))
-        xs = fp.X_MIN + (np.arange(nx) + 0.5) * RESOLUTION
-        ys = fp.Y_MIN + (np.arange(ny) + 0.5) * RESOLUTION
+        """The grid over the obstacles' hall (``obstacles.floor``: the scenario's facility)."""
+        f = obstacles.floor
+        nx = int(round((f.x1 - f.x0) / RESOLUTION))
+        ny = int(round((f.y1 - f.y0) / RESOLUTION))
+        xs = f.x0 + (np.arange(nx) + 0.5) * RESOLUTION
+        ys = f.y0 + (np.arange(ny) + 0.5) * RESOLUTION
         X, Y = np.meshgrid(xs, ys)
         dist = obstacles.distance(X, Y)
         blocked = dist < INFLATION
         excess = np.clip((PREFERRED_CLEARANCE - dist) / (PREFERRED_CLEARANCE - fp.ROBOT_RADIUS), 0.0, None)
         cost = 1.0 + EDF_WEIGHT * excess**2
-        return cls(xs, ys, dist, blocked, cost)
+        return cls(xs, ys, dist, blocked, cost, f.x0, f.y0)
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
-        i = int(np.clip(np.floor((y - fp.Y_MIN) / RESOLUTION), 0, len(self.ys) - 1))
-        j = int(np.clip(np.floor((x - fp.X_MIN) / RESOLUTION), 0, len(self.xs) - 1))
+        i = int(np.clip(np.floor((y - self.y0) / RESOLUTION), 0, len(self.ys) - 1))
+        j = int(np.clip(np.floor((x - self.x0) / RESOLUTION), 0, len(self.xs) - 1))
         return i, j
 
 
@@ -214,11 +218,11 @@ def plan(scenario: Scenario, grid: Grid | None = None, obstacles: geo.Obstacles 
     return Plan(pts, path, cost, expanded)
 
 
-def route_aisles(path: np.ndarray) -> list[str]:
-    """The aisles a path passes through, in order (the route metric compares these)."""
+def route_aisles(path: np.ndarray, facility: fp.Facility = fp.PAPER) -> list[str]:
+    """The aisles of ``facility`` a path passes through, in order (the route metric compares these)."""
     out: list[str] = []
     for x, y in path:
-        a = fp.aisle_at(float(x), float(y))
+        a = facility.aisle_at(float(x), float(y))
         if a is not None and (not out or out[-1] != a):
             out.append(a)
     return out
