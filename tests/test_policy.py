@@ -397,3 +397,82 @@ def test_instruction_vocabulary_rejects_blank_repeated_or_non_text(bad):
 
     with pytest.raises(ConfigError, match="instruction_vocabulary"):
         InfraVLAConfig(**SMALL, instruction_vocabulary=bad)
+
+
+def _sharpen_view_terms(m):
+    """Make the view terms large, as training makes them, so that a policy that mixes views up shows it."""
+    with torch.no_grad():
+        if m.cfg.camera_embedding == "pose":
+            m.camera_mlp[2].weight.mul_(100.0)
+        else:
+            m.view_emb.normal_(0, 2.0)
+
+
+def test_pose_tokens_know_their_camera_not_their_position():
+    """With camera_embedding "pose" each CCTV token carries its camera: views shown in another order with
+    their cameras give the same tokens, reordered, and so the same action (the backbone knows no other
+    order among the views). The paper's index embedding ties a view to its position instead."""
+    from infravla import floorplan as fp
+
+    ob, goal, lang, cctv = batch(1)
+    perm = [2, 0, 3, 1]
+    cams = fp.PAPER.cameras
+    for emb in ("index", "pose"):
+        torch.manual_seed(0)
+        m = InfraVLAPolicy(InfraVLAConfig(**SMALL, camera_embedding=emb)).eval()
+        with torch.no_grad():
+            tok, sl = m.embed_tokens(ob, goal, lang, cctv)
+            a = m(ob, goal, lang, cctv)
+            m.set_cameras([cams[i] for i in perm])
+            tok_p, _ = m.embed_tokens(ob, goal, lang, cctv[:, perm])
+            b = m(ob, goal, lang, cctv[:, perm])
+        per_view = tok[0, sl["cctv"]].view(4, -1, tok.shape[-1])
+        same = torch.allclose(tok_p[0, sl["cctv"]].view(4, -1, tok.shape[-1]), per_view[perm], atol=1e-6)
+        assert same == (emb == "pose"), emb
+        if emb == "pose":
+            assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_a_pose_policy_takes_any_number_of_views(tmp_path):
+    import numpy as np
+
+    from infravla import floorplan as fp
+    from infravla.bench import paper_hall_with_cameras
+    from infravla.policy.agent import InfraVLAAgent
+    from infravla.policy.checkpoint import load_policy, save_policy
+    from infravla.policy.inputs import PolicyRunner
+    from infravla.policy.protocol import CameraView, Observation
+
+    torch.manual_seed(0)
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, camera_embedding="pose")).eval()
+    _sharpen_view_terms(m)
+    eight = fp.load_facility(paper_hall_with_cameras(8, tmp_path)).cameras
+    ob, goal, lang, cctv = batch(1, n=8)
+    with pytest.raises(ValueError, match="8 ceiling views but 4 cameras"):
+        m(ob, goal, lang, cctv)
+    m.set_cameras(eight)
+    with torch.no_grad():
+        out8 = m(ob, goal, lang, cctv)
+    assert out8.shape == (1, 8, 4)
+    index = InfraVLAPolicy(InfraVLAConfig(**SMALL)).eval()
+    with pytest.raises(ValueError, match="reads 4 ceiling views by their position; got 8"):
+        index(ob, goal, lang, cctv)
+    # the closed-loop path (tokens cached per cell) gives the full computation, also after the cameras change
+    rng = np.random.default_rng(0)
+    obs = {"onboard": ob[0].numpy(), "pose": np.zeros(3), "goal": np.zeros(3), "instruction": None}
+    fast, full = PolicyRunner(m), PolicyRunner(m, incremental=False)
+    for n, cams in ((8, eight), (4, fp.PAPER.cameras), (4, fp.PAPER.cameras[::-1])):
+        m.set_cameras(cams)
+        o = {**obs, "cctv": rng.integers(0, 255, (n, 128, 128, 3), dtype=np.uint8)}
+        assert np.allclose(fast(o), full(o), atol=1e-5)
+    # the agent takes its cameras from the observation, and the configuration survives a save
+    save_policy(m, tmp_path / "pose")
+    loaded, _ = load_policy(tmp_path / "pose")
+    assert loaded.cfg.camera_embedding == "pose"
+    agent = InfraVLAAgent(loaded)
+    assert agent.spec.cameras is None
+    views = tuple(CameraView(c.name, c.eye, c.target, c.fov_deg, cctv[0, i].numpy()) for i, c in enumerate(eight))
+    wp = agent.act(Observation(ob[0].numpy(), views, (0.0, 0.0, 0.0), None, None, 0))
+    loaded.set_cameras(eight)
+    want = PolicyRunner(loaded, incremental=False)({**obs, "cctv": cctv[0].numpy()})
+    assert np.allclose(wp, want, atol=1e-5)

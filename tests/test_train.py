@@ -773,3 +773,27 @@ def test_extends_merges_objects_rejects_cycles_and_names_the_file(tmp_path):
         resolve(tmp_path / "e.json")
     r = cli("train", "--config", str(tmp_path / "e.json"), "--out", str(tmp_path / "out"))
     assert r.returncode == 2 and "nowhere" in r.stderr and not (tmp_path / "out").exists()
+
+
+def test_a_pose_policy_trains_and_its_camera_embedding_learns(tmp_path, data):
+    """camera_embedding "pose" through the real trainer: the camera MLP is trained (in full under LoRA too)."""
+    import torch
+
+    from infravla.policy.checkpoint import load_policy
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.policy.modeling_infravla import InfraVLAPolicy, wrap_lora
+
+    pol = {**POLICY, "camera_embedding": "pose"}
+    weights = {}
+    for steps in (1, 3):  # the same seed: what differs is what the two extra steps trained
+        cfg = TrainConfig(
+            data=str(data), steps=steps, batch=4, lr=1e-2, lora=False, policy=pol, val_every=steps, vision_init=None
+        )
+        train(cfg, tmp_path / f"pose{steps}", progress=False)
+        m, _ = load_policy(tmp_path / f"pose{steps}" / "policy")
+        assert m.cfg.camera_embedding == "pose"
+        weights[steps] = m.camera_mlp[0].weight.detach()
+    assert not torch.equal(weights[1], weights[3])
+    peft = wrap_lora(InfraVLAPolicy(InfraVLAConfig.from_dict(pol)))
+    trainable = {n for n, p in peft.named_parameters() if p.requires_grad}
+    assert any("camera_mlp" in n for n in trainable)

@@ -22,7 +22,7 @@ class InfraVLAAgent:
             cctv_size=cfg.cctv_size,
             reads_cctv=bool(cfg.use_cctv),
             horizon=cfg.horizon,
-            cameras=cfg.n_cctv,
+            cameras=None if cfg.camera_embedding == "pose" else cfg.n_cctv,
             differentiable=True,
         )
         self._incremental = incremental
@@ -41,6 +41,8 @@ class InfraVLAAgent:
         d = {"onboard": obs.onboard, "pose": np.asarray(obs.pose), "instruction": obs.instruction or ""}
         d["goal"] = np.zeros(3) if obs.goal is None else np.asarray(obs.goal)
         d["cctv"] = obs.cctv_images() if self.spec.reads_cctv else None
+        if self.spec.reads_cctv:
+            self.model.set_cameras(obs.cctv)  # a "pose" policy's tokens carry these cameras (no-op for "index")
         return self._runner(d)
 
     def features(self, observations: list[Observation]) -> tuple:
@@ -49,10 +51,14 @@ class InfraVLAAgent:
 
     @torch.no_grad()
     def act_batch(self, observations: list[Observation]) -> np.ndarray:
+        if self.spec.reads_cctv and observations:
+            self.model.set_cameras(observations[0].cctv)  # one facility per batch
         return self.model(*to_tensors(*self.features(observations))).numpy()
 
     def act_torch(self, obs: Observation, cctv: torch.Tensor) -> torch.Tensor:
         """(H, 4) waypoints as a function of the ceiling images ``cctv`` (N, S, S, 3), float in [0, 255]."""
+        if self.spec.reads_cctv:
+            self.model.set_cameras(obs.cctv)
         ob, goal, lang, _ = to_tensors(*self.features([obs])[:3])
         x = cctv.permute(0, 3, 1, 2) / 127.5 - 1.0  # the stem's float input: (N, 3, S, S) in [-1, 1]
         return self.model(ob, goal, lang, x[None])[0]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field, fields
+from typing import Literal
 
 from infravla.errors import ConfigError, check_types, require
 from infravla.policy.vision import PATCH, VisionConfig
@@ -61,7 +62,12 @@ class InfraVLAConfig:
     use_cctv: bool = True
     """Feed the ceiling (CCTV) views to the policy (InfraVLA); off: the base model, no-CCTV baseline."""
     n_cctv: int = 4
-    """Number of ceiling (CCTV) cameras the policy reads."""
+    """Number of ceiling (CCTV) cameras the policy reads (with camera_embedding "pose": any number)."""
+    # Not the paper's: its CCTV tokens know their view by position among four fixed cameras. With "pose"
+    # each token carries an embedding of its camera's pose and field of view instead, so one policy takes
+    # four views or eight, in any order, in any facility (issue 41).
+    camera_embedding: Literal["index", "pose"] = "index"
+    """How a CCTV token knows its camera: "index" (a learned embedding per view position) or "pose"."""
     cctv_tokens_per_view: int = 64
     """Tokens per CCTV view: 64 = 256 cells pooled 2x2 (paper); 16 = pooled 4x4 (Table VI)."""
     shared_cctv_encoder: bool = False

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from infravla import floorplan
 from infravla.policy.configuration_infravla import InfraVLAConfig
 from infravla.policy.vision import AlignmentHead, PatchEncoder, images_to_tensor, load_vision_state
 
@@ -123,6 +124,22 @@ class ImageTokenizer(nn.Module):
         return self.align.proj(self.features(x, pool))
 
 
+CAMERA_FEATURES = 7
+
+
+def camera_features(cameras) -> torch.Tensor:
+    """(N, 7) what a CCTV token with camera_embedding "pose" knows of its camera: the mount point (x, y in
+    units of 25 m, z of 8 m), the optical axis (unit vector) and tan(fov / 2). ``cameras``: objects with
+    ``eye`` or ``position``, ``target`` and ``fov_deg`` (``floorplan.CameraPose``, ``protocol.CameraView``)."""
+    rows = []
+    for c in cameras:
+        eye = np.asarray(getattr(c, "eye", None) or c.position, np.float64)
+        axis = np.asarray(c.target, np.float64) - eye
+        axis /= np.linalg.norm(axis)
+        rows.append([eye[0] / 25, eye[1] / 25, eye[2] / 8, *axis, np.tan(np.radians(c.fov_deg) / 2)])
+    return torch.tensor(rows, dtype=torch.float32).reshape(-1, CAMERA_FEATURES)
+
+
 class InfraVLAPolicy(nn.Module):
     def __init__(self, cfg: InfraVLAConfig | None = None):
         super().__init__()
@@ -168,7 +185,17 @@ class InfraVLAPolicy(nn.Module):
         self.cctv_token_proj = None if cfg.shared_cctv_encoder else copy.deepcopy(self.token_proj)
         n = (cfg.cctv_size // 8 // cfg.cctv_pool) ** 2
         self.cctv_pos = nn.Parameter(torch.randn(n, d) * 0.02)
-        self.view_emb = nn.Parameter(torch.randn(cfg.n_cctv, d) * 0.02)
+        if cfg.camera_embedding == "pose":
+            self.camera_mlp = nn.Sequential(nn.Linear(CAMERA_FEATURES, d), nn.GELU(), nn.Linear(d, d))
+            with torch.no_grad():  # start as small as the index embedding does
+                self.camera_mlp[2].weight.mul_(0.1)
+                self.camera_mlp[2].bias.zero_()
+            # the cameras of the views it is shown (the paper facility's until set_cameras says otherwise);
+            # not saved with the weights: they are the facility's, not the policy's
+            self.register_buffer("camera_feats", camera_features(floorplan.PAPER.cameras), persistent=False)
+            self.cameras_version = 0
+        else:
+            self.view_emb = nn.Parameter(torch.randn(cfg.n_cctv, d) * 0.02)
         if cfg.cctv_relevance:
             # A frozen copy of the alignment head (build_policy loads the shipped one into it), so the
             # relevance stays the pretrained comparison while the policy's own head adapts.
@@ -203,10 +230,35 @@ class InfraVLAPolicy(nn.Module):
         proj = self.token_proj if self.cctv_token_proj is None else self.cctv_token_proj
         return proj(tok.align.proj(f))
 
+    def set_cameras(self, cameras) -> None:
+        """With camera_embedding "pose": the cameras of the ceiling views to come, in their order (see
+        ``camera_features``). An "index" policy knows its views by position and ignores this."""
+        if self.cfg.camera_embedding != "pose":
+            return
+        f = camera_features(cameras).to(self.camera_feats)
+        if f.shape != self.camera_feats.shape or not torch.equal(f, self.camera_feats):
+            self.camera_feats = f
+            self.cameras_version += 1
+
+    def view_terms(self, n: int) -> torch.Tensor:
+        """(n, d): what tells the n views' tokens apart, by position ("index") or by camera ("pose")."""
+        if self.cfg.camera_embedding == "pose":
+            if n != len(self.camera_feats):
+                raise ValueError(
+                    f"{n} ceiling views but {len(self.camera_feats)} cameras: set_cameras() with the views' cameras first"
+                )
+            return self.camera_mlp(self.camera_feats)
+        if n > self.cfg.n_cctv:
+            raise ValueError(
+                f"this policy reads {self.cfg.n_cctv} ceiling views by their position; got {n} "
+                '(a policy with camera_embedding "pose" takes any number)'
+            )
+        return self.view_emb[:n]
+
     def cctv_position(self, content: torch.Tensor, n: int) -> torch.Tensor:
         """CCTV token content (..., n, cells, d) plus what each token adds for its cell and view (position,
         view, type), added in this order so that a cached token rounds as the full computation does."""
-        return content + self.cctv_pos + self.view_emb[:n, None] + self.type_emb[3]
+        return content + self.cctv_pos + self.view_terms(n)[:, None] + self.type_emb[3]
 
     def token_parts(self, onboard, goal, lang, cctv=None, cache=None) -> dict:
         """Each modality's tokens (B, n_k, d), in sequence order (arguments as ``embed_tokens``)."""
@@ -359,6 +411,7 @@ class CCTVTokenCache:
         self._rows = torch.zeros(0, dtype=torch.long)
         self._fused = None
         self._expected: np.ndarray | None = None
+        self._version = getattr(model, "cameras_version", 0)
 
     def expect(self, rows: np.ndarray) -> None:
         """Tell the next ``tokens`` call that only these cells (flat view * cells + cell) can have changed
@@ -387,7 +440,9 @@ class CCTVTokenCache:
         m = self.model
         expected, self._expected = self._expected, None
         n_cells = f.shape[1] * f.shape[2]
-        if self.feats is None or self.feats.shape != (n_cells, f.shape[3]):
+        version = getattr(m, "cameras_version", 0)  # other cameras: every token's view term changes
+        if self.feats is None or self.feats.shape != (n_cells, f.shape[3]) or version != self._version:
+            self._version = version
             flat = f.reshape(-1, f.shape[-1])
             rows = torch.arange(n_cells)
             self.feats = flat.clone()
@@ -395,7 +450,7 @@ class CCTVTokenCache:
             n, d = f.shape[1], m.cfg.d_model
             self._adds = (
                 m.cctv_pos.expand(n, -1, -1).reshape(-1, d),
-                m.view_emb[:n, None].expand(-1, f.shape[2], -1).reshape(-1, d),
+                m.view_terms(n)[:, None].expand(-1, f.shape[2], -1).reshape(-1, d),
                 m.type_emb[3],
             )  # the full computation's additions, row by row
             self.kv = None
@@ -500,7 +555,7 @@ def wrap_lora(model: InfraVLAPolicy):
     peft_model = get_peft_model(model, lcfg)
     # The CCTV branch's position and view embeddings are new: train them in full.
     for name, p in peft_model.named_parameters():
-        if any(k in name for k in ("cctv_pos", "view_emb", "relevance_emb")):
+        if any(k in name for k in ("cctv_pos", "view_emb", "camera_mlp", "relevance_emb")):
             p.requires_grad_(True)
     return peft_model
 

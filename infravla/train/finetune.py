@@ -335,6 +335,7 @@ EXTENSION_FIELDS = {
     "shared_cctv_encoder",
     "cctv_first",
     "n_cctv",
+    "camera_embedding",
     "freeze_onboard_encoder",
     "freeze_encoder_and_backbone",
     "freeze_vision_stem",
@@ -346,7 +347,7 @@ EXTENSION_FIELDS = {
     "instruction_in_backbone",
     "cctv_read_only",
 }
-STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv", "cctv_relevance"}
+STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv", "camera_embedding", "cctv_relevance"}
 
 
 def _apply_extension_switches(model, overrides: dict) -> None:
