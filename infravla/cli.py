@@ -117,6 +117,8 @@ class ScenarioTestset(_Json):
     """the folder to write the scenario files to"""
     split: str = "test"
     """test | ood | anystart (both tasks) | synonyms | synonyms-blind | phrasing | phrasing-blind (semantic)"""
+    facility: str = "paper"
+    """the split in this facility: a bundled one's name (infravla facility list) or a facility file"""
 
 
 @dataclass(kw_only=True)
@@ -274,6 +276,8 @@ class Eval(_Json, _Quiet, _Ray):
     """the policy: a shipped name, a folder, package.module:factory or a plugin (docs/policies.md)"""
     split: str = "test"
     """test | ood | anystart | synonyms | synonyms-blind | phrasing | phrasing-blind"""
+    facility: str = "paper"
+    """the split in this facility: a bundled one's name (infravla facility list) or a facility file"""
     task: Task | None = None
     """the split's task (None: the checkpoint's)"""
     scenarios: str | None = None
@@ -464,10 +468,12 @@ def cmd_scenario_validate(a: ScenarioValidate) -> int:
 
 
 def cmd_scenario_testset(a: ScenarioTestset) -> int:
+    from infravla.floorplan import load_facility
     from infravla.tasks import generators as gen
 
+    facility = load_facility(a.facility)
     try:
-        scs = gen.testset(a.task, a.split)
+        scs = gen.testset(a.task, a.split, facility)
     except ValueError as e:
         raise CLIError(f"--split: {e}") from None
     _check_out_dir(a.out)
@@ -764,6 +770,9 @@ def cmd_eval(a: Eval) -> int:
     _check_ray(a.ray)
     if a.out:
         check_writable_file(a.out, "--out")
+    from infravla.floorplan import load_facility
+
+    facility = load_facility(a.facility)
     scenarios = _scenario_files(a.scenarios) if a.scenarios else None
     policy = registry.load(a.checkpoint)
     meta = policy.meta
@@ -772,9 +781,15 @@ def cmd_eval(a: Eval) -> int:
         if task is None:
             raise CLIError("--task is needed: the policy does not say which task it is for")
         try:
-            scenarios = gen.testset(task, a.split)
+            scenarios = gen.testset(task, a.split, facility)
         except ValueError as e:
             raise CLIError(f"--split: {e}") from None
+    spec = policy.policy.spec
+    for f in {s.floorplan for s in scenarios}:
+        if spec.reads_cctv and spec.cameras is not None and spec.cameras != len(f.cameras):
+            raise CLIError(
+                f"{a.checkpoint} reads {spec.cameras} ceiling views; facility {f.name} has {len(f.cameras)} cameras"
+            )
     tasks = {s.task for s in scenarios}
     if len(tasks) != 1:
         raise CLIError(f"the scenarios mix tasks: {sorted(tasks)}")

@@ -158,6 +158,9 @@ class Facility:
     about: str = ""
     source: str = field(default="", compare=False)  # the name or path it was loaded from
 
+    def __hash__(self) -> int:  # its dicts are not hashable; equal facilities share a name
+        return hash(self.name)
+
     # --- derived geometry ---------------------------------------------------------------------
     @property
     def x_min(self) -> float:

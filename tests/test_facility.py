@@ -283,3 +283,45 @@ def test_the_supervisor_plans_in_the_hall_a_scenario_names(small_file):
 def _write(path, text):
     path.write_text(text)
     return path
+
+
+def test_the_larger_bundled_facility_from_data_to_a_policy_that_drives_it(tmp_path):
+    """`large` (three rows, eight cameras): its test splits, data, a pose policy trained on that data and
+    evaluated in closed loop there, and an index policy of four views refused before any training."""
+    from infravla.data.datagen import DatagenConfig, generate
+    from infravla.data.store import Dataset
+    from infravla.errors import ConfigError
+    from infravla.eval.evaluate import evaluate
+    from infravla.policy import registry
+    from infravla.sim.config import SimConfig
+    from infravla.tasks import generators as gen
+    from infravla.train.finetune import TrainConfig, train
+
+    large = fp.load_facility("large")
+    lay = gen.layout(large)
+    assert len(large.cameras) == 8 and large.rows == {"W": ("WN", "WS"), "C": ("CN", "CS"), "E": ("EN", "ES")}
+    assert len(lay.patterns) == 1 + 6 + 8 and lay.ood_patterns == (("CN",), ("WS", "CS", "ES"))
+    tests = gen.testset("spatial", "test", large)
+    assert len(tests) == 14 * 9 and all(sc.facility == "large" for sc in tests)
+    assert all(sc.name.startswith("large-spatial-test-") for sc in tests)
+    assert {len(sc.objects) for sc in gen.testset("semantic", "test", large)} == {4}  # 4 objects, 6 aisles
+
+    sim = SimConfig(cctv_size=32, onboard_size=16)
+    generate(DatagenConfig("spatial", 1, seed=0, sim=sim, facility="large"), tmp_path / "d", progress=False)
+    ds = Dataset(tmp_path / "d")
+    assert ds.meta["facility"] == "large" and ds.trajectory(0)["cctv"].shape[1] == 8
+    small = {
+        "d_model": 32, "n_layers": 2, "n_heads": 2, "vision": {"width": 16, "text_dim": 384},
+        "onboard_size": 16, "cctv_size": 32, "cctv_tokens_per_view": 4,
+    }  # fmt: skip
+    with pytest.raises(ConfigError, match="4 views by position, but the data has 8"):
+        train(TrainConfig(data=str(tmp_path / "d"), steps=1, batch=4, lora=False, policy=small, vision_init=None), tmp_path / "r0", progress=False)  # fmt: skip
+    assert not (tmp_path / "r0" / "policy").exists()
+    pose = {**small, "camera_embedding": "pose"}
+    cfg = TrainConfig(
+        data=str(tmp_path / "d"), steps=2, batch=4, lora=False, policy=pose, val_every=2, vision_init=None
+    )
+    train(cfg, tmp_path / "r", progress=False)
+    policy = registry.load(str(tmp_path / "r" / "policy"))
+    records = evaluate(policy, tests[:2], sim, max_steps=5, progress=False)
+    assert len(records) == 2 and all(r.steps >= 1 and r.scenario.facility == "large" for r in records)

@@ -82,6 +82,8 @@ class DatagenConfig:
     # "mixed": the odd scenes start anywhere, the even ones at the task's start (moved by the jitter).
     start: Literal["default", "any", "mixed"] = "default"
     """Where trajectories start: "default" (the paper's), "any" (anywhere) or "mixed" (half each)."""
+    facility: str = "paper"
+    """The warehouse: a bundled facility's name or the path of a facility file (docs/facility.md)."""
 
     def __post_init__(self):
         check_types(self)
@@ -96,6 +98,19 @@ class DatagenConfig:
         require(2 <= self.spatial_routes <= 4, "spatial_routes", self.spatial_routes, "must be 2, 3 or 4")
         if self.task != "spatial" and self.spatial_routes != 2:
             raise ConfigError("spatial_routes: a spatial-task setting (a semantic scene has one trajectory per object)")
+        from infravla import floorplan as fp
+
+        try:
+            f = fp.load_facility(self.facility)
+            gen.layout(f)
+        except (fp.FacilityError, ValueError) as e:
+            raise ConfigError(f"facility: {e}") from None
+
+    @property
+    def floorplan(self):
+        from infravla import floorplan as fp
+
+        return fp.load_facility(self.facility)
 
     def any_start(self, index: int) -> bool:
         """Whether scene ``index`` starts anywhere (``start`` "any", or "mixed" and an odd index)."""
@@ -125,6 +140,7 @@ class DatagenConfig:
             "spatial_routes": self.spatial_routes,
             # written only when not the default, so that earlier datasets keep their bytes
             **({"start": self.start} if self.start != "default" else {}),
+            **({"facility": self.facility} if self.facility != "paper" else {}),
         }
 
 
@@ -159,11 +175,13 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
     """The scenarios of scene ``index`` and its counterfactual pairs (with the plans already made);
     ``variety`` is the scene's ``scene_variety`` when the caller has drawn it already."""
     offset, _ = variety if variety is not None else scene_variety(cfg, index)
+    f = cfg.floorplan
     if cfg.task == "semantic":
         ood = "train" if cfg.holdout_ood else "all"
-        scs = gen.sample_semantic(cfg.seed, index, ood=ood)
+        scs = gen.sample_semantic(cfg.seed, index, ood=ood, facility=f)
         if cfg.any_start(index):
-            start = gen.any_start(gen.rng_for(cfg.seed, index, stream=4), scs[0].obstacles(), _start_kind(cfg, index))
+            rng = gen.rng_for(cfg.seed, index, stream=4)
+            start = gen.any_start(rng, scs[0].obstacles(), _start_kind(cfg, index), facility=f)
             return (
                 [sc.with_start(start) for sc in scs],
                 [None] * len(scs),
@@ -172,11 +190,12 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
         scs = [sc.with_start(_moved(sc.start, offset)) for sc in scs]
         return scs, [None] * len(scs), list(itertools.combinations(range(len(scs)), 2))
     rng = gen.rng_for(cfg.seed, index, stream=2)
-    start, goal, xs = gen.spatial_scene(rng)
+    start, goal, xs = gen.spatial_scene(rng, f)
     start = _moved(start, offset)
-    patterns = [p for p in gen.PATTERNS if not (cfg.holdout_ood and p in gen.OOD_SPATIAL_PATTERNS)]
+    lay = gen.layout(f)
+    patterns = [p for p in lay.patterns if not (cfg.holdout_ood and p in lay.ood_patterns)]
     order = [patterns[int(i)] for i in rng.permutation(len(patterns))]
-    name = f"spatial-s{cfg.seed}-{index:05d}"
+    name = f"{lay.prefix}spatial-s{cfg.seed}-{index:05d}"
     if cfg.any_start(index):
         return _any_start_spatial(cfg, index, goal, xs, order, name)
     scenarios, plans, routes = _distinct_routes(cfg, start, goal, xs, order, name)
@@ -188,10 +207,11 @@ def scene_scenarios(cfg: DatagenConfig, index: int, variety=None):
 def _distinct_routes(cfg: DatagenConfig, start, goal, xs, order, name: str):
     """The first pattern of ``order``, then each next one whose A* route is new, up to ``spatial_routes``."""
     scenarios, plans, routes = [], [], []
+    f = cfg.floorplan
     for pattern in order:
-        sc = gen.spatial_scenario(start, goal, pattern, xs, f"{name}-{gen.pattern_name(pattern)}", cfg.seed)
+        sc = gen.spatial_scenario(start, goal, pattern, xs, f"{name}-{gen.pattern_name(pattern)}", cfg.seed, f)
         pl = plan(sc)
-        route = route_aisles(pl.path)
+        route = route_aisles(pl.path, f)
         if route not in routes:
             scenarios.append(sc)
             plans.append(pl)
@@ -210,9 +230,10 @@ def _any_start_spatial(cfg: DatagenConfig, index: int, goal, xs, order, name: st
     """A spatial scene from a start anywhere: drawn clear of every aisle's blocker, and redrawn (same
     stream) until its blocking patterns give at least two A* routes, so the scene still has a pair."""
     rng = gen.rng_for(cfg.seed, index, stream=4)
-    every = gen.every_blocker_obstacles(xs)
+    f = cfg.floorplan
+    every = gen.every_blocker_obstacles(xs, f)
     for _ in range(100):
-        start = gen.any_start(rng, every, _start_kind(cfg, index))
+        start = gen.any_start(rng, every, _start_kind(cfg, index), facility=f)
         scenarios, plans, _ = _distinct_routes(cfg, start, goal, xs, order, name)
         if len(scenarios) >= 2:
             return scenarios, plans, list(itertools.combinations(range(len(scenarios)), 2))

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from infravla import floorplan as fp
 from infravla.data import store
 from infravla.data.demos import Demonstration, run_supervisor, waypoint_labels
 from infravla.data.store import Dataset
@@ -87,10 +88,12 @@ def derailment(poses: np.ndarray, demo: np.ndarray, d_r: float, eps_on: float) -
     return (int(on[-1]) if len(on) else 0), t_off
 
 
-def foreign_aisles(poses: np.ndarray, demo: np.ndarray) -> list[str]:
-    """The aisles a rollout enters that the demonstration never passes through, in order."""
-    used = set(route_aisles(demo[:, :2]))
-    return [a for a in route_aisles(poses[:, :2]) if a not in used]
+def foreign_aisles(poses: np.ndarray, demo: np.ndarray, facility=None) -> list[str]:
+    """The aisles (of ``facility``, the paper's by default) a rollout enters that the demonstration never
+    passes through, in order."""
+    f = facility or fp.PAPER
+    used = set(route_aisles(demo[:, :2], f))
+    return [a for a in route_aisles(poses[:, :2], f) if a not in used]
 
 
 def return_segment(sup: Demonstration, demo: np.ndarray, eps_on: float, cap: int) -> Demonstration | None:
@@ -139,7 +142,7 @@ def _mine_into(tmp: Path, policy, ds: Dataset, snippets: list, cfg: RecoveryConf
             steps = int(inside[-1] - spawn + 1 + cfg.max_extra_steps)
             rec = rollout(env, sc, policy, max_steps=steps)
             der = derailment(rec.poses, demo, cfg.d_r, cfg.eps_on)
-            if der is not None and cfg.route_errors_only and not foreign_aisles(rec.poses, demo):
+            if der is not None and cfg.route_errors_only and not foreign_aisles(rec.poses, demo, scenario.floorplan):
                 der = None  # a driving error on the demonstration's own route
             if der is not None:
                 found = (spawn, rec, der)

@@ -31,8 +31,9 @@ def scenario_label(scenario) -> str:
 def collided_with(scenario, pose) -> str:
     """What a rollout that ended in a collision at ``pose`` (its last free pose) ran into, in words."""
     x, y = float(pose[0]), float(pose[1])
-    shapes = scenario.obstacles().shapes
-    best, d_best = None, float(geo.wall_distance(x, y))
+    obstacles = scenario.obstacles()
+    shapes = obstacles.shapes
+    best, d_best = None, float(geo.wall_distance(x, y, obstacles.floor))
     for sh in shapes:
         d = float(sh.distance(x, y))
         if d < d_best:

@@ -2,12 +2,18 @@
 
 Every draw comes from a ``numpy.random.Generator`` seeded from (seed, index) through
 ``SeedSequence``, so scene *i* of seed *s* is the same whichever worker draws it and in whatever order.
+
+Every generator takes the facility (``facility=``, the paper's by default) and draws from its layout
+(``layout``): its aisles and rows, its end areas, the blocking patterns its rows allow. The paper's
+facility gives the paper's placements, patterns and test sets, draw for draw.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,13 +47,54 @@ BLIND_SYNONYMS: dict[str, tuple[str, ...]] = {
 }
 
 
+@dataclass(frozen=True)
+class Layout:
+    """What the tasks draw from in one facility: derived from its file, so a new floor plan needs no code."""
+
+    facility: fp.Facility
+    aisles: tuple[str, ...]  # in the file's order
+    patterns: tuple[tuple[str, ...], ...]  # none, each aisle alone, then one aisle in every row
+    ood_patterns: tuple[tuple[str, ...], ...]  # held out by the spatial OOD split
+    ood_forklift_aisle: str  # the semantic OOD split: the forklift never stands here in training
+    start_area: str  # the end area spatial starts lie in (westmost)
+    goal_area: str  # the end area spatial goals lie in (eastmost)
+    test_ys: tuple[float, ...]  # the spatial test set's start and goal y positions
+    prefix: str  # scenario names: "" in the paper's facility, "NAME-" in another
+
+    @property
+    def is_paper(self) -> bool:
+        return self.facility is fp.PAPER
+
+
+@functools.lru_cache(maxsize=16)
+def layout(facility: fp.Facility = fp.PAPER) -> Layout:
+    """The task layout of ``facility``. For the paper's: its nine patterns (none, WN, WS, EN, ES, then one
+    aisle in each row), EN and WS+ES held out, the forklift held out of WN, starts west, goals east, test
+    starts and goals at y = -4, 0, 4 m."""
+    f = facility
+    aisles = f.aisle_names
+    singles = [(a,) for a in aisles]
+    rows = [r for r in f.rows.values() if len(r) >= 2]  # a row of one aisle has no detour: never blocked whole
+    per_row = [tuple(c) for c in itertools.product(*rows)] if len(rows) >= 2 else []
+    patterns = ((),) + tuple(singles) + tuple(per_row)
+    # The paper's held-out patterns, as a rule: the third single aisle and the last one-per-row pattern
+    ood = tuple(p for p in (singles[2] if len(singles) > 2 else None, per_row[-1] if per_row else None) if p)
+    ends = sorted((n for n, k in f.area_kinds.items() if k == "end"), key=lambda n: f.areas[n].center[0])
+    if len(ends) < 2:
+        raise ValueError(f"facility {f.name}: the spatial task needs two end areas (kind 'end'), it has {len(ends)}")
+    k = float(round(f.hall_width / 2 - 3))  # whole metres, 3 m inside the side walls (the paper's 4 m)
+    return Layout(
+        f, aisles, patterns, ood, aisles[0], ends[0], ends[-1], (-k, 0.0, k), "" if f is fp.PAPER else f"{f.name}-"
+    )
+
+
 def rng_for(seed: int, index: int, stream: int = 0) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(stream), int(index)]))
 
 
-def _place_object(rng: np.random.Generator, kind: str, aisle: str) -> PlacedObject:
+def _place_object(rng: np.random.Generator, kind: str, aisle: str, facility: fp.Facility = fp.PAPER) -> PlacedObject:
     spec = geo.OBJECT_SPECS[kind]
-    lo, hi = fp.aisle_outer_half(aisle)
+    lo, hi = facility.aisle_outer_half(aisle)
     # A forklift stands along the aisle; other objects at any yaw: keep the footprint's x extent inside.
     if kind == "forklift":
         yaw = float(rng.choice([0.0, math.pi]))
@@ -58,18 +105,28 @@ def _place_object(rng: np.random.Generator, kind: str, aisle: str) -> PlacedObje
     sh = geo.object_shape(kind, 0.0, 0.0, yaw)
     x0, y0, x1, y1 = sh.bounds()
     x = float(rng.uniform(lo - x0 + END_MARGIN, hi - x1 - END_MARGIN))
-    cy = fp.AISLES[aisle].center[1]
+    cy = facility.aisles[aisle].center[1]
     y = float(cy + rng.uniform(-LATERAL_JITTER, LATERAL_JITTER))
     return PlacedObject(kind, round(x, 3), round(y, 3), round(yaw, 4))
 
 
-def semantic_assignments(ood: str = "all") -> list[tuple[str, ...]]:
-    """Object-to-aisle assignments as tuples of object kinds in AISLE_NAMES order.
+def semantic_assignments(ood: str = "all", facility: fp.Facility = fp.PAPER) -> list[tuple[str | None, ...]]:
+    """Object-to-aisle assignments as tuples of object kinds in the facility's aisle order (None: an empty
+    aisle, where there are more aisles than object kinds).
 
-    ``ood``: "all" (24), "train" (18: forklift never in the held-out aisle), "held_out" (6).
+    ``ood``: "all" (the paper's facility: 24), "train" (18: forklift never in the held-out aisle),
+    "held_out" (6).
     """
-    perms = list(itertools.permutations(geo.OBJECT_KINDS))
-    k = fp.AISLE_NAMES.index(OOD_SEMANTIC_FORKLIFT_AISLE)
+    kinds, aisles = facility.object_kinds, facility.aisle_names
+    if len(aisles) < len(kinds):
+        raise ValueError(
+            f"facility {facility.name}: {len(kinds)} object kinds need as many aisles, it has {len(aisles)}"
+        )
+    # permutations of the kinds padded with empty aisles, each distinct one once, in itertools' order
+    # (with as many aisles as kinds, as in the paper's facility, exactly itertools.permutations(kinds))
+    padded = tuple(kinds) + (None,) * (len(aisles) - len(kinds))
+    perms = list(dict.fromkeys(itertools.permutations(padded)))
+    k = aisles.index(layout(facility).ood_forklift_aisle)
     if ood == "train":
         return [a for a in perms if a[k] != "forklift"]
     if ood == "held_out":
@@ -77,26 +134,39 @@ def semantic_assignments(ood: str = "all") -> list[tuple[str, ...]]:
     return perms
 
 
-def semantic_scene(rng: np.random.Generator, ood: str = "all") -> tuple[PlacedObject, ...]:
-    """One scene: a random assignment of the four objects to the four aisles, each in the outer half."""
-    assignments = semantic_assignments(ood)
+def semantic_scene(
+    rng: np.random.Generator, ood: str = "all", facility: fp.Facility = fp.PAPER
+) -> tuple[PlacedObject, ...]:
+    """One scene: a random assignment of the objects to the aisles (one per aisle), each in the outer half."""
+    assignments = semantic_assignments(ood, facility)
     kinds = assignments[int(rng.integers(len(assignments)))]
-    return tuple(_place_object(rng, kind, aisle) for kind, aisle in zip(kinds, fp.AISLE_NAMES))
+    return tuple(
+        _place_object(rng, kind, aisle, facility)
+        for kind, aisle in zip(kinds, facility.aisle_names)
+        if kind is not None
+    )
 
 
-def semantic_scenarios(objects, name: str, seed: int | None = None, instructions: dict | None = None) -> list[Scenario]:
-    """The scene's four scenarios, one per target (the counterfactual set)."""
-    start = Pose2D(*fp.SEMANTIC_START)
+def semantic_scenarios(
+    objects, name: str, seed: int | None = None, instructions: dict | None = None, facility: fp.Facility = fp.PAPER
+) -> list[Scenario]:
+    """The scene's scenarios, one per target (the counterfactual set)."""
+    start = Pose2D(*facility.semantic_start)
     out = []
     for o in objects:
         instr = (instructions or {}).get(o.kind, default_instruction(o.kind))
-        out.append(Scenario("semantic", start, tuple(objects), (), o.kind, instr, None, f"{name}-{o.kind}", seed))
+        out.append(
+            Scenario(
+                "semantic", start, tuple(objects), (), o.kind, instr, None, f"{name}-{o.kind}", seed, facility.source
+            )
+        )
     return out
 
 
-def sample_semantic(seed: int, index: int = 0, ood: str = "all") -> list[Scenario]:
+def sample_semantic(seed: int, index: int = 0, ood: str = "all", facility: fp.Facility = fp.PAPER) -> list[Scenario]:
     rng = rng_for(seed, index, stream=1)
-    return semantic_scenarios(semantic_scene(rng, ood), f"semantic-s{seed}-{index:05d}", seed)
+    name = f"{layout(facility).prefix}semantic-s{seed}-{index:05d}"
+    return semantic_scenarios(semantic_scene(rng, ood, facility), name, seed, facility=facility)
 
 
 # --- spatial --------------------------------------------------------------------------------
@@ -118,15 +188,15 @@ START_MARGIN = 1.0  # m from the end area's walls and from its boundary with the
 START_YAW_JITTER = math.radians(30)
 
 
-def blocker_x_range(aisle: str) -> tuple[float, float]:
+def blocker_x_range(aisle: str, facility: fp.Facility = fp.PAPER) -> tuple[float, float]:
     """Where a blocker's barrier may stand so that the whole blocker lies in the aisle's far third."""
-    lo, hi = fp.aisle_far_third(aisle)
+    lo, hi = facility.aisle_far_third(aisle)
     x0, x1 = geo.blocker_extent(0.0)
     return lo - x0, hi - x1
 
 
-def _end_area_pose(rng: np.random.Generator, area: str, yaw_center: float) -> Pose2D:
-    r = fp.OPEN_AREAS[area]
+def _end_area_pose(rng: np.random.Generator, area: str, yaw_center: float, facility: fp.Facility = fp.PAPER) -> Pose2D:
+    r = facility.areas[area]
     x = rng.uniform(r.x0 + START_MARGIN, r.x1 - START_MARGIN)
     y = rng.uniform(r.y0 + START_MARGIN, r.y1 - START_MARGIN)
     yaw = yaw_center + rng.uniform(-START_YAW_JITTER, START_YAW_JITTER)
@@ -137,22 +207,27 @@ def spatial_blockers(pattern: tuple[str, ...], xs: dict[str, float]) -> tuple[Bl
     return tuple(Blocker(a, xs[a]) for a in pattern)
 
 
-def spatial_scene(rng: np.random.Generator):
+def spatial_scene(rng: np.random.Generator, facility: fp.Facility = fp.PAPER):
     """Start (west end area, facing roughly east), goal (east end area) and a blocker x per aisle."""
-    start = _end_area_pose(rng, "west", 0.0)
-    goal = _end_area_pose(rng, "east", 0.0)
-    xs = {a: round(float(rng.uniform(*blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
+    lay = layout(facility)
+    start = _end_area_pose(rng, lay.start_area, 0.0, facility)
+    goal = _end_area_pose(rng, lay.goal_area, 0.0, facility)
+    xs = {a: round(float(rng.uniform(*blocker_x_range(a, facility))), 3) for a in facility.aisle_names}
     return start, goal, xs
 
 
-def spatial_scenario(start: Pose2D, goal: Pose2D, pattern, xs, name: str, seed: int | None = None) -> Scenario:
-    return Scenario("spatial", start, (), spatial_blockers(tuple(pattern), xs), None, None, goal, name, seed)
+def spatial_scenario(
+    start: Pose2D, goal: Pose2D, pattern, xs, name: str, seed: int | None = None, facility: fp.Facility = fp.PAPER
+) -> Scenario:
+    blockers = spatial_blockers(tuple(pattern), xs)
+    return Scenario("spatial", start, (), blockers, None, None, goal, name, seed, facility.source)
 
 
-def every_blocker_obstacles(xs: dict[str, float]) -> geo.Obstacles:
+def every_blocker_obstacles(xs: dict[str, float], facility: fp.Facility = fp.PAPER) -> geo.Obstacles:
     """The obstacles with a blocker in every aisle (at ``xs``): a start clear of them is free whatever the
     blocking pattern (the any-start scenes and the ``anystart`` split draw from it)."""
-    return Scenario("spatial", Pose2D(0.0, 0.0, 0.0), blockers=spatial_blockers(fp.AISLE_NAMES, xs)).obstacles()
+    every = spatial_blockers(facility.aisle_names, xs)
+    return Scenario("spatial", Pose2D(*facility.semantic_start), blockers=every, facility=facility.source).obstacles()
 
 
 def pattern_name(pattern) -> str:
@@ -165,7 +240,7 @@ START_CLEARANCE = fp.ROBOT_RADIUS + 0.1  # m, robot centre to the nearest obstac
 NEAR_M = 0.5  # m, "near": the robot's disc within this of a shelf end or a wall
 
 
-def start_kind_ok(x: float, y: float, obstacles: geo.Obstacles, kind: str) -> bool:
+def start_kind_ok(x: float, y: float, obstacles: geo.Obstacles, kind: str, facility: fp.Facility = fp.PAPER) -> bool:
     """Whether (x, y) is a start of ``kind``: ``free`` anywhere clear, ``shelf_end`` beside the short
     end of a shelf, ``wall`` beside the hall's wall, each with the disc within ``NEAR_M`` of it."""
     if float(obstacles.distance(x, y)) < START_CLEARANCE:
@@ -174,24 +249,29 @@ def start_kind_ok(x: float, y: float, obstacles: geo.Obstacles, kind: str) -> bo
     if kind == "free":
         return True
     if kind == "wall":
-        return float(geo.wall_distance(x, y)) <= near
+        return float(geo.wall_distance(x, y, facility.floor)) <= near
     if kind == "shelf_end":
         return any(
-            r.y0 <= y <= r.y1 and (r.x0 - near <= x < r.x0 or r.x1 < x <= r.x1 + near) for r in fp.SHELVES.values()
+            r.y0 <= y <= r.y1 and (r.x0 - near <= x < r.x0 or r.x1 < x <= r.x1 + near)
+            for r in facility.shelves.values()
         )
     raise ValueError(f"unknown start kind {kind!r} ({', '.join(START_KINDS)})")
 
 
 def any_start(
-    rng: np.random.Generator, obstacles: geo.Obstacles, kind: str = "free", toward: tuple[float, float] | None = None
+    rng: np.random.Generator,
+    obstacles: geo.Obstacles,
+    kind: str = "free",
+    toward: tuple[float, float] | None = None,
+    facility: fp.Facility = fp.PAPER,
 ) -> Pose2D:
     """A start of ``kind`` on the free floor (rejection sampling, uniform over the allowed area) and a
     heading uniform in every direction, or, given ``toward`` (x, y), facing away from it (within 30 deg)."""
     m = START_CLEARANCE
     for _ in range(100_000):
-        x = float(rng.uniform(fp.X_MIN + m, fp.X_MAX - m))
-        y = float(rng.uniform(fp.Y_MIN + m, fp.Y_MAX - m))
-        if start_kind_ok(x, y, obstacles, kind):
+        x = float(rng.uniform(facility.x_min + m, facility.x_max - m))
+        y = float(rng.uniform(facility.y_min + m, facility.y_max - m))
+        if start_kind_ok(x, y, obstacles, kind, facility):
             break
     else:  # pragma: no cover - the allowed areas are metres wide
         raise RuntimeError(f"no {kind} start found")
@@ -216,133 +296,146 @@ SPATIAL_TEST_STARTS_Y = (-4.0, 0.0, 4.0)
 SPATIAL_TEST_GOALS_Y = (-4.0, 0.0, 4.0)
 
 
-def _test_scenes() -> list[tuple[PlacedObject, ...]]:
+def _test_scenes(facility: fp.Facility = fp.PAPER) -> list[tuple[PlacedObject, ...]]:
     """The objects of the 13 semantic test scenes (the ``test`` split; ``phrasing`` and ``anystart`` reuse them)."""
-    return [semantic_scene(rng_for(TEST_SEED, i, stream=7)) for i in range(N_SEMANTIC_TEST_SCENES)]
+    return [semantic_scene(rng_for(TEST_SEED, i, stream=7), facility=facility) for i in range(N_SEMANTIC_TEST_SCENES)]
 
 
-def _word_split(words_of: dict[str, tuple[str, ...]], tag: str, reps: int, stream: int) -> list[Scenario]:
+def _word_split(
+    words_of: dict[str, tuple[str, ...]], tag: str, reps: int, stream: int, facility: fp.Facility = fp.PAPER
+) -> list[Scenario]:
     """Each word as "move toward the {word}", ``reps`` rollouts with the named object in each aisle."""
     out = []
     j = 0
+    pre = layout(facility).prefix
     for kind, words in words_of.items():
+        if kind not in facility.object_kinds:
+            continue
         for word in words:
-            for aisle in fp.AISLE_NAMES:
+            for aisle in facility.aisle_names:
                 for rep in range(reps):
                     rng = rng_for(TEST_SEED, j, stream=stream)
                     j += 1
                     # Draw assignments until the named object stands in this aisle.
                     while True:
-                        objs = semantic_scene(rng)
-                        if fp.aisle_at(*next((o.x, o.y) for o in objs if o.kind == kind)) == aisle:
+                        objs = semantic_scene(rng, facility=facility)
+                        if facility.aisle_at(*next((o.x, o.y) for o in objs if o.kind == kind)) == aisle:
                             break
                     slug = word.replace(" ", "_").replace("'", "")
-                    sc = semantic_scenarios(
-                        objs, f"semantic-{tag}-{slug}-{aisle}-{rep}", TEST_SEED, {kind: f"move toward the {word}"}
-                    )
+                    name = f"{pre}semantic-{tag}-{slug}-{aisle}-{rep}"
+                    sc = semantic_scenarios(objs, name, TEST_SEED, {kind: f"move toward the {word}"}, facility)
                     out.append(next(s for s in sc if s.target == kind))
     return out
 
 
-def semantic_testset(split: str = "test") -> list[Scenario]:
+def semantic_testset(split: str = "test", facility: fp.Facility = fp.PAPER) -> list[Scenario]:
     """``test``: 13 scenes x 4; ``ood``: 34 held-out scenes x 4; ``synonyms``: 8 words x 12 (3 per aisle);
     ``synonyms-blind``: 24 words x 4 (one per aisle); ``anystart``: 48 starts anywhere (``anystart_scenarios``);
     ``phrasing`` / ``phrasing-blind``: 16 / 24 held-out phrasings x 12 (three test scenes' 4 targets)."""
+    pre = layout(facility).prefix
     if split == "test":
         out = []
-        for i, objs in enumerate(_test_scenes()):
-            out += semantic_scenarios(objs, f"semantic-test-{i:03d}", TEST_SEED)
+        for i, objs in enumerate(_test_scenes(facility)):
+            out += semantic_scenarios(objs, f"{pre}semantic-test-{i:03d}", TEST_SEED, facility=facility)
         return out
     if split == "ood":
         out = []
         for i in range(N_SEMANTIC_OOD_SCENES):
-            objs = semantic_scene(rng_for(TEST_SEED, i, stream=8), ood="held_out")
-            out += semantic_scenarios(objs, f"semantic-ood-{i:03d}", TEST_SEED)
+            objs = semantic_scene(rng_for(TEST_SEED, i, stream=8), ood="held_out", facility=facility)
+            out += semantic_scenarios(objs, f"{pre}semantic-ood-{i:03d}", TEST_SEED, facility=facility)
         return out
     if split == "synonyms":
-        return _word_split(SYNONYMS, "syn", reps=3, stream=9)
+        return _word_split(SYNONYMS, "syn", reps=3, stream=9, facility=facility)
     if split == "synonyms-blind":
-        return _word_split(BLIND_SYNONYMS, "synblind", reps=1, stream=12)
+        return _word_split(BLIND_SYNONYMS, "synblind", reps=1, stream=12, facility=facility)
     if split in PHRASING_SPLITS:
         # Phrasing p: the 4 scenarios of test scenes 3p, 3p+1, 3p+2 (mod 13), 12 rollouts, 3 per object.
-        scenes = _test_scenes()
+        scenes = _test_scenes(facility)
         out = []
         for p, template in enumerate(PHRASING_SPLITS[split]):
             for j in range(3):
                 i = (3 * p + j) % N_SEMANTIC_TEST_SCENES
                 objs = scenes[i]
                 instr = {o.kind: phrase(template, geo.OBJECT_NAMES[o.kind]) for o in objs}
-                out += semantic_scenarios(objs, f"semantic-{split}-p{p:02d}-{i:03d}", TEST_SEED, instr)
+                name = f"{pre}semantic-{split}-p{p:02d}-{i:03d}"
+                out += semantic_scenarios(objs, name, TEST_SEED, instr, facility)
         return out
     if split == "anystart":
-        return [sc for sc, _ in anystart_scenarios("semantic")]
+        return [sc for sc, _ in anystart_scenarios("semantic", facility)]
     raise ValueError(
         f"unknown semantic split {split!r} (test, ood, synonyms, synonyms-blind, {', '.join(PHRASING_SPLITS)}, anystart)"
     )
 
 
-def spatial_testset(split: str = "test") -> list[Scenario]:
-    """``test``: the 72 systematic scenarios (8 blocking patterns x 3 starts x 3 goals);
-    ``ood``: the 18 of them whose pattern the OOD split holds out of training."""
+def spatial_testset(split: str = "test", facility: fp.Facility = fp.PAPER) -> list[Scenario]:
+    """``test``: the systematic scenarios (every blocking pattern but none x 3 starts x 3 goals; the paper's
+    facility: 8 x 9 = 72); ``ood``: those whose pattern the OOD split holds out of training."""
     if split == "anystart":
-        return [sc for sc, _ in anystart_scenarios("spatial")]
+        return [sc for sc, _ in anystart_scenarios("spatial", facility)]
     if split not in ("test", "ood"):
         raise ValueError(f"unknown spatial split {split!r} (test, ood, anystart)")
-    west, east = fp.OPEN_AREAS["west"], fp.OPEN_AREAS["east"]
-    sx, gx = west.center[0], east.center[0]
-    xs = {a: round(float(np.mean(blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
+    lay = layout(facility)
+    sx, gx = facility.areas[lay.start_area].center[0], facility.areas[lay.goal_area].center[0]
+    xs = {a: round(float(np.mean(blocker_x_range(a, facility))), 3) for a in facility.aisle_names}
     out = []
-    for pattern in PATTERNS[1:]:
-        if split == "ood" and pattern not in OOD_SPATIAL_PATTERNS:
+    for pattern in lay.patterns[1:]:
+        if split == "ood" and pattern not in lay.ood_patterns:
             continue
-        for si, sy in enumerate(SPATIAL_TEST_STARTS_Y):
-            for gi, gy in enumerate(SPATIAL_TEST_GOALS_Y):
-                name = f"spatial-{split}-{pattern_name(pattern)}-s{si}-g{gi}"
-                out.append(spatial_scenario(Pose2D(sx, sy, 0.0), Pose2D(gx, gy, 0.0), pattern, xs, name, TEST_SEED))
+        for si, sy in enumerate(lay.test_ys):
+            for gi, gy in enumerate(lay.test_ys):
+                name = f"{lay.prefix}spatial-{split}-{pattern_name(pattern)}-s{si}-g{gi}"
+                start, goal = Pose2D(sx, sy, 0.0), Pose2D(gx, gy, 0.0)
+                out.append(spatial_scenario(start, goal, pattern, xs, name, TEST_SEED, facility))
     return out
 
 
 N_ANYSTART = 48  # scenarios per task
 
 
-def anystart_scenarios(task: str) -> list[tuple[Scenario, str]]:
+def anystart_scenarios(task: str, facility: fp.Facility = fp.PAPER) -> list[tuple[Scenario, str]]:
     """The ``anystart`` split with each scenario's start kind: 48 scenarios whose starts cycle through
     ``START_KINDS`` (a third beside a shelf end, a third beside a wall), every other one facing away from
     its goal (the target object or the goal pose), the rest in any heading. Semantic: the test scenes'
     objects, one scenario per (scene, target); spatial: the test set's 8 blocking patterns x 6, goals in
     the east end area as in the test set."""
     out = []
+    lay = layout(facility)
     if task == "semantic":
-        scenes = _test_scenes()
+        scenes = _test_scenes(facility)
+        n = len(scenes[0])  # objects (so targets) per scene: the paper's 4
         for j in range(N_ANYSTART):
-            objs = scenes[j // 4 % N_SEMANTIC_TEST_SCENES]
-            base = semantic_scenarios(objs, f"semantic-anystart-{j:03d}", TEST_SEED)[j % 4]
+            objs = scenes[j // n % N_SEMANTIC_TEST_SCENES]
+            base = semantic_scenarios(objs, f"{lay.prefix}semantic-anystart-{j:03d}", TEST_SEED, facility=facility)[
+                j % n
+            ]
             target = next(o for o in objs if o.kind == base.target)
             kind = START_KINDS[j % 3]
             rng = rng_for(TEST_SEED, j, stream=10)
-            start = any_start(rng, base.obstacles(), kind, (target.x, target.y) if j % 2 == 0 else None)
+            toward = (target.x, target.y) if j % 2 == 0 else None
+            start = any_start(rng, base.obstacles(), kind, toward, facility)
             out.append((base.with_start(start), kind))
         return out
     if task == "spatial":
-        east = fp.OPEN_AREAS["east"]
-        xs = {a: round(float(np.mean(blocker_x_range(a))), 3) for a in fp.AISLE_NAMES}
-        every = every_blocker_obstacles(xs)
+        east = facility.areas[lay.goal_area]
+        xs = {a: round(float(np.mean(blocker_x_range(a, facility))), 3) for a in facility.aisle_names}
+        every = every_blocker_obstacles(xs, facility)
+        m = len(lay.patterns) - 1  # the paper's 8
         for j in range(N_ANYSTART):
-            pattern = PATTERNS[1 + j % 8]
-            goal = Pose2D(east.center[0], SPATIAL_TEST_GOALS_Y[j // 8 % 3], 0.0)
+            pattern = lay.patterns[1 + j % m]
+            goal = Pose2D(east.center[0], lay.test_ys[j // m % 3], 0.0)
             kind = START_KINDS[j % 3]
             rng = rng_for(TEST_SEED, j, stream=11)
             # clear of every aisle's blocker, so the start is free whatever the pattern
-            start = any_start(rng, every, kind, (goal.x, goal.y) if j % 2 == 0 else None)
-            name = f"spatial-anystart-{j:03d}-{pattern_name(pattern)}"
-            out.append((spatial_scenario(start, goal, pattern, xs, name, TEST_SEED), kind))
+            start = any_start(rng, every, kind, (goal.x, goal.y) if j % 2 == 0 else None, facility)
+            name = f"{lay.prefix}spatial-anystart-{j:03d}-{pattern_name(pattern)}"
+            out.append((spatial_scenario(start, goal, pattern, xs, name, TEST_SEED, facility), kind))
         return out
     raise ValueError(f"unknown task {task!r}")
 
 
-def testset(task: str, split: str = "test") -> list[Scenario]:
+def testset(task: str, split: str = "test", facility: fp.Facility = fp.PAPER) -> list[Scenario]:
     if task == "semantic":
-        return semantic_testset(split)
+        return semantic_testset(split, facility)
     if task == "spatial":
-        return spatial_testset(split)
+        return spatial_testset(split, facility)
     raise ValueError(f"unknown task {task!r}")

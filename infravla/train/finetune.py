@@ -438,6 +438,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     weights = frame_weights(cfg, ds)
     model = build_policy(cfg)
     base = model.base_model.model if cfg.lora else model
+    _cameras_of_the_data(base, parts[0])
     batcher, val_batcher = _batchers(cfg, base, parts, ds, val, progress)
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
     start, curve = _load_resume(out, model, opt)
@@ -477,6 +478,27 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         "final": curve[-1] if curve else {},
         "use_cctv": base.cfg.use_cctv,
     }
+
+
+def _cameras_of_the_data(model, ds: Dataset) -> None:
+    """Hand a CCTV policy the cameras the dataset was recorded with (its facility's), before any frame is
+    encoded: a "pose" policy's tokens carry them; an "index" policy must read exactly that many views."""
+    if not model.cfg.use_cctv:
+        return
+    from infravla import floorplan as fp
+
+    views = int(ds.trajectory(0)["cctv"].shape[1]) if len(ds.trajectories) else 0
+    if model.cfg.camera_embedding == "index":
+        if views > model.cfg.n_cctv:
+            raise ConfigError(
+                f"policy.n_cctv: {model.cfg.n_cctv} views by position, but the data has {views} ceiling views "
+                '(set policy.n_cctv to match, or policy.camera_embedding to "pose")'
+            )
+        return
+    cams = fp.load_facility(ds.meta.get("facility", fp.DEFAULT_FACILITY)).cameras
+    if views != len(cams):
+        raise ConfigError(f"{ds.root}: its {views} ceiling views do not match its facility's {len(cams)} cameras")
+    model.set_cameras(cams)
 
 
 def _training_data(cfg: TrainConfig) -> tuple[list[Dataset], Dataset]:
