@@ -1,7 +1,6 @@
 """A facility is data: the paper's hall as a file, a user's own hall validated, rendered and used by
 scenarios, the simulator and the plan view."""
 
-import copy
 import json
 import math
 import subprocess
@@ -9,8 +8,6 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from infravla import floorplan as fp
 from infravla.tasks.scenario import Scenario, ScenarioError
@@ -131,37 +128,6 @@ def test_a_bad_facility_is_one_line_naming_the_field(tmp_path, path, value, name
     f.write_text(json.dumps(doc))
     r = cli("facility", "validate", f)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and names[0] in r.stderr, r.stderr
-
-
-_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-50, 50) | st.floats(allow_nan=True) | st.text(max_size=4),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner, max_size=3),
-    max_leaves=8,
-)
-
-
-def _paths(doc, prefix=()):
-    yield prefix
-    if isinstance(doc, dict):
-        for k, v in doc.items():
-            yield from _paths(v, prefix + (k,))
-    elif isinstance(doc, list):
-        for i, v in enumerate(doc):
-            yield from _paths(v, prefix + (i,))
-
-
-_ALL_PATHS = [p for p in _paths(small_hall()) if p]
-
-
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(_ALL_PATHS), _values)
-def test_any_facility_document_is_a_facility_or_a_facility_error(path, value):
-    doc = copy.deepcopy(small_hall())
-    _set(doc, path, value)
-    try:
-        fp.Facility.from_dict(doc, "f.json")
-    except fp.FacilityError as e:
-        assert "\n" not in str(e)
 
 
 def test_facility_commands(tmp_path, small_file):

@@ -69,6 +69,20 @@ def mutated_scenarios(draw):
     return _replace(base, path, draw(json_like))
 
 
+@FUZZ
+@given(st.data())
+def test_facility_from_dict_raises_only_facility_errors(data):
+    """Any part of the paper's facility file replaced by any JSON value: a facility or one FacilityError line."""
+    from infravla import floorplan as fp
+
+    base = fp.PAPER.to_dict()
+    doc = _replace(base, data.draw(st.sampled_from(list(_paths(base)))), data.draw(json_like))
+    try:
+        fp.Facility.from_dict(doc, "f.json")
+    except fp.FacilityError as e:
+        assert "\n" not in str(e) and str(e).startswith("f.json")
+
+
 def _only_user_errors(fn, *args):
     try:
         fn(*args)
