@@ -291,3 +291,8 @@ def test_the_larger_bundled_facility_from_data_to_a_policy_that_drives_it(tmp_pa
     policy = registry.load(str(tmp_path / "r" / "policy"))
     records = evaluate(policy, tests[:2], sim, max_steps=5, progress=False)
     assert len(records) == 2 and all(r.steps >= 1 and r.scenario.facility == "large" for r in records)
+    # its recording holds the eight ceiling views, named as the facility names its cameras
+    from infravla.viz.recording import record_rollout, recording_entities
+
+    record_rollout(policy, tests[0], save=tmp_path / "r.rrd", max_steps=3)
+    assert {f"/cctv/{c.name}" for c in large.cameras} <= recording_entities(tmp_path / "r.rrd")

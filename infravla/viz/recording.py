@@ -87,15 +87,16 @@ def waypoints_world(pose, wp: np.ndarray) -> np.ndarray:
     return np.stack([x + c * wp[:, 0] - s * wp[:, 1], y + s * wp[:, 0] + c * wp[:, 1]], 1)
 
 
-def blueprint(title: str = "rollout", tag: str | None = None):
-    """Four ceiling views and the on-board view on the left; plan view and time series on the right.
+def blueprint(title: str = "rollout", tag: str | None = None, cameras: tuple[str, ...] = CAMERAS):
+    """The ceiling views (the facility's ``cameras``, the paper's four by default) and the on-board view on
+    the left; plan view and time series on the right.
 
     ``tag`` (the checkpoint's name) leads every panel's name, so each of two viewers side by side says
     whose rollout it shows even where a panel is narrow; without one, ``title`` names the plan view."""
     import rerun.blueprint as rrb
 
     lead = f"{tag} · " if tag else ""
-    cams = [rrb.Spatial2DView(origin=f"cctv/{n}", name=f"{lead}ceiling {n}") for n in CAMERAS]
+    cams = [rrb.Spatial2DView(origin=f"cctv/{n}", name=f"{lead}ceiling {n}") for n in cameras]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -190,7 +191,9 @@ class RolloutRecorder:
                 self.save.parent.mkdir(parents=True, exist_ok=True)
                 self._file = AtomicFile(self.save)
                 sinks.insert(0, rr.FileSink(str(self._file.tmp)))
-            self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.title, self.tag))
+            self.rec.set_sinks(
+                *sinks, default_blueprint=blueprint(self.title, self.tag, self.scenario.floorplan.camera_names)
+            )
         except (RuntimeError, OSError) as e:
             self.rec = None
             if self._file is not None:
@@ -278,7 +281,7 @@ class RolloutRecorder:
     def _log_frame(self, t: int, obs: dict, pose, info: dict) -> None:
         rr, rec = self.rr, self.rec
         self._time(t)
-        for name, img in zip(CAMERAS, obs["cctv"]):
+        for name, img in zip(self.scenario.floorplan.camera_names, obs["cctv"]):
             rec.log(f"cctv/{name}", rr.EncodedImage(contents=_jpeg(img), media_type="image/jpeg"))
         rec.log("robot/onboard", rr.EncodedImage(contents=_jpeg(obs["onboard"]), media_type="image/jpeg"))
         x, y, yaw = pose
