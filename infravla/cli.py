@@ -253,6 +253,8 @@ class Probe(_Json, _Quiet, _Ray):
     """the policy's task"""
     data: str | None = None
     """probe on this dataset instead of the task's probe set"""
+    facility: str = "paper"
+    """the probe set's facility: a bundled one's name or a facility file (docs/facility.md)"""
     out: str | None = None
     """write every score and the verdict to this JSON file"""
     png: str | None = None
@@ -716,10 +718,14 @@ def cmd_probe(a: Probe) -> int:
     if a.png:
         check_writable_file(a.png, "--png")
     _check_ray(a.ray)
+    from infravla.floorplan import load_facility
+
+    load_facility(a.facility)  # a bad name or file: one line, before the probe set is generated
     r = run_probes(
         a.checkpoint,
         a.task,
         data=a.data,
+        facility=a.facility,
         thresholds=a.thresholds,
         closed_loop=a.closed_loop,
         pixel_frames=a.pixel_frames,

@@ -291,6 +291,14 @@ def test_the_larger_bundled_facility_from_data_to_a_policy_that_drives_it(tmp_pa
     policy = registry.load(str(tmp_path / "r" / "policy"))
     records = evaluate(policy, tests[:2], sim, max_steps=5, progress=False)
     assert len(records) == 2 and all(r.steps >= 1 and r.scenario.facility == "large" for r in records)
+    # the probes run on it: recorded and closed-loop swaps, ablation, attribution over all eight views
+    from infravla.probes.run import run_probes
+
+    r = run_probes(
+        policy, "spatial", data=tmp_path / "d", max_pairs=1, attribution_frames=1, closed_loop=1, progress=False
+    )
+    assert r["verdict"] in ("uses_cameras", "shortcut")
+    assert {k for k in r["attribution"]["shares"] if k.startswith("cctv/")} == {f"cctv/{c.name}" for c in large.cameras}
     # its recording holds the eight ceiling views, named as the facility names its cameras
     from infravla.viz.recording import record_rollout, recording_entities
 

@@ -117,8 +117,9 @@ def attribute(
     for name, sl in slices.items():
         if name == "cctv":
             n = model.cfg.cctv_tokens_per_view
-            for v in range(model.cfg.n_cctv):
-                groups[f"cctv/{camera_names[v]}"] = slice(sl.start + v * n, sl.start + (v + 1) * n)
+            for v in range((sl.stop - sl.start) // n):  # the views given (a "pose" policy: any number)
+                name = camera_names[v] if v < len(camera_names) else f"view{v}"
+                groups[f"cctv/{name}"] = slice(sl.start + v * n, sl.start + (v + 1) * n)
         elif name != "action":
             groups[name] = sl
     groups["language"] = [groups["language"], slices["action"]]  # the instruction's part of the action tokens

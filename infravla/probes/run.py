@@ -74,14 +74,21 @@ def wilson_lower(successes: int, n: int, confidence: float) -> float:
 
 
 def probe_set(
-    task: str, sim=None, scenes: int | None = None, seed: int = PROBE_SEED, progress: bool = True, ray=None
+    task: str,
+    sim=None,
+    scenes: int | None = None,
+    seed: int = PROBE_SEED,
+    progress: bool = True,
+    ray=None,
+    facility: str = "paper",
 ) -> Path:
-    """The task's probe dataset (generated on first use into the cache, on Ray with ``ray``, then reused)."""
+    """The task's probe dataset in ``facility`` (generated on first use into the cache, on Ray with ``ray``,
+    then reused)."""
 
     if task not in PROBE_SCENES:
         raise ProbeError(f"unknown task {task!r} (semantic or spatial)")
     sim = sim or SimConfig()
-    cfg = DatagenConfig(task, scenes or PROBE_SCENES[task], seed=seed, sim=sim)
+    cfg = DatagenConfig(task, scenes or PROBE_SCENES[task], seed=seed, sim=sim, facility=facility)
     key = hashlib.sha256(json.dumps(cfg.to_meta(), sort_keys=True).encode()).hexdigest()[:12]
     root = Path(os.environ.get("INFRAVLA_CACHE", Path.home() / ".cache" / "infravla")) / "probe_sets" / f"{task}-{key}"
     # resumes, or does nothing when the set is complete
@@ -110,8 +117,9 @@ def run_probes(
     pixel_frames: int = 0,
     progress: bool = True,
     ray: str | None = None,
+    facility: str = "paper",
 ) -> dict:
-    """Every probe of ``checkpoint`` on ``task``'s probe set (or ``data``) and the verdict. With ``ray``
+    """Every probe of ``checkpoint`` on ``task``'s probe set in ``facility`` (or ``data``) and the verdict. With ``ray``
     (``infravla.scale``) the probe set is generated and the closed-loop swaps run as Ray tasks (each from
     a fresh policy state); the frame probes run here."""
 
@@ -122,7 +130,7 @@ def run_probes(
         raise ProbeError(f"the checkpoint was trained on the {described.task} task, not {task}")
     t0 = time.perf_counter()
     if data is None:
-        data = probe_set(task, SimConfig.for_policy(spec), progress=progress, ray=ray)
+        data = probe_set(task, SimConfig.for_policy(spec), progress=progress, ray=ray, facility=facility)
     ds = Dataset(data)
     if ds.task != task:
         raise ProbeError(f"{data} is a {ds.task} dataset, not {task}")
@@ -218,12 +226,14 @@ def _attribution_summary(model, ds, n: int) -> dict:
     for k in idx:
         f = ds[int(k)]
         sc = Scenario.from_json(f["scenario"])
+        model.set_cameras(sc.floorplan.cameras)  # a "pose" policy's tokens carry the frame's cameras
         a = attribute(
             model,
             f["onboard"][None],
             goal_features(f["pose"], sc.goal.as_array() if sc.goal else None)[None],
             instruction_features(sc.instruction)[None],
             f["cctv"][None],
+            camera_names=sc.floorplan.camera_names,
         )
         shares.append(a.shares)
         if first is None:
