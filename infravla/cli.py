@@ -296,6 +296,9 @@ class Eval(_Json, _Quiet, _Ray):
     independent_rollouts: bool = False
     """each rollout from a fresh policy state, so its result does not depend on the rollouts before it
     (always so with --ray; off, one InfraVLA agent's caches carry over, as the shipped tables were run)"""
+    cameras: list[str] | None = None
+    """show the policy only these ceiling cameras, by name, in this order (e.g. a paper policy in large:
+    --cameras NW NE SW SE); None: every camera of the facility"""
 
     def __post_init__(self):
         _at_least(self.max_steps, 1, "--max-steps")
@@ -790,11 +793,23 @@ def cmd_eval(a: Eval) -> int:
             scenarios = gen.testset(task, a.split, facility)
         except ValueError as e:
             raise CLIError(f"--split: {e}") from None
+    if a.cameras is not None:
+        if a.ray is not None:
+            raise CLIError("--cameras: not with --ray (the Ray workers load the policy by its name alone)")
+        from infravla.policy.adapters import CameraSelection
+        from infravla.policy.protocol import Described
+
+        for f in {s.floorplan for s in scenarios}:
+            missing = [n for n in a.cameras if n not in f.camera_names]
+            if missing:
+                raise CLIError(f"--cameras: {', '.join(missing)} not in facility {f.name} ({', '.join(f.camera_names)})")
+        policy = Described(CameraSelection(policy.policy, a.cameras), policy.name, policy.meta)
     spec = policy.policy.spec
     for f in {s.floorplan for s in scenarios}:
-        if spec.reads_cctv and spec.cameras is not None and spec.cameras != len(f.cameras):
+        if spec.reads_cctv and spec.cameras is not None and spec.cameras != len(f.cameras) and a.cameras is None:
             raise CLIError(
-                f"{a.checkpoint} reads {spec.cameras} ceiling views; facility {f.name} has {len(f.cameras)} cameras"
+                f"{a.checkpoint} reads {spec.cameras} ceiling views; facility {f.name} has {len(f.cameras)} cameras "
+                "(--cameras picks which it is shown)"
             )
     tasks = {s.task for s in scenarios}
     if len(tasks) != 1:

@@ -304,3 +304,23 @@ def test_the_larger_bundled_facility_from_data_to_a_policy_that_drives_it(tmp_pa
 
     record_rollout(policy, tests[0], save=tmp_path / "r.rrd", max_steps=3)
     assert {f"/cctv/{c.name}" for c in large.cameras} <= recording_entities(tmp_path / "r.rrd")
+
+
+def test_a_paper_policy_runs_in_the_large_hall_on_the_cameras_it_knows(tmp_path):
+    """A policy of the paper's four views is refused in an eight-camera hall unless told which four to
+    read; --cameras shows it those, by name, and names a camera the hall does not have."""
+    from infravla.tasks import generators as gen
+
+    folder = tmp_path / "sc"
+    folder.mkdir()
+    for sc in gen.testset("semantic", "test", fp.load_facility("large"))[:2]:
+        (folder / f"{sc.name}.json").write_text(sc.to_json())
+    base = ("eval", "--checkpoint", "semantic-stage2", "--scenarios", folder, "--max-steps", "3", "--quiet")
+    r = cli(*base)
+    assert r.returncode == 2 and "reads 4 ceiling views; facility large has 8" in r.stderr
+    r = cli(*base, "--cameras", "NW", "NE", "XX", "SE")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "XX not in facility large" in r.stderr
+    r = cli(*base, "--cameras", "NW", "NE", "SW", "SE", "--json", "--out", tmp_path / "r.json")
+    assert r.returncode == 0, r.stderr
+    records = json.loads((tmp_path / "r.json").read_text())["records"]
+    assert len(records) == 2 and all(rec["steps"] == 3 for rec in records)
