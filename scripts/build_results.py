@@ -45,7 +45,8 @@ class Col:
     header: str
     metric: tuple[str, ...]  # path inside a run's dict, e.g. ("sr",) or ("seen", "sr")
     kind: str = "pct"
-    optional: bool = False  # a run without this metric shows "not run" instead of stopping the build
+    optional: bool = False  # a run without this metric shows ``missing`` instead of stopping the build
+    missing: str = "not run"  # "-" where the metric does not apply to the row (a spatial row's decision)
 
 
 @dataclass(frozen=True)
@@ -677,6 +678,40 @@ TABLES = TABLES + (
     ),
 )
 
+NB_FAC = "2026-12-20-facility-as-data.md"
+TABLES = TABLES + (
+    Table(
+        "facilities",
+        "Facilities: the shipped policies in the larger hall (not in the paper)",
+        "The shipped stage-2 checkpoints on their test split in the paper's hall (the torch rows of the ONNX "
+        "table) and in `large` (three rows of shelves, six aisles, eight ceiling cameras; docs/facility.md), "
+        "shown only the four corner cameras they were trained with. One pass, one seed.",
+        "infravla eval --checkpoint CKPT --facility large --cameras NW NE SW SE --split test --out FILE "
+        "(--max-steps 150 semantic, 300 spatial); docs/results/facilities.json holds the metrics",
+        "paper",
+        (
+            SR,
+            Col("decision", ("decision_share",), optional=True, missing="-"),
+            Col("route share", ("route_share",), optional=True, missing="-"),
+            Col("collisions", ("collisions",), "int"),
+            Col("rollouts", ("rollouts",), "int"),
+        ),
+        tuple(
+            Row(
+                f"{ckpt}-{hall}",
+                f"`{ckpt}`, " + ("the paper's hall" if hall == "paper" else "`large`, corner cameras"),
+                "onnx_parity.json" if hall == "paper" else "facilities.json",
+                (f"{ckpt}/torch",) if hall == "paper" else (f"{ckpt}/large-corners",),
+                "-",
+                "shipped",
+                NB_FAC,
+            )
+            for ckpt in ("semantic-stage2", "spatial-stage2")
+            for hall in ("paper", "large")
+        ),
+    ),
+)
+
 README_ROWS = (
     ("table-ii", "baseline", ("SR", "clearance")),
     ("table-ii", "stage1", ("SR", "clearance")),
@@ -719,7 +754,7 @@ def cell(row: Row, col: Col, cache: dict) -> str:
     data = load(row.file, cache)
     runs = [lookup(data, k, f"{row.file}") for k in row.keys]
     if col.optional and any(not has(run, col.metric) for run in runs):
-        return "not run"
+        return col.missing
     values = [lookup(run, col.metric, f"{row.file} {k}") for run, k in zip(runs, row.keys)]
     if col.kind == "int":
         shown = []

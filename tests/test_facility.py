@@ -1,6 +1,7 @@
 """A facility is data: the paper's hall as a file, a user's own hall validated, rendered and used by
 scenarios, the simulator and the plan view."""
 
+import itertools
 import json
 import math
 import subprocess
@@ -324,3 +325,14 @@ def test_a_paper_policy_runs_in_the_large_hall_on_the_cameras_it_knows(tmp_path)
     assert r.returncode == 0, r.stderr
     records = json.loads((tmp_path / "r.json").read_text())["records"]
     assert len(records) == 2 and all(rec["steps"] == 3 for rec in records)
+
+
+def test_the_paper_layout_drawn_from_the_file_is_the_papers():
+    from infravla.tasks import generators as gen
+
+    lay = gen.layout(fp.PAPER)
+    assert lay.patterns == gen.PATTERNS and lay.ood_patterns == gen.OOD_SPATIAL_PATTERNS
+    assert lay.ood_forklift_aisle == gen.OOD_SEMANTIC_FORKLIFT_AISLE
+    assert lay.test_ys == gen.SPATIAL_TEST_STARTS_Y == gen.SPATIAL_TEST_GOALS_Y
+    assert (lay.start_area, lay.goal_area, lay.prefix) == ("west", "east", "")
+    assert gen.semantic_assignments() == list(itertools.permutations(gen.geo.OBJECT_KINDS))
