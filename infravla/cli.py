@@ -802,7 +802,9 @@ def cmd_eval(a: Eval) -> int:
         for f in {s.floorplan for s in scenarios}:
             missing = [n for n in a.cameras if n not in f.camera_names]
             if missing:
-                raise CLIError(f"--cameras: {', '.join(missing)} not in facility {f.name} ({', '.join(f.camera_names)})")
+                raise CLIError(
+                    f"--cameras: {', '.join(missing)} not in facility {f.name} ({', '.join(f.camera_names)})"
+                )
         policy = Described(CameraSelection(policy.policy, a.cameras), policy.name, policy.meta)
     spec = policy.policy.spec
     for f in {s.floorplan for s in scenarios}:
