@@ -793,26 +793,26 @@ def cmd_eval(a: Eval) -> int:
             scenarios = gen.testset(task, a.split, facility)
         except ValueError as e:
             raise CLIError(f"--split: {e}") from None
-    if a.cameras is not None:
-        if a.ray is not None:
-            raise CLIError("--cameras: not with --ray (the Ray workers load the policy by its name alone)")
-        from infravla.policy.adapters import CameraSelection
-        from infravla.policy.protocol import Described
-
-        for f in {s.floorplan for s in scenarios}:
+    if a.cameras is not None and a.ray is not None:
+        raise CLIError("--cameras: not with --ray (the Ray workers load the policy by its name alone)")
+    spec = policy.policy.spec
+    for f in {s.floorplan for s in scenarios}:
+        if a.cameras is not None:
             missing = [n for n in a.cameras if n not in f.camera_names]
             if missing:
                 raise CLIError(
                     f"--cameras: {', '.join(missing)} not in facility {f.name} ({', '.join(f.camera_names)})"
                 )
-        policy = Described(CameraSelection(policy.policy, a.cameras), policy.name, policy.meta)
-    spec = policy.policy.spec
-    for f in {s.floorplan for s in scenarios}:
-        if spec.reads_cctv and spec.cameras is not None and spec.cameras != len(f.cameras) and a.cameras is None:
+        elif spec.reads_cctv and spec.cameras is not None and spec.cameras != len(f.cameras):
             raise CLIError(
                 f"{a.checkpoint} reads {spec.cameras} ceiling views; facility {f.name} has {len(f.cameras)} cameras "
                 "(--cameras picks which it is shown)"
             )
+    if a.cameras is not None:
+        from infravla.policy.adapters import CameraSelection
+        from infravla.policy.protocol import Described
+
+        policy = Described(CameraSelection(policy.policy, a.cameras), policy.name, policy.meta)
     tasks = {s.task for s in scenarios}
     if len(tasks) != 1:
         raise CLIError(f"the scenarios mix tasks: {sorted(tasks)}")

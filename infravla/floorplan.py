@@ -99,11 +99,6 @@ class CameraPose:
         d = np.subtract(self.target, self.eye)
         return float(math.degrees(math.atan2(-d[2], math.hypot(d[0], d[1]))))
 
-    @property
-    def yaw(self) -> float:
-        """Heading of the optical axis in the floor plane (rad, from +x)."""
-        return math.atan2(self.target[1] - self.eye[1], self.target[0] - self.eye[0])
-
     def pixel(self, x: float, y: float, z: float, size: int) -> tuple[float, float] | None:
         """Where the world point (x, y, z) falls in this camera's square ``size`` px image (u, v; None
         behind the camera or outside the image), by the pinhole model the simulator renders with

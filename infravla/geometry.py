@@ -7,6 +7,7 @@ planner avoids" and "what counts as a collision" are one geometry.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -109,8 +110,9 @@ def blocker_extent(x: float) -> tuple[float, float]:
     return x0, x + BLOCKER_BARRIER_THICKNESS / 2
 
 
+@functools.lru_cache(maxsize=16)
 def shelf_shapes(facility: fp.Facility) -> tuple[Shape, ...]:
-    """A facility's shelves as obstacle shapes."""
+    """A facility's shelves as obstacle shapes (computed once per facility)."""
     return tuple(rect_shape(r, f"shelf:{n}") for n, r in facility.shelves.items())
 
 

@@ -26,6 +26,7 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
+from infravla import floorplan as fp
 from infravla.data import store
 from infravla.data.demos import HORIZON, run_supervisor
 from infravla.data.snippets import SNIPPET_RULES, snippet_masks
@@ -98,8 +99,6 @@ class DatagenConfig:
         require(2 <= self.spatial_routes <= 4, "spatial_routes", self.spatial_routes, "must be 2, 3 or 4")
         if self.task != "spatial" and self.spatial_routes != 2:
             raise ConfigError("spatial_routes: a spatial-task setting (a semantic scene has one trajectory per object)")
-        from infravla import floorplan as fp
-
         try:
             f = fp.load_facility(self.facility)
             gen.layout(f)
@@ -107,9 +106,7 @@ class DatagenConfig:
             raise ConfigError(f"facility: {e}") from None
 
     @property
-    def floorplan(self):
-        from infravla import floorplan as fp
-
+    def floorplan(self) -> fp.Facility:
         return fp.load_facility(self.facility)
 
     def any_start(self, index: int) -> bool:

@@ -199,9 +199,9 @@ class Warehouse:
             p.computeViewMatrix(c.eye, c.target, (0, 0, 1), physicsClientId=self.client) for c in facility.cameras
         ]
         # Far plane: 60 m in the paper's hall; a larger hall's far corner stays in range.
-        far = max(60.0, math.hypot(w, h, max(c.eye[2] for c in facility.cameras)) + 1.0)
+        self.cctv_far = max(60.0, math.hypot(w, h, max(c.eye[2] for c in facility.cameras)) + 1.0)
         self._cctv_projs = [
-            p.computeProjectionMatrixFOV(c.fov_deg, 1.0, 0.5, far, physicsClientId=self.client)
+            p.computeProjectionMatrixFOV(c.fov_deg, 1.0, 0.5, self.cctv_far, physicsClientId=self.client)
             for c in facility.cameras
         ]
         self._static_cctv = None
@@ -245,11 +245,15 @@ class Warehouse:
             ]
         raise KeyError(kind)
 
+    def use_facility(self, facility: fp.Facility) -> None:
+        """Build ``facility``'s hall and cameras, unless they are the ones built."""
+        if facility is not self.facility:
+            self._build_hall(facility)
+
     def load(self, scenario: Scenario) -> None:
         """Replace the previous scenario's objects and blockers with this one's (and the hall, when the
         scenario is set in another facility)."""
-        if scenario.floorplan is not self.facility:
-            self._build_hall(scenario.floorplan)
+        self.use_facility(scenario.floorplan)
         for uid in self._scenario_bodies:
             p.removeBody(uid, physicsClientId=self.client)
             self.body_labels.pop(uid, None)

@@ -61,10 +61,6 @@ class Layout:
     test_ys: tuple[float, ...]  # the spatial test set's start and goal y positions
     prefix: str  # scenario names: "" in the paper's facility, "NAME-" in another
 
-    @property
-    def is_paper(self) -> bool:
-        return self.facility is fp.PAPER
-
 
 @functools.lru_cache(maxsize=16)
 def layout(facility: fp.Facility = fp.PAPER) -> Layout:

@@ -128,7 +128,7 @@ class Scenario:
 
     def obstacles(self) -> geo.Obstacles:
         f = self.floorplan
-        shapes = list(geo.shelf_shapes(f)) if f is not fp.PAPER else list(geo.SHELF_SHAPES)
+        shapes = list(geo.shelf_shapes(f))
         shapes += [o.shape() for o in self.objects]
         for b in self.blockers:
             shapes += b.shapes(f)
@@ -314,7 +314,7 @@ def _facility(doc: dict) -> fp.Facility:
 def _objects(doc: dict, facility: fp.Facility) -> list[PlacedObject]:
     """The placed objects: kinds the facility holds, each once, on the floor and clear of the shelves."""
     objects: list[PlacedObject] = []
-    shelves = geo.SHELF_SHAPES if facility is fp.PAPER else geo.shelf_shapes(facility)
+    shelves = geo.shelf_shapes(facility)
     for where, o in _entries(doc, "objects", {"kind", "x", "y", "yaw"}):
         kind = o.get("kind")
         if kind not in facility.object_kinds:

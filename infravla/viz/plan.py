@@ -190,14 +190,12 @@ def render_facility(f: fp.Facility, out_dir: str | Path, world=None) -> list[Pat
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     world = world or Warehouse(facility=f)
-    if world.facility is not f:
-        world._build_hall(f)
+    world.use_facility(f)
     world.set_robot_pose(*f.semantic_start)
     written = [out / "plan.png"]
     save_png(written[0], facility_view(f))
-    far = max(60.0, math.hypot(f.hall_length, f.hall_width) + 10.0)
     for cam in f.cameras:
-        img = world.render_camera(cam.eye, cam.target, cam.resolution, cam.fov_deg, far=far)
+        img = world.render_camera(cam.eye, cam.target, cam.resolution, cam.fov_deg, far=world.cctv_far)
         written.append(out / f"cctv_{cam.name}.png")
         save_png(written[-1], img)
     return written
