@@ -723,7 +723,7 @@ def cmd_probe(a: Probe) -> int:
     _check_ray(a.ray)
     from infravla.floorplan import load_facility
 
-    load_facility(a.facility)  # a bad name or file: one line, before the probe set is generated
+    facility = load_facility(a.facility)  # a bad name or file: one line, before the probe set is generated
     r = run_probes(
         a.checkpoint,
         a.task,
@@ -741,7 +741,7 @@ def cmd_probe(a: Probe) -> int:
 
         att, cctv = first
         Path(a.png).parent.mkdir(parents=True, exist_ok=True)
-        plot_attribution(cctv, att, a.png)  # heat maps with a colour bar, written atomically
+        plot_attribution(cctv, att, a.png, facility=facility)  # heat maps with a colour bar, written atomically
     if first is not None and a.out:
         r["attribution"]["first_frame"] = first[0].to_dict()
     if a.out:

@@ -252,3 +252,26 @@ def test_heatmap_grid_for_the_viewer_is_a_figure_with_a_colour_bar():
     img = heatmap_grid(cctv, _attribution(), pose=(0.0, -4.0, 0.0))
     assert img.shape == (round(5.7 * P.DPI), round(6.5 * P.DPI), 3) and img.dtype == np.uint8
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20
+
+
+def test_heatmap_grid_of_a_larger_facility_names_its_eight_cameras_in_rows_of_four():
+    from infravla.floorplan import load_facility
+    from infravla.probes.attribution import Attribution, attribution_figure, robot_marks
+    from infravla.viz.recording import heatmap_grid
+
+    large = load_facility("large")
+    names = large.camera_names
+    maps = {f"cctv/{n}": np.zeros((4, 4)) for n in names}
+    maps[f"cctv/{names[5]}"][1, 2] = 3.0
+    shares = {"onboard": 0.5, **{f"cctv/{n}": 0.0 for n in names}, f"cctv/{names[5]}": 0.5}
+    att = Attribution(shares, shares, 0.0, 1.0, maps, "lateral5")
+    cctv = np.full((len(names), 32, 32, 3), 100, np.uint8)
+    fig = attribution_figure(cctv, att, facility=large)
+    titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
+    assert [t.split()[0] for t in titles[: len(names)]] == list(names), titles
+    img = heatmap_grid(cctv, att, pose=(0.0, 0.0, 0.0), facility=large)
+    assert img.shape[1] > img.shape[0]  # two rows of four: wider than tall (the paper's 2 x 2 is not)
+    # the robot is marked by the larger hall's cameras, not the paper's four
+    marks = robot_marks((0.0, 0.0), cctv, list(range(len(names))), facility=large)
+    assert len(marks) == len(names) and any(m is not None for m in marks)
+    assert marks[:4] != robot_marks((0.0, 0.0), cctv, [0, 1, 2, 3])

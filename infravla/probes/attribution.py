@@ -188,33 +188,41 @@ def cctv_pixels(
     return [cam.pixel(x, y, z, size) for cam in facility.cameras]
 
 
-def robot_marks(pose, cctv: np.ndarray, views: list[int], sim=None) -> list | None:
-    """Where the robot at ``pose`` appears in each of the drawn ``views`` of ``cctv`` (None where it does
-    not, and no marks without a pose): the marks of an attribution figure."""
+def robot_marks(pose, cctv: np.ndarray, views: list[int], sim=None, facility: fp.Facility = fp.PAPER) -> list | None:
+    """Where the robot at ``pose`` appears in each of the drawn ``views`` of ``cctv`` (``facility``'s
+    cameras; None where it does not, and no marks without a pose): the marks of an attribution figure."""
     if pose is None:
         return None
-    px = cctv_pixels(float(pose[0]), float(pose[1]), size=int(cctv.shape[1]), sim=sim)
+    px = cctv_pixels(float(pose[0]), float(pose[1]), size=int(cctv.shape[1]), sim=sim, facility=facility)
     return [px[i] if i < len(px) else None for i in views]
+
+
+def grid_columns(n: int) -> int:
+    """Columns of a figure of ``n`` ceiling views: the paper's four as on the floor plan (2 x 2), more in rows of 4."""
+    return max(1, min(n, 2 if n <= 4 else 4))
 
 
 def attribution_figure(
     cctv: np.ndarray,
     att: Attribution,
     pose=None,
-    camera_names=("NW", "NE", "SW", "SE"),
-    ncols: int = 2,
+    camera_names=None,
+    ncols: int | None = None,
     sim=None,
     title: str | None = None,
+    facility: fp.Facility = fp.PAPER,
 ):
-    """The ceiling views (NW NE / SW SE, as on the floor plan) with each token's share of |attribution|
+    """The ceiling views of ``facility`` (``camera_names`` its cameras' names, in the order of ``cctv``;
+    the paper's NW NE / SW SE as on the floor plan) with each token's share of |attribution|
     alpha-blended over them, one colour scale for all and a colour bar; the robot marked where ``pose``
     ((x, y[, yaw]) in metres, world frame) is given (``sim``: the views' SimConfig, see :func:`cctv_pixels`).
-    A matplotlib Figure."""
+    ``ncols``: 2 up to four views, else 4. A matplotlib Figure."""
 
+    camera_names = tuple(camera_names or facility.camera_names)
     shares = token_share_maps(att)
     names = [n for n in camera_names if f"cctv/{n}" in shares]
     idx = [camera_names.index(n) for n in names]
-    robot = robot_marks(pose, cctv, idx, sim)
+    robot = robot_marks(pose, cctv, idx, sim, facility)
     title = (
         title
         if title is not None
@@ -228,7 +236,7 @@ def attribution_figure(
         [shares[f"cctv/{n}"] for n in names],
         names,
         robot=robot,
-        ncols=min(ncols, len(names)),
+        ncols=max(1, min(ncols, len(names))) if ncols else grid_columns(len(names)),
         title=title,
         cbar_label="share of |attribution| per CCTV token",
         notes=[f"{100 * att.shares.get(f'cctv/{n}', 0):.1f} %" for n in names],

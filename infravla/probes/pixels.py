@@ -21,11 +21,12 @@ import numpy as np
 import torch
 from captum.attr import IntegratedGradients, Occlusion
 
+from infravla import floorplan as fp
 from infravla.eval.rollout import EXECUTED_WAYPOINT
 from infravla.plotting import attribution_figure as figure
 from infravla.policy.protocol import Observation, check_action
 from infravla.policy.registry import as_policy
-from infravla.probes.attribution import robot_marks
+from infravla.probes.attribution import grid_columns, robot_marks
 
 PATCH_PX = 16  # the patch the ceiling views are tokenised at (InfraVLA's 2x2-pooled 8 px cells)
 IG_STEPS = 32
@@ -116,19 +117,21 @@ def pixel_attribution(policy, obs: Observation, method: str | None = None) -> Pi
     return PixelAttribution(method, shares, maps, round(change, 6))
 
 
-def pixel_figure(cctv: np.ndarray, pa: PixelAttribution, pose=None, camera_names=None, sim=None, title=None):
+def pixel_figure(
+    cctv: np.ndarray, pa: PixelAttribution, pose=None, camera_names=None, sim=None, title=None, facility=None
+):
     """The ceiling views with each patch's share of |attribution| over them, one colour scale and a colour
     bar, the robot marked where ``pose`` is given: the token attribution's picture
     (:func:`infravla.probes.attribution.attribution_figure`) for pixel attribution. A matplotlib Figure."""
     names = list(camera_names or pa.patch_maps)
     maps = pa.share_maps()
-    robot = robot_marks(pose, cctv, list(range(len(names))), sim)
+    robot = robot_marks(pose, cctv, list(range(len(names))), sim, facility or fp.PAPER)
     return figure(
         list(cctv[: len(names)]),
         [maps[n] for n in names],
         names,
         robot=robot,
-        ncols=min(2, len(names)),
+        ncols=grid_columns(len(names)),
         title=title or f"{pa.label} on the ceiling pixels (lateral offset of the executed waypoint)",
         cbar_label=f"share of |attribution| per {PATCH_PX} px patch",
         notes=[f"{100 * pa.view_shares[n]:.1f} %" for n in names],

@@ -338,10 +338,15 @@ class RolloutRecorder:
             obs = to_observation(seen, t, self.scenario, self.sim, True)
             att = pixel_attribution(twin, obs)
         else:
-            att = attribute(self.model, *policy_inputs(seen, self.model.cfg.use_cctv), output=output)
+            att = attribute(
+                self.model,
+                *policy_inputs(seen, self.model.cfg.use_cctv),
+                output=output,
+                camera_names=self.scenario.floorplan.camera_names,
+            )
         self.attributions[t] = att
         self._time(t)
-        write_attribution(self.rec, att, seen)
+        write_attribution(self.rec, att, seen, self.scenario.floorplan)
         return att
 
     def on_step(self, step) -> None:
@@ -401,23 +406,24 @@ class RolloutRecorder:
                 pass
 
 
-def heatmap_grid(cctv: np.ndarray, att, pose=None) -> np.ndarray:
-    """The four ceiling views with their attribution heat maps in a 2x2 grid (NW NE / SW SE, as on the
-    floor plan), one colour scale for all with its colour bar (each token's share of |attribution|), each
-    view's share in its title and the robot marked where ``pose`` is given: an RGB array for the viewer
-    and the workbench (:func:`infravla.probes.attribution.attribution_figure`)."""
+def heatmap_grid(cctv: np.ndarray, att, pose=None, facility: fp.Facility = fp.PAPER) -> np.ndarray:
+    """The ceiling views of ``facility`` with their attribution heat maps in a grid (the paper's four 2x2,
+    NW NE / SW SE as on the floor plan; more in rows of four), one colour scale for all with its colour
+    bar (each token's share of |attribution|), each view's share in its title and the robot marked where
+    ``pose`` is given: an RGB array for the viewer and the workbench
+    (:func:`infravla.probes.attribution.attribution_figure`)."""
 
-    return figure_rgb(attribution_figure(cctv, att, pose, camera_names=CAMERAS, ncols=2))
+    return figure_rgb(attribution_figure(cctv, att, pose, facility=facility))
 
 
-def pixel_heatmap_grid(cctv: np.ndarray, pa, pose=None) -> np.ndarray:
+def pixel_heatmap_grid(cctv: np.ndarray, pa, pose=None, facility: fp.Facility = fp.PAPER) -> np.ndarray:
     """:func:`heatmap_grid` for a pixel attribution (``infravla.probes.pixels``): each patch's share."""
     from infravla.probes.pixels import pixel_figure  # (lazy: captum loads only where pixels are attributed)
 
-    return figure_rgb(pixel_figure(cctv, pa, pose, camera_names=CAMERAS))
+    return figure_rgb(pixel_figure(cctv, pa, pose, camera_names=facility.camera_names, facility=facility))
 
 
-def write_attribution(rec, att, seen: dict) -> None:
+def write_attribution(rec, att, seen: dict, facility: fp.Facility = fp.PAPER) -> None:
     """One step's attribution into recording ``rec`` at its current time: the shares and the heat maps,
     over the tokens (``attribution/shares``, ``attribution/heatmaps``) or, for a ``PixelAttribution``,
     over the ceiling pixels (``attribution/pixel_shares``, ``attribution/pixel_heatmaps``)."""
@@ -427,18 +433,24 @@ def write_attribution(rec, att, seen: dict) -> None:
     if hasattr(att, "patch_maps"):  # pixel attribution (any policy): its own entities beside the tokens'
         for k, v in att.view_shares.items():
             rec.log(f"attribution/pixel_shares/{k}", rr.Scalars(v))
-        image = pixel_heatmap_grid(seen["cctv"], att, pose)
+        image = pixel_heatmap_grid(seen["cctv"], att, pose, facility)
         rec.log("attribution/pixel_heatmaps", rr.EncodedImage(contents=_jpeg(image), media_type="image/jpeg"))
         return
     for k, v in att.shares.items():
         rec.log(f"attribution/shares/{k.replace('/', '_')}", rr.Scalars(v))
     if att.token_maps:
-        image = heatmap_grid(seen["cctv"], att, pose)
+        image = heatmap_grid(seen["cctv"], att, pose, facility)
         rec.log("attribution/heatmaps", rr.EncodedImage(contents=_jpeg(image), media_type="image/jpeg"))
 
 
 def append_attribution(
-    recording_id: str, t: int, seen: dict, att, save: str | Path | None = None, live_uri: str | None = None
+    recording_id: str,
+    t: int,
+    seen: dict,
+    att,
+    save: str | Path | None = None,
+    live_uri: str | None = None,
+    facility: fp.Facility = fp.PAPER,
 ) -> Path | None:
     """Log one step's attribution (over the tokens, or a ``PixelAttribution`` over the ceiling pixels) into
     an existing recording (same recording id: the viewer merges it, and ``rerun run.rrd
@@ -458,7 +470,7 @@ def append_attribution(
     rec.set_sinks(*sinks)
     rec.set_time("step", sequence=t)
     rec.set_time("sim_time", duration=t / fp.DECISION_HZ)
-    write_attribution(rec, att, seen)
+    write_attribution(rec, att, seen, facility)
     try:
         rec.flush(timeout_sec=30.0)
         rec.disconnect()

@@ -91,6 +91,8 @@ def render() -> None:
     seen = _frame(scenario, pose, spec)
     from infravla.viz.recording import heatmap_grid, pixel_heatmap_grid
 
+    names = scenario.floorplan.camera_names
+    views = "NW NE / SW SE" if tuple(names) == ("NW", "NE", "SW", "SE") else " ".join(names)  # as drawn
     left, right = st.columns([1.6, 1])
     if method == "tokens":
         output = c4.selectbox("Output to explain", OUTPUTS, format_func=OUTPUT_LABELS.get, key="attr_output")
@@ -103,9 +105,9 @@ def render() -> None:
         with left:
             if spec.reads_cctv:  # (a no-CCTV policy has no ceiling tokens to draw)
                 st.image(
-                    heatmap_grid(seen["cctv"], att, pose=pose),
+                    heatmap_grid(seen["cctv"], att, pose=pose, facility=scenario.floorplan),
                     width="stretch",
-                    caption="ceiling views NW NE / SW SE with |attribution| per CCTV token (one colour scale for all)",
+                    caption=f"ceiling views {views} with |attribution| per CCTV token (one colour scale for all)",
                 )
         shares = att.shares
     else:
@@ -113,9 +115,9 @@ def render() -> None:
         att = _pixel_attribute(ckpt, scenario.to_json(), pose, method)
         with left:
             st.image(
-                pixel_heatmap_grid(seen["cctv"], att, pose=pose),
+                pixel_heatmap_grid(seen["cctv"], att, pose=pose, facility=scenario.floorplan),
                 width="stretch",
-                caption="ceiling views NW NE / SW SE with |attribution| per 16 px patch (one colour scale for all)",
+                caption=f"ceiling views {views} with |attribution| per 16 px patch (one colour scale for all)",
             )
         shares = att.view_shares
     with right:
@@ -130,7 +132,15 @@ def render() -> None:
             from infravla.viz.recording import append_attribution
 
             side = state.saved.path.with_suffix(".attribution.rrd") if state.saved and state.saved.path else None
-            append_attribution(state.recorder.recording_id, t, seen, att, save=side, live_uri=common.viewer(0).uri)
+            append_attribution(
+                state.recorder.recording_id,
+                t,
+                seen,
+                att,
+                save=side,
+                live_uri=common.viewer(0).uri,
+                facility=scenario.floorplan,
+            )
             st.success(
                 f"logged at step {t} into the live viewer"
                 + (f" and `{side}` (open both: `rerun {state.saved.path} {side}`)" if side else "")
@@ -146,7 +156,11 @@ def _attribute(ckpt: str, scenario_json: str, pose: tuple, output: str):
     model = common.model_of(common.policy(ckpt))
     sc = Scenario.from_json(scenario_json)
     seen = _frame(sc, pose, model.cfg)
-    return attribute(model, *policy_inputs(seen, model.cfg.use_cctv), output=output)
+    if model.cfg.use_cctv:
+        model.set_cameras(sc.floorplan.cameras)  # a "pose" policy's tokens carry the facility's cameras
+    return attribute(
+        model, *policy_inputs(seen, model.cfg.use_cctv), output=output, camera_names=sc.floorplan.camera_names
+    )
 
 
 @st.cache_data(max_entries=64, show_spinner="attributing over the ceiling pixels ...")
