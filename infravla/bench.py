@@ -224,8 +224,10 @@ def _forward_latency(models: dict, repeats: int) -> dict:
     so all see the same machine load."""
     import torch
 
+    from infravla.policy.inputs import GOAL_FEATURES
+
     ob = torch.zeros(1, 64, 64, 3, dtype=torch.uint8)
-    goal, lang = torch.zeros(1, 5), torch.zeros(1, 384)
+    goal, lang = torch.zeros(1, GOAL_FEATURES), torch.zeros(1, 384)
     cctv = torch.zeros(1, 4, 128, 128, 3, dtype=torch.uint8)
     lat = {k: [] for k in models}
     with torch.no_grad():
@@ -282,12 +284,13 @@ def _train_steps_per_s(n: int = 5) -> tuple[float, float]:
     import torch
 
     from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.policy.inputs import GOAL_FEATURES
     from infravla.policy.modeling_infravla import InfraVLAPolicy, waypoint_loss, wrap_lora
 
     b = 30
     x = (
         torch.zeros(b, 64, 64, 3, dtype=torch.uint8),
-        torch.zeros(b, 5),
+        torch.zeros(b, GOAL_FEATURES),
         torch.zeros(b, 384),
         torch.zeros(b, 4, 128, 128, 3, dtype=torch.uint8),
     )

@@ -1,16 +1,21 @@
 #!/usr/bin/env bash
-# Any start pose, semantic task (issue 36) at a larger budget: the shipped semantic-stage2 continued on
-# the mixed-start data for STEPS steps (default 8000; the 2500-step run reached anystart 16.7 %), then
-# the anystart and test splits. Every step is skipped when its output exists and training resumes, so
-# a killed run, rerun with the same command, picks up where it stopped.
+# Any start pose, semantic task (issue 36): the shipped semantic-stage2 continued on the mixed-start
+# data for STEPS steps with config CONFIG, then the paper's stage 2 on top of it (recovery mined from
+# it on the same data, K = 48), each evaluated on the anystart and test splits. Every step is skipped
+# when its output exists and training resumes, so a killed run, rerun with the same command, picks up
+# where it stopped.
 #
-#     STEPS=8000 bash scripts/semantic_anystart.sh     # from the repository root
+#     STEPS=2500 CONFIG=semantic-anystart-pose bash scripts/semantic_anystart.sh   # from the repository root
 #
-# Outputs: data/semantic-dart-mixed, runs/semantic-anystart-STEPS, evals/anystart-STEPS-*.json.
+# CONFIG: semantic-anystart (the paper's inputs; 2500 steps reached anystart 16.7 %) or
+# semantic-anystart-pose (the goal token also carries the robot's own pose, policy.robot_pose).
+# Outputs: data/semantic-dart-mixed, runs/CONFIG-STEPS, runs/CONFIG-STEPS-stage2,
+# evals/CONFIG-STEPS-{anystart,test}.json and evals/CONFIG-STEPS-stage2-{anystart,test}.json.
 set -euo pipefail
 STEPS=${STEPS:-8000}
+CONFIG=${CONFIG:-semantic-anystart}
 D=data/semantic-dart-mixed
-R=runs/semantic-anystart-$STEPS
+R=runs/$CONFIG-$STEPS
 mkdir -p evals
 ev() {  # ev CHECKPOINT NAME SPLIT [EXTRA ARGS]: one evaluation, written whole or not at all
     [ -f "evals/$2.json" ] && return 0
@@ -24,9 +29,19 @@ if [ ! -f "$D/.complete" ]; then
     touch "$D/.complete"
 fi
 if [ ! -f "$R/done" ]; then
-    infravla train --config semantic-anystart --out "$R" --data "$D" --steps "$STEPS"
+    infravla train --config "$CONFIG" --out "$R" --data "$D" --steps "$STEPS"
     touch "$R/done"
 fi
-ev "$R/policy" "anystart-$STEPS-anystart" anystart
-ev "$R/policy" "anystart-$STEPS-test" test "--max-steps 150 --repeats 2"
+ev "$R/policy" "$CONFIG-$STEPS-anystart" anystart
+if [ ! -f "$R-recovery/.complete" ]; then
+    infravla mine-recovery --checkpoint "$R/policy" --data "$D" --out "$R-recovery" --k 48 --seed 0
+    touch "$R-recovery/.complete"
+fi
+if [ ! -f "$R-stage2/done" ]; then
+    infravla train --config semantic-stage2-anystart --out "$R-stage2" --init "$R/policy" --recovery "$R-recovery"
+    touch "$R-stage2/done"
+fi
+ev "$R-stage2/policy" "$CONFIG-$STEPS-stage2-anystart" anystart
+ev "$R-stage2/policy" "$CONFIG-$STEPS-stage2-test" test "--max-steps 150 --repeats 2"
+ev "$R/policy" "$CONFIG-$STEPS-test" test "--max-steps 150 --repeats 2"
 echo "== done ($(date))"

@@ -476,3 +476,36 @@ def test_a_pose_policy_takes_any_number_of_views(tmp_path):
     loaded.set_cameras(eight)
     want = PolicyRunner(loaded, incremental=False)({**obs, "cctv": cctv[0].numpy()})
     assert np.allclose(wp, want, atol=1e-5)
+
+
+def test_the_robots_own_pose_reaches_only_a_policy_that_reads_it():
+    """goal_features carries the robot's pose after the paper's five goal features; a paper policy reads
+    only those five, a policy with robot_pose all nine, and adding the pose input changes nothing until
+    it is trained (its last layer starts at zero)."""
+    import numpy as np
+
+    from infravla.policy.inputs import GOAL_FEATURES, POSE_UNIT_M, goal_features
+
+    g = goal_features((2.0, -1.0, 0.5), (6.0, 3.0, 0.0))
+    assert g.shape == (GOAL_FEATURES,) and g[4] == 1.0
+    assert np.allclose(g[5:], [2.0 / POSE_UNIT_M, -1.0 / POSE_UNIT_M, np.cos(0.5), np.sin(0.5)])
+    assert np.all(goal_features((2.0, -1.0, 0.5), None)[:5] == 0)
+    ob, _, lang, cctv = batch(2)
+    here = torch.tensor(np.stack([goal_features((2.0, -1.0, 0.5), None)] * 2))
+    there = torch.tensor(np.stack([goal_features((-9.0, 4.0, 3.0), None)] * 2))
+    torch.manual_seed(0)
+    paper = InfraVLAPolicy(InfraVLAConfig(**SMALL)).eval()
+    posed = copy.deepcopy(paper)
+    posed.add_robot_pose()
+    with torch.no_grad():
+        a = paper(ob, here, lang, cctv)
+        assert torch.equal(a, paper(ob, there, lang, cctv))  # the paper's policy knows no pose of its own
+        assert torch.equal(a, paper(ob, here[:, :5], lang, cctv))
+        assert torch.equal(a, posed(ob, here, lang, cctv))  # added at zero: the same policy until trained
+        posed.pose_mlp[2].weight.normal_(0, 0.5)
+        assert not torch.allclose(posed(ob, here, lang, cctv), posed(ob, there, lang, cctv))
+    assert posed.cfg.robot_pose and InfraVLAPolicy(InfraVLAConfig(**SMALL, robot_pose=True)).pose_mlp is not None
+    with pytest.raises(ValueError, match="robot's pose"):
+        posed(ob, here[:, :5], lang, cctv)
+    trainable = {n for n, p in wrap_lora(posed).named_parameters() if p.requires_grad}
+    assert any("pose_mlp" in n and "base_layer" in n for n in trainable)  # trained in full under LoRA

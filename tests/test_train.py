@@ -559,6 +559,28 @@ def test_table_six_switches_apply_on_top_of_an_initial_checkpoint(tmp_path, data
         build_policy(TrainConfig(init=init, policy={"d_model": 64}))
 
 
+def test_the_robots_pose_is_added_to_an_initial_checkpoint_trained_and_kept(tmp_path, data):
+    """robot_pose on top of a checkpoint: the pose MLP is added at zero, trained in full (under LoRA too),
+    saved with the policy, and a later stage that does not mention it keeps it."""
+    from infravla.policy.checkpoint import load_policy
+    from infravla.train.finetune import build_policy
+
+    train(
+        TrainConfig(data=str(data), steps=1, batch=2, lora=False, policy=POLICY, vision_init=None),
+        tmp_path / "a",
+        progress=False,
+    )
+    init = str(tmp_path / "a" / "policy")
+    train(
+        TrainConfig(data=str(data), steps=3, batch=4, lr=1e-2, init=init, policy={"robot_pose": True}, val_every=3),
+        tmp_path / "p",
+        progress=False,
+    )
+    m, _ = load_policy(tmp_path / "p" / "policy")
+    assert m.cfg.robot_pose and m.pose_mlp[2].weight.abs().sum() > 0  # trained away from its zero start
+    assert build_policy(TrainConfig(init=str(tmp_path / "p" / "policy"), lora=False)).cfg.robot_pose
+
+
 def test_alias_scenarios_script_writes_loadable_scenarios_naming_training_aliases(tmp_path):
     from infravla.tasks.scenario import Scenario
     from infravla.train.aliases import TRAINING_ALIASES

@@ -68,6 +68,11 @@ class InfraVLAConfig:
     # four views or eight, in any order, in any facility (issue 41).
     camera_embedding: Literal["index", "pose"] = "index"
     """How a CCTV token knows its camera: "index" (a learned embedding per view position) or "pose"."""
+    # Not the paper's: its policy knows no pose of its own, so from a start it was never trained on it has
+    # to place itself from the images alone. With this on, the goal token also carries the robot's pose in
+    # the facility frame (the frame the ceiling cameras' poses are in), so it can go from anywhere (issue 36).
+    robot_pose: bool = False
+    """Add the robot's own pose (x, y, heading in the facility frame) to the goal-pose token."""
     cctv_tokens_per_view: int = 64
     """Tokens per CCTV view: 64 = 256 cells pooled 2x2 (paper); 16 = pooled 4x4 (Table VI)."""
     shared_cctv_encoder: bool = False

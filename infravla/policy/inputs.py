@@ -9,16 +9,23 @@ import torch
 
 from infravla.policy import language
 
+GOAL_FEATURES = 9  # what goal_features returns; a policy reads the first 5, and with robot_pose all 9
+POSE_UNIT_M = 25.0  # the robot's position in these units (as the cameras' mount points: camera_features)
+
 
 def goal_features(pose, goal) -> np.ndarray:
-    """(5,) the goal pose in the robot frame as (x fwd, y left, cos, sin) and a flag 1; zeros and 0 without one."""
-    if goal is None:
-        return np.zeros(5, np.float32)
+    """(9,) the goal pose in the robot frame as (x fwd, y left, cos, sin) and a flag 1 (zeros and 0 without
+    one), then the robot's own pose in the facility frame as (x, y in units of 25 m, cos, sin of the heading).
+    The last four reach only a policy with ``robot_pose`` (the paper's policy knows no pose of its own)."""
     x, y, yaw = (float(v) for v in pose)
-    gx, gy, gyaw = (float(v) for v in goal)
     c, s = math.cos(yaw), math.sin(yaw)
+    own = [x / POSE_UNIT_M, y / POSE_UNIT_M, c, s]
+    if goal is None:
+        return np.array([0.0] * 5 + own, np.float32)
+    gx, gy, gyaw = (float(v) for v in goal)
     dx, dy = gx - x, gy - y
-    return np.array([c * dx + s * dy, -s * dx + c * dy, math.cos(gyaw - yaw), math.sin(gyaw - yaw), 1.0], np.float32)
+    rel = [c * dx + s * dy, -s * dx + c * dy, math.cos(gyaw - yaw), math.sin(gyaw - yaw), 1.0]
+    return np.array(rel + own, np.float32)
 
 
 def instruction_features(text: str | None) -> np.ndarray:

@@ -149,6 +149,8 @@ class InfraVLAPolicy(nn.Module):
         self.token_proj = nn.Sequential(nn.LayerNorm(cfg.text_dim), nn.Linear(cfg.text_dim, d))
         self.onboard_pos = nn.Parameter(torch.randn((cfg.onboard_size // 8) ** 2, d) * 0.02)
         self.goal_mlp = nn.Sequential(nn.Linear(5, d), nn.GELU(), nn.Linear(d, d))
+        if cfg.robot_pose:
+            self.add_robot_pose()
         self.type_emb = nn.Parameter(torch.randn(5, d) * 0.02)  # onboard, goal, language, cctv, action
         self.action_pos = nn.Parameter(torch.randn(cfg.n_action_tokens, d) * 0.02)
         self.blocks = nn.ModuleList(Block(d, cfg.n_heads, cfg.mlp_ratio) for _ in range(cfg.n_layers))
@@ -177,6 +179,16 @@ class InfraVLAPolicy(nn.Module):
         return torch.where(lang.norm(dim=-1, keepdim=True) > 0, nearest, lang)
 
     # --- InfraVLA's extension ---------------------------------------------------------------
+    def add_robot_pose(self) -> None:
+        """Let the goal token carry the robot's own pose (``goal[:, 5:9]``, see ``inputs.goal_features``).
+        Its last layer starts at zero, so a checkpoint it is added to acts exactly as before until trained."""
+        d = self.cfg.d_model
+        self.cfg.robot_pose = True
+        self.pose_mlp = nn.Sequential(nn.Linear(4, d), nn.GELU(), nn.Linear(d, d))
+        with torch.no_grad():
+            self.pose_mlp[2].weight.zero_()
+            self.pose_mlp[2].bias.zero_()
+
     def add_cctv(self) -> None:
         """Add the CCTV branch, initialised from the on-board encoder and projector (paper §III-B)."""
         cfg, d = self.cfg, self.cfg.d_model
@@ -274,7 +286,12 @@ class InfraVLAPolicy(nn.Module):
                 )
             instr = torch.zeros_like(lang)
         ob = self.token_proj(self.onboard.cells(onboard, 1)) + self.onboard_pos + self.type_emb[0]
-        gt = self.goal_mlp(goal)[:, None] + self.type_emb[1]
+        g = self.goal_mlp(goal[:, :5])
+        if cfg.robot_pose:
+            if goal.shape[1] < 9:
+                raise ValueError("this policy reads the robot's pose: pass goal=(B, 9) (inputs.goal_features)")
+            g = g + self.pose_mlp(goal[:, 5:9])
+        gt = g[:, None] + self.type_emb[1]
         lt = self.token_proj(instr)[:, None] + self.type_emb[2]
         parts = {"onboard": ob, "goal": gt, "language": lt}
         if cfg.use_cctv:
@@ -306,7 +323,7 @@ class InfraVLAPolicy(nn.Module):
     def embed_tokens(self, onboard, goal, lang, cctv=None, cache=None) -> tuple[torch.Tensor, dict]:
         """Assemble the token sequence; returns it and the slice of each modality (for attribution).
 
-        onboard (B, h, w, 3) uint8; goal (B, 5): goal pose in the robot frame (x, y, cos, sin) and a
+        onboard (B, h, w, 3) uint8; goal (B, 5 or 9): goal pose in the robot frame (x, y, cos, sin) and a
         flag 1 when a pose goal is given; lang (B, 384) instruction embeddings (zeros when none);
         cctv (B, N, H, W, 3) uint8. Instead of images, onboard (B, cells, width) and cctv
         (B, N, cells, width) may be stem features from ``ImageTokenizer.stem`` (frozen-stem training).
@@ -555,7 +572,7 @@ def wrap_lora(model: InfraVLAPolicy):
     peft_model = get_peft_model(model, lcfg)
     # The CCTV branch's position and view embeddings are new: train them in full.
     for name, p in peft_model.named_parameters():
-        if any(k in name for k in ("cctv_pos", "view_emb", "camera_mlp", "relevance_emb")):
+        if any(k in name for k in ("cctv_pos", "view_emb", "camera_mlp", "pose_mlp", "relevance_emb")):
             p.requires_grad_(True)
     return peft_model
 

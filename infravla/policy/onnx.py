@@ -1,7 +1,7 @@
 """InfraVLA checkpoints as ONNX files, and an ``infravla.Policy`` that runs one with onnxruntime.
 
 ``export_onnx`` traces the merged policy with torch's exporter (``dynamo=True``) at batch 1, inputs
-``onboard`` (1, s, s, 3) uint8, ``goal`` (1, 5), ``instruction`` (1, 384) float32 and ``cctv``
+``onboard`` (1, s, s, 3) uint8, ``goal`` (1, 9), ``instruction`` (1, 384) float32 and ``cctv``
 (1, N, S, S, 3) uint8, output ``waypoints`` (1, H, 4), and stores the policy's spec and task in the
 file's metadata, so the file alone is a policy: ``--checkpoint model.onnx`` anywhere one is taken.
 The optional extra ``infravla[onnx]`` installs onnx, onnxscript and onnxruntime.
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from infravla.files import atomic_path
-from infravla.policy.inputs import observation_inputs
+from infravla.policy.inputs import GOAL_FEATURES, observation_inputs
 from infravla.policy.protocol import Observation, PolicyError, PolicySpec
 
 INPUTS = ("onboard", "goal", "instruction", "cctv")
@@ -55,7 +55,7 @@ def export_onnx(model, path: str | Path, task: str | None = None) -> Path:
     s, c = cfg.onboard_size, cfg.cctv_size
     args = (
         torch.zeros(1, s, s, 3, dtype=torch.uint8),
-        torch.zeros(1, 5),
+        torch.zeros(1, GOAL_FEATURES),
         torch.zeros(1, 384),
         torch.zeros(1, cfg.n_cctv if cfg.use_cctv else 1, c, c, 3, dtype=torch.uint8),
     )

@@ -336,6 +336,7 @@ EXTENSION_FIELDS = {
     "cctv_first",
     "n_cctv",
     "camera_embedding",
+    "robot_pose",  # adds the pose MLP (zero at first), trained in full; a checkpoint that has it keeps it
     "freeze_onboard_encoder",
     "freeze_encoder_and_backbone",
     "freeze_vision_stem",
@@ -360,8 +361,11 @@ def _apply_extension_switches(model, overrides: dict) -> None:
         clash = sorted(k for k in set(overrides) & STRUCTURAL if overrides[k] != getattr(model.cfg, k))
         if clash:
             raise ValueError(f"the initial checkpoint already has its CCTV branch: {clash} cannot change")
+    had_pose = model.cfg.robot_pose
     for k, v in overrides.items():
         setattr(model.cfg, k, tuple(v) if isinstance(v, list) else v)
+    if model.cfg.robot_pose and not had_pose:
+        model.add_robot_pose()
 
 
 def policy_changes(cfg: TrainConfig) -> dict:
