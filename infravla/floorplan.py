@@ -504,6 +504,48 @@ def _load_file(path: str, mtime: int | None) -> Facility:  # mtime: a changed fi
     return _parse_facility(read_json(path, FacilityError), path)
 
 
+# --- a facility edited by hand (the workbench's 3D editor) ---------------------------------------
+_EDITED = re.compile(r"-cams-[0-9a-f]{8}$")
+
+
+def with_camera_moved(facility: Facility, camera: str, x: float, y: float) -> Facility:
+    """``facility`` with ceiling camera ``camera`` hung at (x, y) (its height kept) and looking the same
+    way (its target moved with it), checked like a file (FacilityError, naming the field, if it is no
+    longer a valid facility, e.g. off the hall). Named ``<base>-cams-<hash of the file's content>``, so
+    every arrangement of cameras is a facility of its own (a scenario records which it ran in)."""
+    import hashlib
+    import json
+
+    doc = facility.to_dict()
+    for c in doc["cameras"]:
+        if c["name"] == camera:
+            dx, dy = x - c["eye"][0], y - c["eye"][1]
+            c["eye"] = [round(x, 3), round(y, 3), c["eye"][2]]
+            c["target"] = [round(c["target"][0] + dx, 3), round(c["target"][1] + dy, 3), c["target"][2]]
+            break
+    else:
+        raise FacilityError(f"facility {facility.name}: no camera {camera!r} ({', '.join(facility.camera_names)})")
+    base = _EDITED.sub("", facility.name)
+    geometry = {k: v for k, v in doc.items() if k not in ("name", "about")}
+    digest = hashlib.sha256(json.dumps(geometry, sort_keys=True).encode()).hexdigest()[:8]
+    doc["name"] = f"{base}-cams-{digest}"
+    if base == facility.name:
+        doc["about"] = f"{base} with its ceiling cameras moved by hand (workbench). {facility.about}".strip()
+    return Facility.from_dict(doc, f"camera {camera}")
+
+
+def save_facility(facility: Facility, directory: str | Path) -> Path:
+    """Write ``facility`` as ``<directory>/<its name>.json`` (atomically; kept if it exists: the name
+    says the content) and return the path, which a scenario's ``facility`` field can name."""
+    from infravla.files import atomic_write_json
+
+    path = Path(directory) / f"{facility.name}.json"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(path, facility.to_dict())
+    return path
+
+
 # --- the paper's facility, as module constants -------------------------------------------------
 PAPER = load_facility(DEFAULT_FACILITY)
 

@@ -34,3 +34,36 @@ def test_the_editor_takes_valid_drags_and_snaps_back_from_invalid_ones():
         assert ed.scenario == sc and ed.error is None
     finally:
         ed.close()
+
+
+def test_the_editor_draws_the_scenarios_facility_and_a_dragged_camera_makes_a_facility_of_its_own(tmp_path):
+    from infravla import floorplan as fp
+
+    large = fp.load_facility("large")
+    sc = gen.testset("spatial", "test", facility=large)[0]
+    ed = SceneEditor(sc, facility_dir=str(tmp_path / "facilities"))
+    try:
+        assert ed._hall is large  # the larger hall, not the paper's
+        cam = large.cameras[0]
+        assert ed.apply(f"camera:{cam.name}", cam.eye[0] + 2.0, cam.eye[1] - 1.0), ed.error
+        f = ed.scenario.floorplan
+        moved = next(c for c in f.cameras if c.name == cam.name)
+        assert moved.eye == (cam.eye[0] + 2.0, cam.eye[1] - 1.0, cam.eye[2])
+        assert moved.target[:2] == (cam.target[0] + 2.0, cam.target[1] - 1.0)  # it looks the same way
+        assert [c for c in f.cameras if c.name != cam.name] == [c for c in large.cameras if c.name != cam.name]
+        assert f.name.startswith("large-cams-") and ed._hall is f and ed.version == 1
+        path = tmp_path / "facilities" / f"{f.name}.json"
+        assert ed.scenario.facility == str(path) and fp.load_facility(path) == f  # a file the CLI can read
+        assert ed.scenario.blockers == sc.blockers and ed.scenario.start == sc.start
+        before = ed.scenario
+        assert not ed.apply(f"camera:{cam.name}", 500.0, 0.0)  # off the hall: explained, nothing changes
+        assert "outside the hall" in ed.error and ed.scenario == before and ed.version == 1
+        ed.set_scenario(gen.testset("spatial", "test")[0])  # back to the paper's hall
+        assert ed._hall is fp.PAPER
+    finally:
+        ed.close()
+    fixed = SceneEditor(sc, facility_dir=None)
+    try:
+        assert not fixed.apply(f"camera:{cam.name}", 0.0, 0.0) and "does not move cameras" in fixed.error
+    finally:
+        fixed.close()

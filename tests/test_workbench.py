@@ -486,3 +486,47 @@ def test_a_users_own_policy_runs_in_the_workbench(tmp_path):
         assert {"/attribution/pixel_heatmaps", "/attribution/pixel_shares/NW"} <= recording_entities(side)
     finally:
         sys.path.remove(root)
+
+
+def test_a_facility_is_chosen_edited_and_driven_in_with_its_cameras(at, tmp_path):
+    """issue 41: the Scenario page's facility selector, a form that follows the facility, a camera
+    dragged in the 3D scene making a facility file, and a paper policy shown four of its eight cameras."""
+    at.selectbox(key=_key(at, "facility")).set_value("large").run()
+    assert not at.exception, at.exception
+    sc = at.session_state["scenario"]
+    assert sc.facility == "large" and sc.name.startswith("large-semantic-test")
+    aisle = at.selectbox(key=_key(at, f"obj_{sc.target}_aisle"))
+    assert set(aisle.options) == {"WN", "WS", "CN", "CS", "EN", "ES", "elsewhere"}
+    at.segmented_control(key=_key(at, "task")).set_value("spatial").run()  # the task changes, the hall stays
+    assert at.session_state["scenario"].facility == "large"
+    assert at.checkbox(key=_key(at, "blk_CN_on")) is not None
+    sys.path.insert(0, str(Path(APP).parent))
+    import common
+
+    editor = common.scene_editor()
+    editor.set_scenario(at.session_state["scenario"])
+    cam = editor.scenario.floorplan.cameras[0]
+    assert editor.apply(f"camera:{cam.name}", cam.eye[0] + 1.0, cam.eye[1])
+    at.run()  # the polling fragment picks the moved camera up
+    sc = at.session_state["scenario"]
+    moved = Path(sc.facility)
+    # beside the recordings (of the app that made the cached editor: an earlier test's, in this process)
+    assert moved.parent.name == "facilities" and moved.parent.parent.name == "recordings" and moved.exists()
+    assert sc.floorplan.cameras[0].eye[0] == pytest.approx(cam.eye[0] + 1.0)
+    assert at.selectbox(key=_key(at, "facility")).value == sc.facility  # offered as the current facility
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    picker = at.multiselect(key=f"cams_spatial-stage2_{sc.floorplan.name}")
+    assert picker.value == ["NW", "NE", "SW", "SE"] and len(picker.options) == 8
+    picker.set_value(["NW", "NE"]).run()  # two views for a four-view policy: explained, Run disabled
+    assert any("reads 4 distinct ceiling views" in e for e in _errors(at)) and at.button(key="run").disabled
+    at.multiselect(key=f"cams_spatial-stage2_{sc.floorplan.name}").set_value(["NW", "NE", "SW", "SE"]).run()
+    at.slider(key="max_steps").set_value(6).run()
+    at.button(key="run").click().run()
+    job = at.session_state["job"]
+    deadline = time.monotonic() + 180
+    while not job.done and time.monotonic() < deadline:
+        time.sleep(0.3)
+    assert job.done and [s.error for s in job.states] == [None]
+    assert job.states[0].record.scenario.facility == sc.facility
+    latest = tmp_path / "recordings" / "run.rrd"
+    assert {"/cctv/CNW", "/cctv/CSE"} <= recording_entities(latest)  # the hall's eight views are recorded

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import streamlit as st
 
+from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.policy import registry
 from infravla.policy.checkpoint import shipped_policies
@@ -150,20 +151,29 @@ def warm_up() -> threading.Thread:
 def scene_editor():
     from infravla.viz.scene3d import SceneEditor
 
-    return SceneEditor(default_scenario("semantic"), host=options().host)
+    # a camera dragged in the 3D scene makes a facility file of its own, kept beside the recordings
+    return SceneEditor(default_scenario("semantic"), host=options().host, facility_dir=str(recordings() / "facilities"))
 
 
 @st.cache_data
-def testset_names(task: str, split: str) -> list[str]:
-    return [s.name for s in gen.testset(task, split)]
+def testset_names(task: str, split: str, facility: str = "paper") -> list[str]:
+    return [s.name for s in gen.testset(task, split, fp.load_facility(facility))]
 
 
-def testset_scenario(task: str, split: str, name: str) -> Scenario:
-    return next(s for s in gen.testset(task, split) if s.name == name)
+def testset_scenario(task: str, split: str, name: str, facility: str = "paper") -> Scenario:
+    return next(s for s in gen.testset(task, split, fp.load_facility(facility)) if s.name == name)
 
 
-def default_scenario(task: str) -> Scenario:
-    return gen.testset(task, "test")[0]
+def default_scenario(task: str, facility: str = "paper") -> Scenario:
+    """The first test scenario of ``task`` in ``facility`` (a bundled name or a facility file)."""
+    return gen.testset(task, "test", fp.load_facility(facility))[0]
+
+
+def facility_choices(current: str) -> list[str]:
+    """The facilities the Scenario page offers: the bundled ones, and the current scenario's own file
+    (one whose cameras were moved in the 3D scene, or one loaded with a scenario)."""
+    names = list(fp.bundled_facilities())
+    return names + ([current] if current not in names else [])
 
 
 # --- what a browser tab keeps across page switches and reloads (infravla.viz.session) -----------------

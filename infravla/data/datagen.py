@@ -369,13 +369,15 @@ def generate(
     return summary
 
 
-def sample_scenario(task: str, seed: int, index: int = 0, target: str | None = None) -> Scenario:
+def sample_scenario(
+    task: str, seed: int, index: int = 0, target: str | None = None, facility: str = "paper"
+) -> Scenario:
     """One scenario drawn like the training data (``infravla scenario sample`` and the workbench's
-    "random scenario"): semantic, the scene's target ``target`` (or one chosen by the seed); spatial, the
-    scene's first blocking pattern of its counterfactual group. Here, not in ``tasks``, because a spatial
-    group is chosen by its A* routes."""
+    "random scenario") in ``facility``: semantic, the scene's target ``target`` (or one chosen by the
+    seed); spatial, the scene's first blocking pattern of its counterfactual group. Here, not in
+    ``tasks``, because a spatial group is chosen by its A* routes."""
     if task == "semantic":
-        scs = gen.sample_semantic(seed, index)
+        scs = gen.sample_semantic(seed, index, facility=fp.load_facility(facility))
         if target is None:
             return scs[seed % len(scs)]
         found = next((s for s in scs if s.target == target), None)
@@ -383,7 +385,7 @@ def sample_scenario(task: str, seed: int, index: int = 0, target: str | None = N
             raise ValueError(f"target {target!r} is not an object kind")
         return found
     if task == "spatial":
-        return scene_scenarios(DatagenConfig("spatial", index + 1, seed=seed), index)[0][0]
+        return scene_scenarios(DatagenConfig("spatial", index + 1, seed=seed, facility=facility), index)[0][0]
     raise ValueError(f"unknown task {task!r}")
 
 

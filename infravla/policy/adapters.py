@@ -31,3 +31,25 @@ class CameraSelection:
 
     def act(self, obs: Observation):
         return self.policy.act(self.select(obs))
+
+
+def cameras_to_show(spec, camera_names, chosen=None) -> tuple[str, ...] | None:
+    """Which of a facility's ``camera_names`` a policy of ``spec`` is shown: None when it takes them all
+    (it reads no ceiling views, takes any number, or exactly as many as there are), else ``chosen`` or
+    the first ``spec.cameras`` of them (in the bundled facilities: the four corner cameras, as in the
+    paper's hall). PolicyError when the facility has fewer cameras than the policy reads, or ``chosen``
+    is not ``spec.cameras`` of its cameras."""
+    names = tuple(camera_names)
+    if not spec.reads_cctv or spec.cameras is None or (spec.cameras == len(names) and chosen is None):
+        return None
+    if len(names) < spec.cameras:
+        raise PolicyError(
+            f"the policy reads {spec.cameras} ceiling views; this facility has {len(names)} cameras ({', '.join(names)})"
+        )
+    pick = tuple(chosen) if chosen is not None else names[: spec.cameras]
+    missing = [n for n in pick if n not in names]
+    if missing or len(pick) != spec.cameras or len(set(pick)) != len(pick):
+        raise PolicyError(
+            f"cameras {list(pick)}: the policy reads {spec.cameras} distinct ceiling views, of {', '.join(names)}"
+        )
+    return pick

@@ -91,6 +91,8 @@ class OnnxPolicy:
         self.spec = dataclasses.replace(self.spec, differentiable=False)
         self.task = meta.get("infravla.task") or None
         self._cctv_shape = self.session.get_inputs()[3].shape
+        # a file exported before goal_features carried the robot's pose takes the first 5 goal features
+        self._goal_width = int(self.session.get_inputs()[1].shape[1])
 
     def reset(self, scenario=None) -> None:
         pass
@@ -100,7 +102,7 @@ class OnnxPolicy:
         cctv = cctv if cctv is not None else np.zeros(self._cctv_shape, np.uint8)  # the graph's input exists
         return {
             "onboard": ob.astype(np.uint8),
-            "goal": goal.astype(np.float32),
+            "goal": np.ascontiguousarray(goal[:, : self._goal_width], np.float32),
             "instruction": lang.astype(np.float32),
             "cctv": np.ascontiguousarray(cctv, np.uint8),
         }

@@ -197,6 +197,12 @@ def robot_marks(pose, cctv: np.ndarray, views: list[int], sim=None, facility: fp
     return [px[i] if i < len(px) else None for i in views]
 
 
+def camera_indices(names, facility: fp.Facility) -> list[int]:
+    """Each named camera's index among ``facility``'s (past the end for a name it has none of: no mark)."""
+    own = facility.camera_names
+    return [own.index(n) if n in own else len(own) for n in names]
+
+
 def grid_columns(n: int) -> int:
     """Columns of a figure of ``n`` ceiling views: the paper's four as on the floor plan (2 x 2), more in rows of 4."""
     return max(1, min(n, 2 if n <= 4 else 4))
@@ -222,7 +228,7 @@ def attribution_figure(
     shares = token_share_maps(att)
     names = [n for n in camera_names if f"cctv/{n}" in shares]
     idx = [camera_names.index(n) for n in names]
-    robot = robot_marks(pose, cctv, idx, sim, facility)
+    robot = robot_marks(pose, cctv, camera_indices(names, facility), sim, facility)
     title = (
         title
         if title is not None

@@ -26,7 +26,7 @@ from infravla.eval.rollout import EXECUTED_WAYPOINT
 from infravla.plotting import attribution_figure as figure
 from infravla.policy.protocol import Observation, check_action
 from infravla.policy.registry import as_policy
-from infravla.probes.attribution import grid_columns, robot_marks
+from infravla.probes.attribution import camera_indices, grid_columns, robot_marks
 
 PATCH_PX = 16  # the patch the ceiling views are tokenised at (InfraVLA's 2x2-pooled 8 px cells)
 IG_STEPS = 32
@@ -125,7 +125,8 @@ def pixel_figure(
     (:func:`infravla.probes.attribution.attribution_figure`) for pixel attribution. A matplotlib Figure."""
     names = list(camera_names or pa.patch_maps)
     maps = pa.share_maps()
-    robot = robot_marks(pose, cctv, list(range(len(names))), sim, facility or fp.PAPER)
+    facility = facility or fp.PAPER
+    robot = robot_marks(pose, cctv, camera_indices(names, facility), sim, facility)
     return figure(
         list(cctv[: len(names)]),
         [maps[n] for n in names],

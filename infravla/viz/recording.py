@@ -406,21 +406,25 @@ class RolloutRecorder:
                 pass
 
 
-def heatmap_grid(cctv: np.ndarray, att, pose=None, facility: fp.Facility = fp.PAPER) -> np.ndarray:
+def heatmap_grid(cctv: np.ndarray, att, pose=None, facility: fp.Facility = fp.PAPER, camera_names=None) -> np.ndarray:
     """The ceiling views of ``facility`` with their attribution heat maps in a grid (the paper's four 2x2,
     NW NE / SW SE as on the floor plan; more in rows of four), one colour scale for all with its colour
     bar (each token's share of |attribution|), each view's share in its title and the robot marked where
     ``pose`` is given: an RGB array for the viewer and the workbench
-    (:func:`infravla.probes.attribution.attribution_figure`)."""
+    (:func:`infravla.probes.attribution.attribution_figure`). ``camera_names``: the cameras of ``cctv``
+    when they are some of the facility's."""
 
-    return figure_rgb(attribution_figure(cctv, att, pose, facility=facility))
+    return figure_rgb(attribution_figure(cctv, att, pose, camera_names=camera_names, facility=facility))
 
 
-def pixel_heatmap_grid(cctv: np.ndarray, pa, pose=None, facility: fp.Facility = fp.PAPER) -> np.ndarray:
+def pixel_heatmap_grid(
+    cctv: np.ndarray, pa, pose=None, facility: fp.Facility = fp.PAPER, camera_names=None
+) -> np.ndarray:
     """:func:`heatmap_grid` for a pixel attribution (``infravla.probes.pixels``): each patch's share."""
     from infravla.probes.pixels import pixel_figure  # (lazy: captum loads only where pixels are attributed)
 
-    return figure_rgb(pixel_figure(cctv, pa, pose, camera_names=facility.camera_names, facility=facility))
+    names = camera_names or facility.camera_names
+    return figure_rgb(pixel_figure(cctv, pa, pose, camera_names=names, facility=facility))
 
 
 def write_attribution(rec, att, seen: dict, facility: fp.Facility = fp.PAPER) -> None:

@@ -1,9 +1,12 @@
-"""The scenario as an editable 3D scene in viser: drag objects, blockers, the start and the goal; click
-the floor to set the goal (spatial) or an object to make it the target (semantic).
+"""The scenario as an editable 3D scene in viser: drag objects, blockers, the start, the goal and the
+ceiling cameras; click the floor to set the goal (spatial) or an object to make it the target (semantic).
+The hall drawn is the scenario's facility.
 
 Every edit is validated by ``Scenario.from_dict``, the same check as the CLI and the JSON editor: a valid
 edit becomes the editor's scenario (and bumps ``version``, which the workbench polls); an invalid one is
-reported in ``error`` and the scene snaps back to the last valid scenario, so nothing is lost.
+reported in ``error`` and the scene snaps back to the last valid scenario, so nothing is lost. A camera
+moved by hand makes a facility of its own (``floorplan.with_camera_moved``), written to ``facility_dir``
+and named by the scenario, so a rollout, a recording and a saved scenario all say which cameras it had.
 """
 
 from __future__ import annotations
@@ -66,7 +69,9 @@ def retargeted(scenario: Scenario, kind: str) -> Scenario:
 class SceneEditor:
     """A viser server that shows one scenario and turns drags and clicks into validated edits."""
 
-    def __init__(self, scenario: Scenario, host: str = DEFAULT_HOST, port: int = 0):
+    def __init__(
+        self, scenario: Scenario, host: str = DEFAULT_HOST, port: int = 0, facility_dir: str | None = "facilities"
+    ):
         import logging
 
         import viser  # lazy: the 3D editor's library is only loaded when the workbench opens one
@@ -81,8 +86,10 @@ class SceneEditor:
         self.version = 0
         self.error: str | None = None
         self._handles: list = []
+        self._static: list = []
+        self._hall = None  # the facility drawn
+        self.facility_dir = facility_dir  # where hand-moved cameras' facilities are written (None: fixed)
         self._status = self.server.gui.add_markdown("")
-        self._draw_static()
         self._draw()
 
         @self.server.scene.on_click()
@@ -104,11 +111,15 @@ class SceneEditor:
 
     # --- edits ------------------------------------------------------------------------------
     def apply(self, item: str, x: float, y: float) -> bool:
-        """Move ``item``; True when the edit was valid and taken."""
+        """Move ``item`` (``camera:<name>`` too, see the module docstring); True when the edit was valid
+        and taken."""
         with self._lock:
             try:
-                sc = edited(self.scenario, item, x, y)
-            except ScenarioError as e:
+                if item.startswith("camera:"):
+                    sc = self._camera_moved(item.split(":", 1)[1], x, y)
+                else:
+                    sc = edited(self.scenario, item, x, y)
+            except (ScenarioError, fp.FacilityError) as e:
                 self.error = str(e)
                 self._draw()  # snap back
                 return False
@@ -133,34 +144,85 @@ class SceneEditor:
             self.scenario, self.error = scenario, None
             self._draw()
 
+    def _camera_moved(self, camera: str, x: float, y: float) -> Scenario:
+        if self.facility_dir is None:
+            raise fp.FacilityError(f"camera {camera}: this editor does not move cameras")
+        f = fp.with_camera_moved(self.scenario.floorplan, camera, x, y)
+        try:
+            path = fp.save_facility(f, self.facility_dir)
+        except OSError as e:
+            raise fp.FacilityError(f"camera {camera}: cannot write {self.facility_dir}: {e.strerror}") from None
+        return Scenario.from_dict({**self.scenario.to_dict(), "facility": str(path)})
+
     def _take(self, sc: Scenario) -> None:
         self.scenario, self.error = sc, None
         self.version += 1
         self._draw()
 
     # --- drawing -----------------------------------------------------------------------------
-    def _draw_static(self) -> None:
+    def _draw_static(self, f: fp.Facility) -> None:
+        """The hall of facility ``f``: floor, shelves and aisle names (redrawn when the facility changes)."""
+        for h in self._static:
+            h.remove()
         scene = self.server.scene
-        scene.add_box(
-            "/hall/floor",
-            color=(225, 225, 225),
-            dimensions=(fp.HALL_LENGTH, fp.HALL_WIDTH, 0.02),
-            position=(0.0, 0.0, -0.011),
-        )
-        for name, r in fp.SHELVES.items():
-            cx, cy = r.center
+        self._static = [
             scene.add_box(
-                f"/hall/shelves/{name}",
-                color=(110, 110, 110),
-                dimensions=(r.x1 - r.x0, r.y1 - r.y0, fp.SHELF_HEIGHT),
-                position=(cx, cy, fp.SHELF_HEIGHT / 2),
+                "/hall/floor",
+                color=(225, 225, 225),
+                dimensions=(f.hall_length, f.hall_width, 0.02),
+                position=(0.0, 0.0, -0.011),
             )
-        for name, r in fp.AISLES.items():
+        ]
+        for name, r in f.shelves.items():
             cx, cy = r.center
-            scene.add_label(f"/hall/aisles/{name}", name, position=(cx, cy, 0.05), anchor="center-center")
-        for cam in fp.ceiling_cameras():
-            scene.add_icosphere(f"/hall/cameras/{cam.name}", radius=0.3, color=(160, 60, 160), position=tuple(cam.eye))
-            scene.add_label(f"/hall/cameras/{cam.name}/label", f"camera {cam.name}", position=(0.0, 0.0, 0.5))
+            self._static.append(
+                scene.add_box(
+                    f"/hall/shelves/{name}",
+                    color=(110, 110, 110),
+                    dimensions=(r.x1 - r.x0, r.y1 - r.y0, f.shelf_height),
+                    position=(cx, cy, f.shelf_height / 2),
+                )
+            )
+        for name, r in f.aisles.items():
+            cx, cy = r.center
+            self._static.append(
+                scene.add_label(f"/hall/aisles/{name}", name, position=(cx, cy, 0.05), anchor="center-center")
+            )
+        self._hall = f
+
+    def _draw_cameras(self, f: fp.Facility) -> None:
+        """Each ceiling camera at its mount point with a line to where it looks; draggable (in x, y) when
+        the editor may write facilities."""
+        scene = self.server.scene
+        for cam in f.cameras:
+            if self.facility_dir is not None:
+                ctl = self.server.scene.add_transform_controls(
+                    f"/edit/camera_{cam.name}",
+                    scale=1.2,
+                    disable_rotations=True,
+                    active_axes=(True, True, False),
+                    position=tuple(cam.eye),
+                )
+
+                @ctl.on_update
+                def _(event, ctl=ctl, name=cam.name) -> None:
+                    if getattr(event, "phase", "end") != "end":
+                        return
+                    px, py, _ = ctl.position
+                    self.apply(f"camera:{name}", float(px), float(py))
+
+                self._handles.append(ctl)
+                root = ctl.name
+            else:
+                root = f"/cameras/{cam.name}"
+                self._handles.append(scene.add_frame(root, show_axes=False, position=tuple(cam.eye)))
+            # children of the camera's node: removed with it
+            scene.add_icosphere(f"{root}/body", radius=0.3, color=(160, 60, 160))
+            scene.add_label(f"{root}/label", f"camera {cam.name}", position=(0.0, 0.0, 0.5))
+            aim = np.subtract(cam.target, cam.eye)
+            scene.add_spline_catmull_rom(
+                f"{root}/aim", np.array([[0.0, 0.0, 0.0], aim * 0.35]), color=(160, 60, 160), thickness=0.06
+            )
 
     def _control(self, name: str, item: str, x: float, y: float, axes=(True, True, False)):
         ctl = self.server.scene.add_transform_controls(
@@ -182,6 +244,10 @@ class SceneEditor:
             h.remove()
         self._handles = []
         sc, scene = self.scenario, self.server.scene
+        f = sc.floorplan
+        if f is not self._hall:
+            self._draw_static(f)
+        self._draw_cameras(f)
         for o in sc.objects:
             spec = geo.OBJECT_SPECS[o.kind]
             ctl = self._control(f"object_{o.kind}", f"object:{o.kind}", o.x, o.y)
@@ -204,9 +270,9 @@ class SceneEditor:
             if sc.task == "semantic":
                 body.on_click(lambda _e, k=o.kind: self.set_target(k))
         for b in sc.blockers:
-            r = fp.AISLES[b.aisle]
+            r = f.aisles[b.aisle]
             ctl = self._control(f"blocker_{b.aisle}", f"blocker:{b.aisle}", b.x, r.center[1], axes=(True, False, False))
-            for i, sh in enumerate(b.shapes()):
+            for i, sh in enumerate(b.shapes(f)):
                 h = geo.BLOCKER_BARRIER_HEIGHT if i == 0 else geo.OBJECT_SPECS["forklift"].height
                 color = _rgb(geo.BLOCKER_BARRIER_RGBA) if i == 0 else _rgb(geo.OBJECT_SPECS["forklift"].rgba)
                 scene.add_box(
@@ -243,7 +309,7 @@ class SceneEditor:
             "drag an object or the start; **click an object** to make it the target"
             if sc.task == "semantic"
             else "drag the start, the goal or a blocker (along its aisle); **click the floor** to set the goal"
-        )
+        ) + ("; drag a ceiling camera to hang it elsewhere" if self.facility_dir is not None else "")
         self._status.content = f"**{sc.name or sc.task}** · {hint}" + (
             f"\n\n:warning: {self.error}" if self.error else ""
         )

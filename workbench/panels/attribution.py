@@ -7,6 +7,8 @@ from __future__ import annotations
 import common
 import streamlit as st
 
+from infravla.policy.adapters import cameras_to_show
+from infravla.policy.protocol import PolicyError
 from infravla.probes.attribution import OUTPUTS
 
 METHODS = {
@@ -88,15 +90,24 @@ def render() -> None:
     method = c3.selectbox("Attribute over", methods_for(d), format_func=METHODS.get, key="attr_method")
     pose = tuple(float(v) for v in pose)
     spec = d.policy.spec
+    f = scenario.floorplan
+    try:  # a policy that reads fewer views than the hall has cameras: those the Rollout page shows it
+        cameras = cameras_to_show(spec, f.camera_names, st.session_state.get(f"cams_{ckpt}_{f.name}"))
+    except PolicyError as e:
+        st.error(f"`{ckpt}`: {e}", icon="⚠️")
+        return
     seen = _frame(scenario, pose, spec)
+    if cameras is not None:
+        seen = {**seen, "cctv": seen["cctv"][[f.camera_names.index(n) for n in cameras]]}
+        st.caption(f"`{ckpt}` is shown the cameras {', '.join(cameras)} of {f.name} (chosen on the Rollout page).")
     from infravla.viz.recording import heatmap_grid, pixel_heatmap_grid
 
-    names = scenario.floorplan.camera_names
+    names = cameras or f.camera_names
     views = "NW NE / SW SE" if tuple(names) == ("NW", "NE", "SW", "SE") else " ".join(names)  # as drawn
     left, right = st.columns([1.6, 1])
     if method == "tokens":
         output = c4.selectbox("Output to explain", OUTPUTS, format_func=OUTPUT_LABELS.get, key="attr_output")
-        att = _attribute(ckpt, scenario.to_json(), pose, output)
+        att = _attribute(ckpt, scenario.to_json(), pose, output, cameras)
         if not spec.reads_cctv:
             st.info(
                 f"{ckpt} has no ceiling-camera input (the baseline): its attribution is over the on-board view, "
@@ -105,17 +116,17 @@ def render() -> None:
         with left:
             if spec.reads_cctv:  # (a no-CCTV policy has no ceiling tokens to draw)
                 st.image(
-                    heatmap_grid(seen["cctv"], att, pose=pose, facility=scenario.floorplan),
+                    heatmap_grid(seen["cctv"], att, pose=pose, facility=f, camera_names=cameras),
                     width="stretch",
                     caption=f"ceiling views {views} with |attribution| per CCTV token (one colour scale for all)",
                 )
         shares = att.shares
     else:
         c4.markdown(f"Output: **{OUTPUT_LABELS['lateral5']}**")
-        att = _pixel_attribute(ckpt, scenario.to_json(), pose, method)
+        att = _pixel_attribute(ckpt, scenario.to_json(), pose, method, cameras)
         with left:
             st.image(
-                pixel_heatmap_grid(seen["cctv"], att, pose=pose, facility=scenario.floorplan),
+                pixel_heatmap_grid(seen["cctv"], att, pose=pose, facility=f, camera_names=cameras),
                 width="stretch",
                 caption=f"ceiling views {views} with |attribution| per 16 px patch (one colour scale for all)",
             )
@@ -148,23 +159,27 @@ def render() -> None:
 
 
 @st.cache_data(max_entries=64, show_spinner="integrated gradients over the tokens (about a second) ...")
-def _attribute(ckpt: str, scenario_json: str, pose: tuple, output: str):
+def _attribute(ckpt: str, scenario_json: str, pose: tuple, output: str, cameras: tuple | None = None):
+    """Token attribution of ``ckpt`` at ``pose``, shown ``cameras`` (names; None: all the facility's)."""
     from infravla.policy.inputs import policy_inputs
     from infravla.probes.attribution import attribute
     from infravla.tasks.scenario import Scenario
 
     model = common.model_of(common.policy(ckpt))
     sc = Scenario.from_json(scenario_json)
+    f = sc.floorplan
     seen = _frame(sc, pose, model.cfg)
-    if model.cfg.use_cctv:
-        model.set_cameras(sc.floorplan.cameras)  # a "pose" policy's tokens carry the facility's cameras
-    return attribute(
-        model, *policy_inputs(seen, model.cfg.use_cctv), output=output, camera_names=sc.floorplan.camera_names
-    )
+    names = tuple(cameras or f.camera_names)
+    if cameras is not None:
+        seen = {**seen, "cctv": seen["cctv"][[f.camera_names.index(n) for n in names]]}
+    if model.cfg.use_cctv:  # a "pose" policy's tokens carry the cameras of the views it is shown
+        model.set_cameras([f.cameras[f.camera_names.index(n)] for n in names])
+    return attribute(model, *policy_inputs(seen, model.cfg.use_cctv), output=output, camera_names=names)
 
 
 @st.cache_data(max_entries=64, show_spinner="attributing over the ceiling pixels ...")
-def _pixel_attribute(name: str, scenario_json: str, pose: tuple, method: str):
+def _pixel_attribute(name: str, scenario_json: str, pose: tuple, method: str, cameras: tuple | None = None):
+    from infravla.policy.adapters import CameraSelection
     from infravla.probes.pixels import pixel_attribution
     from infravla.sim.config import SimConfig
     from infravla.sim.env import to_observation
@@ -175,4 +190,7 @@ def _pixel_attribute(name: str, scenario_json: str, pose: tuple, method: str):
     spec = d.policy.spec
     seen = _frame(sc, pose, spec)
     d.policy.reset(sc)
-    return pixel_attribution(d, to_observation(seen, 0, sc, SimConfig.for_policy(spec), True), method)
+    obs = to_observation(seen, 0, sc, SimConfig.for_policy(spec), True)
+    if cameras is not None:
+        obs = CameraSelection(d.policy, cameras).select(obs)
+    return pixel_attribution(d, obs, method)

@@ -12,18 +12,29 @@ from infravla.tasks import editing as ed
 from infravla.viz.jobs import RolloutJob, RunSpec
 
 
-def start_job(names: list[str], sc, max_steps: int, attribution_every: int, swap_with=None) -> RolloutJob:
-    """Start one rollout per checkpoint on ``sc``, each streamed to its own viewer and saved."""
+def start_job(
+    names: list[str], sc, max_steps: int, attribution_every: int, swap_with=None, cameras: dict | None = None
+) -> RolloutJob:
+    """Start one rollout per checkpoint on ``sc``, each streamed to its own viewer and saved; ``cameras``:
+    checkpoint -> the ceiling cameras it is shown, by name (one that reads a fixed number of views in a
+    facility with more)."""
+    from infravla.policy.adapters import CameraSelection
+    from infravla.policy.protocol import Described
+
     common.recordings().mkdir(parents=True, exist_ok=True)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     runs = []
     for i, name in enumerate(names):
         tag = "swap-" if swap_with is not None else ""
+        policy = common.fresh_policy(name)
+        shown = (cameras or {}).get(name)
+        if shown:
+            policy = Described(CameraSelection(policy.policy, shown), policy.name, policy.meta)
         runs.append(
             RunSpec(
                 label=f"{name} on {common.display_name(sc)}"
                 + (f" seeing {swap_with.name or 'B'}'s cameras" if swap_with is not None else ""),
-                policy=common.fresh_policy(name),
+                policy=policy,
                 scenario=sc,
                 save=common.recordings() / f"{stamp}-{tag}{name}-{common.file_stem(sc)}.rrd",
                 latest=common.recordings() / ("run.rrd" if i == 0 else "run-compare.rrd"),
@@ -167,12 +178,46 @@ def progress() -> None:
         st.rerun(scope="app")
 
 
+def camera_pickers(names: list[str], sc) -> tuple[dict, bool]:
+    """For each policy that reads a fixed number of ceiling views in a facility with more cameras, which
+    of them it is shown (the corner ones by default, as ``infravla eval --cameras``). Returns the choice
+    per policy and whether a choice is invalid (Run is then disabled; the reason is shown)."""
+    from infravla.policy.adapters import cameras_to_show
+    from infravla.policy.protocol import PolicyError
+
+    f = sc.floorplan
+    out, blocked = {}, False
+    for name in names:
+        spec = common.policy(name).policy.spec
+        try:
+            default = cameras_to_show(spec, f.camera_names)
+        except PolicyError as e:
+            st.error(f"`{name}`: {e}", icon="⚠️")
+            blocked = True
+            continue
+        if default is None:
+            continue
+        pick = st.multiselect(
+            f"Ceiling cameras shown to `{name}` (it reads {spec.cameras} of the {len(f.cameras)} in {f.name})",
+            f.camera_names,
+            default=list(default),
+            key=f"cams_{name}_{f.name}",
+            help="in this order; a policy trained in the paper's hall knows its four corner cameras",
+        )
+        try:
+            out[name] = cameras_to_show(spec, f.camera_names, pick)
+        except PolicyError as e:
+            st.error(f"`{name}`: {e}", icon="⚠️")
+            blocked = True
+    return out, blocked
+
+
 def render() -> None:
     sc = common.scenario()
     st.header("Rollout")
     st.caption(
         "The policy drives the robot closed loop at 3 Hz on the current scenario: each step it predicts 8 "
-        "waypoints from the on-board view, the four ceiling views, its goal and the instruction, and the 5th "
+        "waypoints from the on-board view, the ceiling views, its goal and the instruction, and the 5th "
         "waypoint is executed. The viewer shows the ceiling views, the on-board view, the plan view with the "
         "A* path, the executed path and the predicted waypoints (5th in magenta), and time series. Every "
         f"rollout is also saved to `{common.recordings()}/` (the latest as `run.rrd`)."
@@ -226,13 +271,15 @@ def render() -> None:
         c4.caption(
             f"adds about {0.73 * (max_steps // attr + 1):.0f} s over {max_steps} steps (0.73 s per attributed step)"
         )
+    chosen = [ckpt] + ([other] if other != "none" else [])
+    cameras, blocked = camera_pickers(chosen, sc)
     job = common.current_job()
     common.report_finished(job)
     running = job is not None and not job.done
     b1, b2, _ = st.columns([1, 1, 4])
-    if b1.button("Run", type="primary", disabled=running, key="run"):
+    if b1.button("Run", type="primary", disabled=running or blocked, key="run"):
         st.session_state["job_reported"] = False
-        start_job([ckpt] + ([other] if other != "none" else []), sc, max_steps, attr)
+        start_job(chosen, sc, max_steps, attr, cameras=cameras)
         st.rerun()
     b2.button("Stop", disabled=not running, key="stop", on_click=common.stop_job)
     n = len(job.runs) if job is not None else (2 if other != "none" else 1)

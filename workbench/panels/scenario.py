@@ -60,9 +60,10 @@ def _sources(sc: Scenario) -> None:
             key="src_split",
             help="the fixed evaluation scenarios of `infravla eval --split`",
         )
-        name = c2.selectbox("Test scenario", common.testset_names(sc.task, split), key=f"src_name_{sc.task}_{split}")
+        names = common.testset_names(sc.task, split, sc.facility)
+        name = c2.selectbox("Test scenario", names, key=f"src_name_{sc.task}_{split}_{sc.facility}")
         if c3.button("Use it", key="src_use", help="replace the current scenario with this test scenario"):
-            common.set_scenario(common.testset_scenario(sc.task, split, name))
+            common.set_scenario(common.testset_scenario(sc.task, split, name, sc.facility))
             st.rerun()
         c1, c2 = st.columns([1, 1])
         seed = c1.number_input(
@@ -78,7 +79,7 @@ def _sources(sc: Scenario) -> None:
         if c2.button(
             "Sample a random scenario", key="src_sample", help="drawn like the training data", disabled=bad_seed
         ):
-            common.set_scenario(sample_scenario(sc.task, int(seed)))
+            common.set_scenario(sample_scenario(sc.task, int(seed), facility=sc.facility))
             st.rerun()
         up = st.file_uploader("Load a scenario JSON (docs/scenario.md)", type=["json"], key="src_upload")
         if up is not None and st.session_state.get("src_upload_done") != up.file_id:
@@ -101,11 +102,13 @@ def _sources(sc: Scenario) -> None:
 
 
 def _coordinate(where, axis: str, label: str, value: float, key: str, touched: str) -> float:
-    """A number box for a world coordinate (``axis`` "x" or "y"), its range in the help text.
+    """A number box for a world coordinate (``axis`` "x" or "y") of the current facility's floor, its
+    range in the help text.
 
     No min / max on it: an out-of-range value reaches the scenario check, whose reason is shown as text next
     to the field (a limited number box only turns red with the reason on hover)."""
-    lo, hi = (fp.X_MIN, fp.X_MAX) if axis == "x" else (fp.Y_MIN, fp.Y_MAX)
+    f = common.base().floorplan
+    lo, hi = (f.x_min, f.x_max) if axis == "x" else (f.y_min, f.y_max)
     return where.number_input(
         label,
         value=float(value),
@@ -140,12 +143,13 @@ def _pose_inputs(label: str, pose, key: str, yaw: bool = True) -> dict:
 def _semantic_form(b: Scenario, doc: dict) -> dict:
     st.markdown("**Objects**: one per aisle (the task's rule); where each stands along its aisle.")
     placements = {}
-    length = ed.aisle_length()
-    for kind in geo.OBJECT_KINDS:
+    f = b.floorplan
+    kinds = [k for k in geo.OBJECT_KINDS if k in f.object_kinds]
+    for kind in kinds:
         o = next((o for o in b.objects if o.kind == kind), None)
-        aisle0, along0, off0 = ed.object_slot(o.x, o.y) if o else (ed.ELSEWHERE, 0.0, 0.0)
+        aisle0, along0, off0 = ed.object_slot(o.x, o.y, f) if o else (ed.ELSEWHERE, 0.0, 0.0)
         c1, c2, c3, c4 = st.columns([1.6, 2, 2, 1.3])  # the aisle box wide enough for "elsewhere"
-        choices = list(fp.AISLE_NAMES) + [ed.ELSEWHERE]
+        choices = list(f.aisle_names) + [ed.ELSEWHERE]
         aisle = c1.selectbox(
             geo.OBJECT_NAMES[kind],
             choices,
@@ -161,7 +165,9 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
             off = _coordinate(c3, "y", "y (m)", o.y if o else 0.0, f"obj_{kind}_y", kind)
         else:
             # a different aisle than the scenario's starts in its outer half (where the task places objects)
-            default_along = along0 if same else (0.25 * length if aisle[0] == "W" else 0.75 * length)
+            length = ed.aisle_length(aisle, f)
+            west = f.aisles[aisle].center[0] < 0
+            default_along = along0 if same else (0.25 * length if west else 0.75 * length)
             along = c2.slider(
                 "along the aisle (m from its west end)",
                 0.0,
@@ -174,8 +180,8 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
             )
             off = c3.slider(
                 "north of the centre line (m)",
-                -ed.MAX_OFFSET_M,
-                ed.MAX_OFFSET_M,
+                -ed.max_offset(f),
+                ed.max_offset(f),
                 round(float(off0 if same else 0.0), 2),
                 0.05,
                 key=_k(f"obj_{kind}_off_{aisle}"),
@@ -195,7 +201,7 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
         placements[kind] = (aisle, along, off, math.radians(yaw))
         _errors(f"object:{kind}")
     touched = _touched()
-    doc = ed.with_objects(doc, placements)
+    doc = ed.with_objects(doc, placements, f)
     placed = {o["kind"]: o for o in doc["objects"]}
     order = [o.kind for o in b.objects] + [k for k in placed if k not in {o.kind for o in b.objects}]
     doc["objects"] = [
@@ -208,8 +214,8 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
     c1, c2 = st.columns([1, 2])
     target = c1.selectbox(
         "Target object",
-        geo.OBJECT_KINDS,
-        geo.OBJECT_KINDS.index(b.target),
+        kinds,
+        kinds.index(b.target),
         format_func=geo.OBJECT_NAMES.get,
         key=_k("target"),
         on_change=_target_changed,
@@ -224,7 +230,7 @@ def _semantic_form(b: Scenario, doc: dict) -> dict:
     _errors("target")
     _errors("instruction")
     common.show_heard_as(st, common.DEFAULTS["semantic"][0], text, target)
-    st.markdown("**Start** (the paper's semantic start is the hall's centre, facing east)")
+    st.markdown("**Start** (the semantic start is the facility's middle area, facing east)")
     start = _pose_inputs("start", b.start, "start")
     _errors("start")
     return {**doc, "target": target, "instruction": text, "start": start}
@@ -244,9 +250,10 @@ def _spatial_form(b: Scenario, doc: dict) -> dict:
     st.markdown("**Blocked aisles**: a barrier with a forklift in front seals the aisle at x.")
     blocked = {}
     current = {bl.aisle: bl.x for bl in b.blockers}
-    for aisle in fp.AISLE_NAMES:
-        lo, hi = ed.blocker_limits(aisle)
-        far = gen.blocker_x_range(aisle)
+    f = b.floorplan
+    for aisle in f.aisle_names:
+        lo, hi = ed.blocker_limits(aisle, f)
+        far = gen.blocker_x_range(aisle, f)
         c1, c2 = st.columns([1, 3])
         on = c1.checkbox(
             f"{aisle} blocked", aisle in current, key=_k(f"blk_{aisle}_on"), on_change=_touch, args=(aisle,)
@@ -273,6 +280,15 @@ def _spatial_form(b: Scenario, doc: dict) -> dict:
     goal = _pose_inputs("goal", b.goal, "goal", yaw=False)
     _errors("goal")
     return {**doc, "start": start, "goal": goal}
+
+
+def _facility_label(name: str) -> str:
+    try:
+        f = fp.load_facility(name)
+    except fp.FacilityError:
+        return name
+    cams = f"{len(f.cameras)} ceiling cameras"
+    return f"{name}: {f.hall_length:g} x {f.hall_width:g} m, {len(f.aisles)} aisles, {cams}"
 
 
 def _sync_from_3d() -> None:
@@ -303,7 +319,8 @@ def render() -> None:
         "then open **Rollout** in the sidebar and press **Run**.",
         icon="👉",
     )
-    task = st.segmented_control(
+    c1, c2 = st.columns([1, 1.6])
+    task = c1.segmented_control(
         "Task",
         ["semantic", "spatial"],
         default=sc.task,
@@ -311,7 +328,20 @@ def render() -> None:
         help="semantic: reach a named object; spatial: reach a goal around blocked aisles",
     )
     if task and task != sc.task:
-        common.set_scenario(common.default_scenario(task))
+        common.set_scenario(common.default_scenario(task, sc.facility))
+        st.rerun()
+    choices = common.facility_choices(sc.facility)
+    facility = c2.selectbox(
+        "Facility",
+        choices,
+        choices.index(sc.facility),
+        key=_k("facility"),
+        format_func=_facility_label,
+        help="the warehouse: a bundled one (`infravla facility list`) or the current scenario's own file "
+        "(docs/facility.md); another facility starts from its first test scenario",
+    )
+    if facility != sc.facility:
+        common.set_scenario(common.default_scenario(sc.task, facility))
         st.rerun()
     _sources(sc)
     left, right = st.columns([1, 1.2], gap="large")
@@ -345,8 +375,9 @@ def render() -> None:
         st.markdown(f"**Plan view**: {ed.summary(sc)}. Orange: the A* supervisor's path.")
         st.image(_plan_png(sc.to_json()), width="stretch")
         st.markdown(
-            "**3D scene**: drag the gizmos to move objects, blockers (along their aisle), the start or the goal; "
-            "click the floor to set the goal (spatial) or an object to make it the target (semantic)."
+            "**3D scene**: drag the gizmos to move objects, blockers (along their aisle), the start, the goal or a "
+            "ceiling camera (which makes a facility file of its own, named in the scenario); click the floor to "
+            "set the goal (spatial) or an object to make it the target (semantic)."
         )
         try:
             st.iframe(common.scene_editor().url, height=460)
