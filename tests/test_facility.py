@@ -1,6 +1,7 @@
 """A facility is data: the paper's hall as a file, a user's own hall validated, rendered and used by
 scenarios, the simulator and the plan view."""
 
+import dataclasses
 import itertools
 import json
 import math
@@ -300,6 +301,26 @@ def test_the_larger_bundled_facility_from_data_to_a_policy_that_drives_it(tmp_pa
     )
     assert r["verdict"] in ("uses_cameras", "shortcut")
     assert {k for k in r["attribution"]["shares"] if k.startswith("cctv/")} == {f"cctv/{c.name}" for c in large.cameras}
+    # recovery is mined from its rollouts in the larger hall, and stage 2 trains on it (issue 41)
+    from infravla.data.recovery import RecoveryConfig, mine
+
+    m = mine(policy, tmp_path / "d", tmp_path / "rec", RecoveryConfig(k=1, seed=0), progress=False)
+    rec = Dataset(tmp_path / "rec")
+    assert m["mined"] == 1 and rec.meta["facility"] == "large" and rec.trajectory(0)["cctv"].shape[1] == 8
+    stage2 = TrainConfig(
+        data=str(tmp_path / "d"), recovery=str(tmp_path / "rec"), init=str(tmp_path / "r" / "policy"),
+        mix=[0.8, 0.0, 0.2], steps=1, batch=4, lora=False, val_every=1,
+    )  # fmt: skip
+    train(stage2, tmp_path / "r2", progress=False)
+    assert (tmp_path / "r2" / "policy" / "model.safetensors").exists()
+    import shutil
+
+    shutil.copytree(tmp_path / "rec", tmp_path / "rec-paper")  # as if mined in the paper's hall
+    meta = json.loads((tmp_path / "rec-paper" / "dataset.json").read_text())
+    del meta["facility"]
+    (tmp_path / "rec-paper" / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="mined in facility paper, the demonstrations are in large"):
+        train(dataclasses.replace(stage2, recovery=str(tmp_path / "rec-paper")), tmp_path / "r3", progress=False)
     # its recording holds the eight ceiling views, named as the facility names its cameras
     from infravla.viz.recording import record_rollout, recording_entities
 

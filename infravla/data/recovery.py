@@ -203,6 +203,8 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
             "trajectories": stats,
             "sim": ds.meta.get("sim"),
         }
+        if "facility" in ds.meta:  # as datagen writes it: only for a hall other than the paper's
+            meta["facility"] = ds.meta["facility"]
         atomic_write_json(tmp / store.META, meta)
         (tmp / store.PARTIAL).mkdir(exist_ok=True)
         shutil.rmtree(tmp / store.PARTIAL)

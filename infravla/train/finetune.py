@@ -516,6 +516,9 @@ def _training_data(cfg: TrainConfig) -> tuple[list[Dataset], Dataset]:
         rec = Dataset(path)
         if rec.meta.get("kind") != "recovery":
             raise ValueError(f"{path}: not a recovery dataset (infravla mine-recovery writes one)")
+        here, there = (d.meta.get("facility", "paper") for d in (demos, rec))
+        if here != there:  # its frames would carry another hall's cameras
+            raise ValueError(f"{path}: recovery data mined in facility {there}, the demonstrations are in {here}")
         parts.append(rec)
     return parts, Dataset(cfg.data, split="val")
 
