@@ -231,7 +231,7 @@ class Train(_Json, _Quiet):
 
 
 @dataclass(kw_only=True)
-class MineRecovery(_Json, _Quiet):
+class MineRecovery(_Json, _Quiet, _Ray):
     """Stage 2: mine recovery data from a stage-1 policy's rollouts (paper III-D)."""
 
     checkpoint: str
@@ -699,12 +699,15 @@ def cmd_mine_recovery(a: MineRecovery) -> int:
     from infravla.sim.env import WarehouseEnv
 
     _check_out_dir(a.out)
+    if a.ray is not None and a.recovery.rng != "per-snippet":
+        raise CLIError("--ray: mining on Ray needs --rng per-snippet (each snippet its own generator)")
+    _check_ray(a.ray)
     policy = registry.load(a.checkpoint)
     task = Dataset(a.data).task
     _same_task(policy.meta, task, f"{a.data}'s task")
     env = WarehouseEnv(task, SimConfig.for_policy(policy.policy.spec))
     try:
-        r = mine(policy, a.data, a.out, a.recovery, env=env, progress=not a.quiet)
+        r = mine(policy, a.data, a.out, a.recovery, env=env, progress=not a.quiet, ray=a.ray)
     except RuntimeError as e:
         raise CLIError(str(e)) from None
     finally:

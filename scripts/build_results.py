@@ -537,6 +537,7 @@ TABLES: tuple[Table, ...] = (
 
 GEN = "semantic_general.json"
 NB_GEN = "2026-12-18-generalisation.md"
+NB_POSE = "2026-12-21-anystart-robot-pose.md"
 TABLES = TABLES + (
     Table(
         "generalisation",
@@ -629,6 +630,26 @@ TABLES = TABLES + (
                 "-",
                 "infravla train --config semantic-stage2-anystart --out runs/semantic-stage2-anystart",
                 NB_GEN,
+            ),
+            Row(
+                "anystart-pose-continued",
+                "mixed starts as in `semantic-anystart`, with the robot's own pose in the goal token (`policy.robot_pose`, added at zero to "
+                "`semantic-stage2`), 2500 steps (`semantic-anystart-pose`, not shipped)",
+                GEN,
+                ("anystart_pose_stage1_s0",),
+                "-",
+                "STEPS=2500 CONFIG=semantic-anystart-pose bash scripts/semantic_anystart.sh",
+                NB_POSE,
+            ),
+            Row(
+                "anystart-pose-stage2",
+                "the same, then the paper's stage 2 on it (recovery mined on the mixed starts, K = 48, 500 steps; "
+                "not shipped)",
+                GEN,
+                ("anystart_pose_stage2_s0",),
+                "-",
+                "STEPS=2500 CONFIG=semantic-anystart-pose bash scripts/semantic_anystart.sh",
+                NB_POSE,
             ),
             Row(
                 "continued-stage1",

@@ -250,3 +250,25 @@ def test_a_killed_sweep_driver_resumes_to_the_same_results(swept, tmp_path):
     again = json.loads((out / "results.json").read_text())
     for tag in ("eval_seed0", "probe_seed0"):
         assert _figures(again, tag) == _figures(uninterrupted, tag)
+
+
+def test_recovery_mined_on_ray_is_the_set_mined_here(cluster, tmp_path):
+    """mine-recovery --ray (rng per-snippet): every candidate its own generator and a fresh policy, so the
+    Ray tasks mine the recovery set the local loop does, byte for byte, and the same trajectories."""
+    from infravla.data.recovery import RecoveryConfig, mine
+
+    data = tmp_path / "data"
+    generate(DatagenConfig("spatial", 2, seed=11), data, workers=1, progress=False)
+    policy = registry.load("spatial-stage1")
+    cfg = RecoveryConfig(k=2, seed=0, rng="per-snippet", max_extra_steps=4)  # short rollouts: a small test
+    here = mine(policy, data, tmp_path / "here", cfg, progress=False)
+    there = mine(policy, data, tmp_path / "there", cfg, progress=False, ray="local")
+    assert here == {**there, "out": here["out"]} and here["mined"] == 2
+    assert _hash(tmp_path / "here") == _hash(tmp_path / "there")
+    meta = [json.loads((tmp_path / d / "dataset.json").read_text())["trajectories"] for d in ("here", "there")]
+    assert meta[0] == meta[1]
+    with pytest.raises(ValueError, match="per-snippet"):
+        mine(policy, data, tmp_path / "x", RecoveryConfig(k=1), progress=False, ray="local")
+    code = main(["mine-recovery", "--checkpoint", "spatial-stage1", "--data", str(data), "--out", str(tmp_path / "y"),
+                 "--ray", "--quiet"])  # fmt: skip
+    assert code == 2 and not (tmp_path / "y").exists()

@@ -26,6 +26,7 @@ import dataclasses
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
@@ -38,6 +39,8 @@ from infravla.errors import check_types, require
 from infravla.files import atomic_dir, atomic_write_json
 from infravla.supervisor.planner import route_aisles
 from infravla.tasks.scenario import Pose2D, Scenario, ScenarioError
+
+RECOVERY_STREAM = 21  # rng_for stream of the per-snippet generators (other streams draw scenarios)
 
 
 @dataclass
@@ -56,6 +59,9 @@ class RecoveryConfig:
     """Cap on a return segment that never comes back within eps_on (frames)."""
     route_errors_only: bool = False
     """Keep only derailments into an aisle the demonstration does not use (not the paper's rule)."""
+    rng: Literal["sequential", "per-snippet"] = "sequential"
+    """"sequential": one generator for the whole run (the shipped recovery sets); "per-snippet": each
+    snippet its own, so the set is the same mined locally or on Ray (--ray needs it)"""
 
     def __post_init__(self):
         check_types(self)
@@ -116,61 +122,78 @@ def return_segment(sup: Demonstration, demo: np.ndarray, eps_on: float, cap: int
     )
 
 
-def _mine_into(tmp: Path, policy, ds: Dataset, snippets: list, cfg: RecoveryConfig, env, progress: bool):
-    """The mining loop (paper III-D): spawn in a snippet, roll out, detect the derailment, take over and
-    record the supervisor's return segment, into the folder ``tmp``; (kept, tried, per-trajectory stats)."""
+def _candidate(policy, ds: Dataset, ti: int, cfg: RecoveryConfig, env, rng) -> tuple | None:
+    """One snippet trajectory ``ti`` as a recovery candidate (steps 1-3 above): its return segment and
+    stats, or None when the policy does not derail there (or no valid take-over pose exists)."""
     from infravla.eval.rollout import rollout
 
-    rng = np.random.default_rng(cfg.seed)
-    order = rng.permutation(snippets)
-    kept, tried, stats = 0, 0, []
-    bar = tqdm(total=cfg.k, desc="mine recovery", disable=not progress)
-    for ti in order:
-        if kept >= cfg.k:
-            break
-        g = ds.trajectory(int(ti))
-        scenario = Scenario.from_json(g.attrs["scenario"])
-        demo = g["pose"][()].astype(np.float64)
-        inside = np.flatnonzero(g["snippet"][()])
-        tried += 1
-        bar.set_postfix(tried=tried, refresh=False)
-        found = None
-        for spawn in (int(rng.choice(inside)), 0):
-            sc = scenario if spawn == 0 else _respawn(scenario, demo[spawn])
-            if sc is None:
-                continue
-            steps = int(inside[-1] - spawn + 1 + cfg.max_extra_steps)
-            rec = rollout(env, sc, policy, max_steps=steps)
-            der = derailment(rec.poses, demo, cfg.d_r, cfg.eps_on)
-            if der is not None and cfg.route_errors_only and not foreign_aisles(rec.poses, demo, scenario.floorplan):
-                der = None  # a driving error on the demonstration's own route
-            if der is not None:
-                found = (spawn, rec, der)
-                break
-        if found is None:
-            continue
-        spawn, rec, (t_on, t_off) = found
-        t_take = int(rng.integers(t_on, t_off + 1))
-        sc = _respawn(scenario, rec.poses[t_take])
+    g = ds.trajectory(int(ti))
+    scenario = Scenario.from_json(g.attrs["scenario"])
+    demo = g["pose"][()].astype(np.float64)
+    inside = np.flatnonzero(g["snippet"][()])
+    found = None
+    for spawn in (int(rng.choice(inside)), 0):
+        sc = scenario if spawn == 0 else _respawn(scenario, demo[spawn])
         if sc is None:
             continue
-        sup = run_supervisor(sc, env.world)
-        seg = return_segment(sup, demo, cfg.eps_on, cfg.max_return_frames)
-        if seg is None:
-            continue
-        store.write_scene(tmp, kept, "train", ds.task, [seg], [], [], [np.zeros(seg.steps, bool)])
-        stats.append(
-            {
-                "trajectory": int(ti),
-                "spawn_step": spawn,
-                "t_on": t_on,
-                "t_off": t_off,
-                "takeover": t_take,
-                "frames": seg.steps,
-            }
-        )
-        kept += 1
-        bar.update(1)
+        steps = int(inside[-1] - spawn + 1 + cfg.max_extra_steps)
+        rec = rollout(env, sc, policy, max_steps=steps)
+        der = derailment(rec.poses, demo, cfg.d_r, cfg.eps_on)
+        if der is not None and cfg.route_errors_only and not foreign_aisles(rec.poses, demo, scenario.floorplan):
+            der = None  # a driving error on the demonstration's own route
+        if der is not None:
+            found = (spawn, rec, der)
+            break
+    if found is None:
+        return None
+    spawn, rec, (t_on, t_off) = found
+    t_take = int(rng.integers(t_on, t_off + 1))
+    sc = _respawn(scenario, rec.poses[t_take])
+    if sc is None:
+        return None
+    sup = run_supervisor(sc, env.world)
+    seg = return_segment(sup, demo, cfg.eps_on, cfg.max_return_frames)
+    if seg is None:
+        return None
+    stat = {"trajectory": int(ti), "spawn_step": spawn, "t_on": t_on, "t_off": t_off, "takeover": t_take}
+    return seg, {**stat, "frames": seg.steps}
+
+
+def _snippet_rng(cfg: RecoveryConfig, ti: int) -> np.random.Generator:
+    """``rng: per-snippet``: trajectory ``ti``'s own generator, whatever was mined before it."""
+    from infravla.tasks.generators import rng_for
+
+    return rng_for(cfg.seed, int(ti), stream=RECOVERY_STREAM)
+
+
+def _mine_into(tmp: Path, policy, ds: Dataset, snippets: list, cfg: RecoveryConfig, env, progress: bool, ray=None):
+    """The mining loop (paper III-D): spawn in a snippet, roll out, detect the derailment, take over and
+    record the supervisor's return segment, into the folder ``tmp``; (kept, tried, per-trajectory stats).
+
+    ``rng: sequential`` draws every candidate from one generator, so each depends on those before it (the
+    shipped recovery sets). ``per-snippet`` gives each its own and rolls each out from a fresh policy, so
+    candidates are independent: the set is the same mined here or as Ray tasks (``ray``: the address)."""
+    rng = np.random.default_rng(cfg.seed)
+    order = [int(t) for t in rng.permutation(snippets)]
+    bar = tqdm(total=cfg.k, desc="mine recovery", disable=not progress)
+    if cfg.rng == "sequential":
+        results = (_candidate(policy, ds, ti, cfg, env, rng) for ti in order)
+    elif ray is None:
+        results = (_candidate(_fresh(policy), ds, ti, cfg, env, _snippet_rng(cfg, ti)) for ti in order)
+    else:
+        results = _candidates_on_ray(policy, ds, order, cfg, env, ray)
+    kept, tried, stats = 0, 0, []
+    for found in results:  # (lazy: a candidate is computed only when the K found so far are not enough)
+        tried += 1
+        bar.set_postfix(tried=tried, refresh=False)
+        if found is not None:
+            seg, stat = found
+            store.write_scene(tmp, kept, "train", ds.task, [seg], [], [], [np.zeros(seg.steps, bool)])
+            stats.append(stat)
+            kept += 1
+            bar.update(1)
+        if kept >= cfg.k:
+            break
     bar.close()
     if kept == 0:
         what = " into an aisle its demonstration does not use" if cfg.route_errors_only else ""
@@ -178,8 +201,60 @@ def _mine_into(tmp: Path, policy, ds: Dataset, snippets: list, cfg: RecoveryConf
     return kept, tried, stats
 
 
-def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=None, progress: bool = True) -> dict:
-    """Mine ``cfg.k`` recovery trajectories of ``policy`` (an ``infravla.Policy``) on ``data``'s snippets."""
+def _fresh(policy):
+    """A loaded InfraVLA policy with empty caches (as each Ray task starts), any other as it is."""
+    from infravla.eval.evaluate import fresh
+    from infravla.policy.protocol import Described
+
+    return fresh(policy) if isinstance(policy, Described) else policy
+
+
+def candidate_on_ray(args):
+    """A Ray task: one recovery candidate (``rng: per-snippet``) from a fresh policy and its own stream."""
+    from infravla.eval.evaluate import fresh, worker_env, worker_policy
+
+    name, data, ti, cfg, sim, max_steps, context = args
+    policy = fresh(worker_policy(name, context))
+    ds = Dataset(data, split="train")
+    return _candidate(
+        policy, ds, ti, RecoveryConfig(**cfg), worker_env(ds.task, sim, 300), _snippet_rng(RecoveryConfig(**cfg), ti)
+    )
+
+
+def _candidates_on_ray(policy, ds: Dataset, order: list[int], cfg: RecoveryConfig, env, address):
+    """The candidates in ``order`` as Ray tasks, a window at a time (so a small K does not roll out every
+    snippet), yielded in that order: what the local loop would compute, one after the other."""
+    import ray
+
+    from infravla.eval.evaluate import driver_context
+    from infravla.scale import map_tasks, ray_cluster
+
+    context = driver_context()
+    sim = env.world.config.to_dict()
+    with ray_cluster(address):
+        window = max(2 * cfg.k, int(ray.cluster_resources().get("CPU", 1)))  # every CPU busy, K twice over
+        for lo in range(0, len(order), window):
+            chunk = order[lo : lo + window]
+            tasks = [
+                (policy.name, str(ds.root.resolve()), ti, asdict(cfg), sim, env.max_steps, context) for ti in chunk
+            ]
+            done, nxt = {}, 0
+            for i, r in map_tasks(candidate_on_ray, tasks):
+                done[i] = r
+                while nxt in done:  # the candidates in order as soon as each one's predecessors are in
+                    yield done.pop(nxt)
+                    nxt += 1
+
+
+def mine(
+    policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=None, progress: bool = True, ray=None
+) -> dict:
+    """Mine ``cfg.k`` recovery trajectories of ``policy`` (an ``infravla.Policy``; on Ray a loaded one,
+    by its name) on ``data``'s snippets; ``ray``: a Ray address (``cfg.rng`` must be "per-snippet")."""
+    if ray is not None and cfg.rng != "per-snippet":
+        raise ValueError("rng: --ray mines with per-snippet generators (--rng per-snippet)")
+    if ray is not None and not hasattr(policy, "name"):
+        raise ValueError("on Ray the policy is loaded by its name: pass a loaded one (policy.registry.load)")
     from infravla.sim.env import WarehouseEnv
 
     ds = Dataset(data, split="train")
@@ -191,7 +266,7 @@ def mine(policy, data: str | Path, out: str | Path, cfg: RecoveryConfig, env=Non
     # a recovery set is a pure function of (policy, data, config): rebuilt whole, replacing the old one only
     # when complete (a failure, a broken policy or Ctrl-C leaves the old set and no partial folder)
     with atomic_dir(out) as tmp:
-        kept, tried, stats = _mine_into(tmp, policy, ds, snippets, cfg, env, progress)
+        kept, tried, stats = _mine_into(tmp, policy, ds, snippets, cfg, env, progress, ray)
         meta = {
             "format": store.FORMAT,
             "task": ds.task,
