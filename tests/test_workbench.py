@@ -34,6 +34,18 @@ def at(tmp_path):
     return _app(tmp_path)
 
 
+def _run_and_wait(at, max_steps: int):
+    """Press Run with ``max_steps`` and wait for the rollout job to end; returns the job."""
+    at.slider(key="max_steps").set_value(max_steps).run()
+    at.button(key="run").click().run()
+    job = at.session_state["job"]
+    deadline = time.monotonic() + 180
+    while not job.done and time.monotonic() < deadline:
+        time.sleep(0.3)
+    assert job.done
+    return job
+
+
 @pytest.mark.parametrize("page", PAGES)
 def test_every_page_renders(at, page):
     at.sidebar.radio(key="page").set_value(page).run()
@@ -461,13 +473,8 @@ def test_a_users_own_policy_runs_in_the_workbench(tmp_path):
         assert "examples.rule_based:make" in at.selectbox(key="ckpt_spatial").options
         at.selectbox(key="ckpt_spatial").set_value("examples.rule_based:make").run()
         at.selectbox(key="cmp_spatial").set_value("spatial-stage2").run()
-        at.slider(key="max_steps").set_value(8).run()
-        at.button(key="run").click().run()
-        job = at.session_state["job"]
-        deadline = time.monotonic() + 180
-        while not job.done and time.monotonic() < deadline:
-            time.sleep(0.3)
-        assert job.done and [s.error for s in job.states] == [None, None], [s.error for s in job.states]
+        job = _run_and_wait(at, 8)
+        assert [s.error for s in job.states] == [None, None], [s.error for s in job.states]
         at.run()
         assert not at.exception
         verify_recording(tmp_path / "recordings" / "run.rrd")
@@ -520,13 +527,8 @@ def test_a_facility_is_chosen_edited_and_driven_in_with_its_cameras(at, tmp_path
     picker.set_value(["NW", "NE"]).run()  # two views for a four-view policy: explained, Run disabled
     assert any("reads 4 distinct ceiling views" in e for e in _errors(at)) and at.button(key="run").disabled
     at.multiselect(key=f"cams_spatial-stage2_{sc.floorplan.name}").set_value(["NW", "NE", "SW", "SE"]).run()
-    at.slider(key="max_steps").set_value(6).run()
-    at.button(key="run").click().run()
-    job = at.session_state["job"]
-    deadline = time.monotonic() + 180
-    while not job.done and time.monotonic() < deadline:
-        time.sleep(0.3)
-    assert job.done and [s.error for s in job.states] == [None]
+    job = _run_and_wait(at, 6)
+    assert [s.error for s in job.states] == [None]
     assert job.states[0].record.scenario.facility == sc.facility
     latest = tmp_path / "recordings" / "run.rrd"
     assert {"/cctv/CNW", "/cctv/CSE"} <= recording_entities(latest)  # the hall's eight views are recorded
