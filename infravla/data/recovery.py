@@ -216,9 +216,8 @@ def candidate_on_ray(args):
     name, data, ti, cfg, sim, max_steps, context = args
     policy = fresh(worker_policy(name, context))
     ds = Dataset(data, split="train")
-    return _candidate(
-        policy, ds, ti, RecoveryConfig(**cfg), worker_env(ds.task, sim, 300), _snippet_rng(RecoveryConfig(**cfg), ti)
-    )
+    cfg = RecoveryConfig(**cfg)
+    return _candidate(policy, ds, ti, cfg, worker_env(ds.task, sim, max_steps), _snippet_rng(cfg, ti))
 
 
 def _candidates_on_ray(policy, ds: Dataset, order: list[int], cfg: RecoveryConfig, env, address):

@@ -196,7 +196,7 @@ class SceneEditor:
         scene = self.server.scene
         for cam in f.cameras:
             if self.facility_dir is not None:
-                ctl = self.server.scene.add_transform_controls(
+                ctl = scene.add_transform_controls(
                     f"/edit/camera_{cam.name}",
                     scale=1.2,
                     disable_rotations=True,

@@ -46,6 +46,14 @@ def _frame(sc, pose, cfg) -> dict:
         pool.release(key, env)
 
 
+def _shown(seen: dict, f, cameras) -> dict:
+    """The frame ``seen`` with only the ceiling views of ``cameras`` (names of facility ``f``'s, in that
+    order); all of them when None."""
+    if cameras is None:
+        return seen
+    return {**seen, "cctv": seen["cctv"][[f.camera_names.index(n) for n in cameras]]}
+
+
 def render() -> None:
     st.header("Attribution over the CCTV views")
     st.caption(
@@ -96,9 +104,8 @@ def render() -> None:
     except PolicyError as e:
         st.error(f"`{ckpt}`: {e}", icon="⚠️")
         return
-    seen = _frame(scenario, pose, spec)
+    seen = _shown(_frame(scenario, pose, spec), f, cameras)
     if cameras is not None:
-        seen = {**seen, "cctv": seen["cctv"][[f.camera_names.index(n) for n in cameras]]}
         st.caption(f"`{ckpt}` is shown the cameras {', '.join(cameras)} of {f.name} (chosen on the Rollout page).")
     from infravla.viz.recording import heatmap_grid, pixel_heatmap_grid
 
@@ -168,10 +175,8 @@ def _attribute(ckpt: str, scenario_json: str, pose: tuple, output: str, cameras:
     model = common.model_of(common.policy(ckpt))
     sc = Scenario.from_json(scenario_json)
     f = sc.floorplan
-    seen = _frame(sc, pose, model.cfg)
+    seen = _shown(_frame(sc, pose, model.cfg), f, cameras)
     names = tuple(cameras or f.camera_names)
-    if cameras is not None:
-        seen = {**seen, "cctv": seen["cctv"][[f.camera_names.index(n) for n in names]]}
     if model.cfg.use_cctv:  # a "pose" policy's tokens carry the cameras of the views it is shown
         model.set_cameras([f.cameras[f.camera_names.index(n)] for n in names])
     return attribute(model, *policy_inputs(seen, model.cfg.use_cctv), output=output, camera_names=names)
