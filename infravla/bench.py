@@ -499,6 +499,18 @@ def paper_hall_with_cameras(n: int, folder) -> str:
     return str(path)
 
 
+# bench_views' layouts: the policy config's switches, or (a name ending in _batched_stem) the layout whose
+# model runs with the stem's batched variant
+VIEW_LAYOUTS = {
+    "paper": {"cctv_read_only": False},
+    "read_only": {"cctv_read_only": True},
+    "read_only_batched_stem": "read_only",
+    "read_only_query_readers": {"cctv_read_only": True, "cctv_readers": "query"},
+    "read_only_instruction_readers": {"cctv_read_only": True, "cctv_readers": "instruction"},
+    "read_only_instruction_readers_batched_stem": "read_only_instruction_readers",
+}
+
+
 def bench_views(repeats: int = 30) -> dict:
     """Policy step latency against the number of ceiling views (issue 41): fresh InfraVLA models reading 4,
     8 and 16 views, in the paper's token layout and with read-only CCTV tokens, beside the model without
@@ -525,11 +537,13 @@ def bench_views(repeats: int = 30) -> dict:
     length = min(len(v) for v in streams.values())
     runners = {(0, "none"): PolicyRunner(InfraVLAPolicy(InfraVLAConfig(use_cctv=False)).eval())}
     for n in VIEW_COUNTS:
-        for layout, ro in (("paper", False), ("read_only", True)):
-            runners[(n, layout)] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(n_cctv=n, cctv_read_only=ro)).eval())
-        # a lever beside it: the stem's batched variant, every changed view in one convolution per layer
-        # (IncrementalStem.batch_views; it rounds differently from the release, so it is not the default)
-        runners[(n, "read_only_batched_stem")] = PolicyRunner(runners[(n, "read_only")].model, batch_views=True)
+        for layout, extra in VIEW_LAYOUTS.items():
+            if layout.endswith("_batched_stem"):
+                # the stem's batched variant, every changed view in one convolution per layer
+                # (IncrementalStem.batch_views; it rounds differently from the release, so it is not the default)
+                runners[(n, layout)] = PolicyRunner(runners[(n, extra)].model, batch_views=True)
+            else:
+                runners[(n, layout)] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(n_cctv=n, **extra)).eval())
     lat = {k: [] for k in runners}
     with torch.no_grad():
         for i in range(length):
@@ -542,7 +556,7 @@ def bench_views(repeats: int = 30) -> dict:
     none = med[(0, "none")]
     figures = {"latency_ms_0_views": round(1000 * none, 2)}
     for n in VIEW_COUNTS:
-        for layout in ("paper", "read_only", "read_only_batched_stem"):
+        for layout in VIEW_LAYOUTS:
             figures[f"latency_ms_{n}_views_{layout}"] = round(1000 * med[(n, layout)], 2)
             figures[f"latency_ratio_{n}_views_{layout}"] = round(med[(n, layout)] / none, 2)
     figures["steps_timed"] = length - 3

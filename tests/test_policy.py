@@ -202,7 +202,38 @@ def test_cctv_read_only_holds_the_cctv_tokens_at_their_input_in_every_block():
         m(ob, goal, lang, cctv)
 
 
-@pytest.mark.parametrize("layout", ["paper", "read_only"])
+@pytest.mark.parametrize("readers", ["query", "instruction"])
+def test_cctv_readers_let_only_their_tokens_read_the_cameras(readers):
+    """``cctv_readers``: in each block only the reader tokens attend to the read-only CCTV tokens; the
+    on-board tokens (and with "instruction" the action tokens) learn of the cameras from them a block
+    later, and the actions still follow the views."""
+    from infravla.errors import ConfigError
+
+    torch.manual_seed(0)
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_read_only=True, cctv_readers=readers)).eval()
+    ob, goal, lang, cctv = batch()
+    first = []
+    m.blocks[0].register_forward_hook(lambda mod, i, o: first.append(o))
+    with torch.no_grad():
+        tokens, sl = m.embed_tokens(ob, goal, lang, cctv)
+        other = tokens.clone()
+        other[:, sl["cctv"]] += 3 * torch.randn(other[:, sl["cctv"]].shape)  # other CCTV tokens, far apart
+        out, out_other = m.backbone(tokens, sl), m.backbone(other, sl)
+        assert torch.allclose(m(ob, goal, lang, cctv), out, atol=1e-6)
+    moved = (first[0] - first[1]).abs().amax((0, 2)) > 1e-6  # per token of the sequence without the CCTV tokens
+    n_ob = sl["onboard"].stop
+    assert not moved[:n_ob].any() and moved[n_ob : n_ob + 2].all()  # goal and instruction tokens read the views
+    action = moved[n_ob + 2 :]
+    assert action.all() if readers == "query" else not action.any()  # the action tokens too, with "query"
+    assert (out - out_other).abs().max() > 1e-4  # and through them the actions follow the cameras
+    m.train()
+    waypoint_loss(m(ob, goal, lang, cctv), torch.zeros(2, 8, 4)).backward()
+    assert m.cctv_pos.grad.abs().sum() > 0
+    with pytest.raises(ConfigError, match="cctv_readers: 'query' needs cctv_read_only"):
+        InfraVLAConfig(cctv_readers="query")
+
+
+@pytest.mark.parametrize("layout", ["paper", "read_only", "read_only_query", "read_only_instruction"])
 def test_cctv_token_cache_gives_the_full_computation(layout):
     """Closed loop reuses the tokens (and, read-only, each block's keys and values) of unchanged cells."""
     import numpy as np
@@ -211,7 +242,8 @@ def test_cctv_token_cache_gives_the_full_computation(layout):
     from infravla.policy.modeling_infravla import CCTVTokenCache
 
     torch.manual_seed(0)
-    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_read_only=layout == "read_only")).eval()
+    readers = layout.split("_")[-1] if layout.count("_") == 2 else "all"
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_read_only=layout != "paper", cctv_readers=readers)).eval()
     fast, full = PolicyRunner(m), PolicyRunner(m, incremental=False)
     rng = np.random.default_rng(0)
     obs = {

@@ -91,6 +91,14 @@ class InfraVLAConfig:
     # (the latency target; docs/results.md). Same parameters, so it applies to any checkpoint.
     cctv_read_only: bool = False
     """Read CCTV tokens as keys/values only (cross-attention), not update them; faster (not in the paper)."""
+    # Not in the paper, needs cctv_read_only: which of the sequence's tokens read the CCTV tokens. "all":
+    # every one. "query": the goal, instruction and action tokens (34 of 98) but not the 64 on-board
+    # tokens; "instruction": the goal and instruction tokens alone (2). The others learn what the cameras
+    # show from the readers in the next block, as a Perceiver's latents read their input, and the cost
+    # of a view grows with the readers, not the 98 tokens (the latency target of 16 views at 2x the
+    # no-CCTV step, issue 41). No weights of its own: it applies to any read-only checkpoint.
+    cctv_readers: Literal["all", "query", "instruction"] = "all"
+    """With cctv_read_only: the tokens that attend to the CCTV tokens: "all", "query" (goal, instruction, action) or "instruction" (goal, instruction)."""
     freeze_onboard_encoder: bool = False
     """Keep the on-board vision encoder frozen during training (Table VI)."""
     freeze_encoder_and_backbone: bool = False
@@ -145,6 +153,12 @@ class InfraVLAConfig:
             v = getattr(self, name)
             require(v % PATCH == 0, name, v, f"must be a multiple of {PATCH} px (the encoder's patch size)")
         require(0 < self.mlp_ratio <= 64, "mlp_ratio", self.mlp_ratio, "must lie in (0, 64]")
+        require(
+            self.cctv_readers == "all" or self.cctv_read_only,
+            "cctv_readers",
+            self.cctv_readers,
+            "needs cctv_read_only (in the paper's layout every token attends to every other)",
+        )
         require(abs(self.similarity_gain) <= 1e3, "similarity_gain", self.similarity_gain, "must lie in [-1000, 1000]")
         require(0 <= self.lora_dropout < 1, "lora_dropout", self.lora_dropout, "must be a probability in [0, 1)")
         self.instruction_vocabulary = tuple(self.instruction_vocabulary)

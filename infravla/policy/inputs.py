@@ -95,9 +95,15 @@ class PolicyRunner:
             pooled = self._pooled = F.avg_pool2d(f, p)
         else:  # pool again only the cells the stem changed (the same windows as the full pooling)
             pooled, side, rows = self._pooled, self._pooled.shape[-1], []
+            fast = self._stem.batch_views  # numpy's mean of each window: fewer calls, its own rounding
+            pn, fn = (pooled.numpy(), f.numpy()) if fast else (None, None)
             for v, r0, r1, c0, c1 in self._stem.changed:
                 r0, c0, r1, c1 = r0 // p, c0 // p, -(-r1 // p), -(-c1 // p)
-                pooled[v, :, r0:r1, c0:c1] = F.avg_pool2d(f[v : v + 1, :, r0 * p : r1 * p, c0 * p : c1 * p], p)[0]
+                if fast:
+                    win = fn[v, :, r0 * p : r1 * p, c0 * p : c1 * p]
+                    pn[v, :, r0:r1, c0:c1] = win.reshape(win.shape[0], r1 - r0, p, c1 - c0, p).mean((2, 4))
+                else:
+                    pooled[v, :, r0:r1, c0:c1] = F.avg_pool2d(f[v : v + 1, :, r0 * p : r1 * p, c0 * p : c1 * p], p)[0]
                 if self._tokens is not None:
                     rows.append((v * side + np.arange(r0, r1))[:, None] * side + np.arange(c0, c1))
             if self._tokens is not None:  # the only cells whose tokens can have changed

@@ -35,21 +35,38 @@ class Attention(nn.Module):
         queries: slice | None = None,
         mask: torch.Tensor | None = None,
         context: tuple[torch.Tensor, torch.Tensor] | None = None,
+        readers: slice | None = None,
     ) -> torch.Tensor:
         """Self-attention over ``x``; with ``queries``, only those tokens' outputs (keys and values still
         come from every token). ``mask``: (n, n) boolean, True where a token may attend (None: all).
-        ``context``: (keys, values) (B, m, d) of tokens that are attended to but have no outputs."""
+        ``context``: (keys, values) (B, m, d) of tokens that are attended to but have no outputs, or
+        (B, heads, n + m, d / heads) buffers holding them after n free rows, which this fills with x's own
+        keys and values (``CCTVTokenCache.context_kv``): the same attention without concatenating the
+        context every step. ``readers``: the slice of x's tokens that attend to the context (None: all); a
+        ``queries`` slice must lie within it."""
         b, n, d = x.shape
         h = self.heads
         xq = x if queries is None else x[:, queries]
         q = self.q(xq).view(b, xq.shape[1], h, d // h).transpose(1, 2)
         k, v = self.k(x), self.v(x)
-        if context is not None:
-            k, v = torch.cat([k, context[0]], 1), torch.cat([v, context[1]], 1)
-        k, v = (t.view(b, t.shape[1], h, d // h).transpose(1, 2) for t in (k, v))
         if mask is not None and queries is not None:
             mask = mask[queries]
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        if context is not None and context[0].dim() == 4:
+            k_all, v_all = context
+            k_all[:, :, :n] = k.view(b, n, h, d // h).transpose(1, 2)
+            v_all[:, :, :n] = v.view(b, n, h, d // h).transpose(1, 2)
+        else:
+            if context is not None:
+                k, v = torch.cat([k, context[0]], 1), torch.cat([v, context[1]], 1)
+            k_all, v_all = (t.view(b, t.shape[1], h, d // h).transpose(1, 2) for t in (k, v))
+        if context is None or readers is None or queries is not None:
+            y = F.scaled_dot_product_attention(q, k_all, v_all, attn_mask=mask)
+        else:  # only the readers see the context, the others x alone (mask is None with a context)
+            r0, r1 = readers.start, readers.stop
+            own = F.scaled_dot_product_attention(q[:, :, :r0], k_all[:, :, :n], v_all[:, :, :n])
+            read = F.scaled_dot_product_attention(q[:, :, r0:r1], k_all, v_all)
+            rest = F.scaled_dot_product_attention(q[:, :, r1:], k_all[:, :, :n], v_all[:, :, :n]) if r1 < n else None
+            y = torch.cat([own, read] + ([rest] if rest is not None else []), 2)
         return self.o(y.transpose(1, 2).reshape(b, xq.shape[1], d))
 
 
@@ -72,10 +89,11 @@ class Block(nn.Module):
         queries: slice | None = None,
         mask: torch.Tensor | None = None,
         context: tuple[torch.Tensor, torch.Tensor] | None = None,
+        readers: slice | None = None,
     ) -> torch.Tensor:
         """``context``: this block's (keys, values) of read-only tokens (``context_kv``), attended to by
-        ``x`` but not updated, so every block reads the same tokens."""
-        h = self.attn(self.ln1(x), queries, mask, context)
+        ``x`` (its tokens from ``readers`` on, if given) but not updated, so every block reads the same tokens."""
+        h = self.attn(self.ln1(x), queries, mask, context, readers)
         x = (x if queries is None else x[:, queries]) + h
         return x + self.fc2(F.gelu(self.fc1(self.ln2(x))))
 
@@ -371,25 +389,35 @@ class InfraVLAPolicy(nn.Module):
             c = slices["cctv"]
             x = torch.cat([tokens[:, : c.start], tokens[:, c.stop :]], 1)
             slices = {k: _shift(s, c) for k, s in slices.items() if k != "cctv"}
-            return self._blocks(x, slices, self._read_only_context(tokens[:, c], cache))
+            return self._blocks(x, slices, self._read_only_context(tokens[:, c], cache, x.shape[1]))
         return self._blocks(tokens, slices)
 
-    def _read_only_context(self, cctv_tokens: torch.Tensor, cache=None) -> list:
+    def _read_only_context(self, cctv_tokens: torch.Tensor, cache=None, n_seq: int = 0) -> list:
+        """Each block's (keys, values) of the read-only CCTV tokens; from ``cache``, as buffers with
+        ``n_seq`` free rows first for the sequence's own (``Attention.forward``)."""
         if self.cfg.causal:
             raise ValueError(
                 "cctv_read_only does not combine with causal: the CCTV tokens are no longer "
                 "in the sequence the causal mask orders"
             )
-        return cache.context_kv() if cache is not None else [blk.context_kv(cctv_tokens) for blk in self.blocks]
+        return cache.context_kv(n_seq) if cache is not None else [blk.context_kv(cctv_tokens) for blk in self.blocks]
 
     def _blocks(self, x: torch.Tensor, slices: dict, context: list | None = None) -> torch.Tensor:
+        readers = None
+        if context is not None and self.cfg.cctv_readers != "all":
+            # the sequence is on-board, goal, language, action: the goal and language tokens read the
+            # cameras, and with "query" the action tokens too
+            end = slices["action"].stop if self.cfg.cctv_readers == "query" else slices["language"].stop
+            readers = slice(slices["goal"].start, end)
         context = context or [None] * len(self.blocks)
         mask = self.attention_mask(slices, x.shape[1], x.device)
         for blk, ctx in zip(self.blocks[:-1], context[:-1]):
-            x = blk(x, None, mask, ctx)
+            x = blk(x, None, mask, ctx, readers)
         # Only the action tokens are read out, so the last block computes just their outputs: the same
         # result for a fraction of that block's cost (the CCTV tokens make up most of the sequence).
-        x = self.blocks[-1](x, slices["action"], mask, context[-1])
+        # (with readers that exclude the action tokens, the last block's queries read no context)
+        last = context[-1] if readers is None or readers.stop >= slices["action"].stop else None
+        x = self.blocks[-1](x, slices["action"], mask, last, readers)
         a = self.head(self.ln_f(x)).squeeze(-1)  # (B, 4H)
         return a.view(-1, self.cfg.horizon, 4)
 
@@ -399,7 +427,8 @@ class InfraVLAPolicy(nn.Module):
         parts = self.token_parts(onboard, goal, lang, cctv, cache)
         if self.cfg.cctv_read_only and "cctv" in parts:  # the sequence without them, built directly
             c = parts.pop("cctv")
-            return self._blocks(*_assemble(parts), self._read_only_context(c, cache))
+            x, slices = _assemble(parts)
+            return self._blocks(x, slices, self._read_only_context(c, cache, x.shape[1]))
         return self._blocks(*_assemble(parts))
 
 
@@ -423,7 +452,9 @@ class CCTVTokenCache:
         self.model = model
         self.feats: torch.Tensor | None = None  # (N * cells, width) of the last step
         self.tok: torch.Tensor | None = None  # (N * cells, d)
-        self.kv: torch.Tensor | None = None  # (N * cells, 2 * blocks * d): each block's keys, then values
+        # per block, (keys, values) buffers (1, heads, n_seq + N * cells, d / heads), views of one tensor
+        self.kv: list | None = None
+        self._kv_all: torch.Tensor | None = None
         self.recomputed_share = 1.0
         self._rows = torch.zeros(0, dtype=torch.long)
         self._fused = None
@@ -470,7 +501,7 @@ class CCTVTokenCache:
                 m.view_terms(n)[:, None].expand(-1, f.shape[2], -1).reshape(-1, d),
                 m.type_emb[3],
             )  # the full computation's additions, row by row
-            self.kv = None
+            self._kv_all = None
             new = flat
         elif expected is not None:  # only these can differ: gather them alone (f is often a strided view)
             rows = torch.from_numpy(expected)
@@ -489,27 +520,32 @@ class CCTVTokenCache:
         return self.tok[None]
 
     @torch.no_grad()
-    def context_kv(self) -> list:
-        """Each block's (keys, values) (1, N * cells, d) of the tokens of the last ``tokens`` call."""
+    def context_kv(self, n_seq: int = 0) -> list:
+        """Each block's (keys, values) of the tokens of the last ``tokens`` call, as (1, heads, n_seq + N *
+        cells, d / heads) buffers whose first ``n_seq`` rows the block fills with the sequence's own keys
+        and values (``Attention.forward``): only the changed cells' rows are written each step, and no
+        block concatenates the context."""
         blocks, d = self.model.blocks, self.model.cfg.d_model
-        if self.kv is None:
+        h = blocks[0].attn.heads
+        m = len(self.tok)
+        if self._kv_all is None or self._kv_all.shape[3] != n_seq + m:
             self._fused = self._fuse()
-            rows = torch.arange(len(self.tok))
-            self.kv = torch.empty(len(self.tok), 2 * len(blocks) * d)
+            rows = torch.arange(m)
+            # One tensor for every block's keys and values, so a step writes the changed rows in one go.
+            self._kv_all = torch.empty(2 * len(blocks), 1, h, n_seq + m, d // h)
+            self.kv = [(self._kv_all[2 * i], self._kv_all[2 * i + 1]) for i in range(len(blocks))]
         else:
             rows = self._rows
         if len(rows):
             x = self.tok[rows]
             if self._fused is not None:
                 w, bias, eps = self._fused
-                self.kv[rows] = torch.addmm(bias, F.layer_norm(x, (d,), eps=eps), w)
+                new = torch.addmm(bias, F.layer_norm(x, (d,), eps=eps), w)
             else:
-                self.kv[rows] = torch.cat([t for b in blocks for t in b.context_kv(x)], -1)
-        kv = self.kv[None]
-        return [
-            (kv[..., 2 * i * d : (2 * i + 1) * d], kv[..., (2 * i + 1) * d : (2 * i + 2) * d])
-            for i in range(len(blocks))
-        ]
+                new = torch.cat([t for b in blocks for t in b.context_kv(x)], -1)
+            # (rows, 2 * blocks * d) -> (2 * blocks, heads, rows, d / heads), into the rows after n_seq
+            self._kv_all[:, 0, :, n_seq + rows] = new.view(len(rows), 2 * len(blocks), h, d // h).permute(1, 2, 0, 3)
+        return self.kv
 
 
 def _assemble(parts: dict) -> tuple[torch.Tensor, dict]:

@@ -347,6 +347,7 @@ EXTENSION_FIELDS = {
     "causal",
     "instruction_in_backbone",
     "cctv_read_only",
+    "cctv_readers",  # which tokens read the CCTV tokens: no weights
 }
 STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv", "camera_embedding", "cctv_relevance"}
 
