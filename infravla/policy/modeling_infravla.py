@@ -63,10 +63,9 @@ class Attention(nn.Module):
             y = F.scaled_dot_product_attention(q, k_all, v_all, attn_mask=mask)
         else:  # only the readers see the context, the others x alone (mask is None with a context)
             r0, r1 = readers.start, readers.stop
-            own = F.scaled_dot_product_attention(q[:, :, :r0], k_all[:, :, :n], v_all[:, :, :n])
+            own = F.scaled_dot_product_attention(q, k_all[:, :, :n], v_all[:, :, :n])
             read = F.scaled_dot_product_attention(q[:, :, r0:r1], k_all, v_all)
-            rest = F.scaled_dot_product_attention(q[:, :, r1:], k_all[:, :, :n], v_all[:, :, :n]) if r1 < n else None
-            y = torch.cat([own, read] + ([rest] if rest is not None else []), 2)
+            y = torch.cat([own[:, :, :r0], read, own[:, :, r1:]], 2)
         return self.o(y.transpose(1, 2).reshape(b, xq.shape[1], d))
 
 
@@ -400,7 +399,15 @@ class InfraVLAPolicy(nn.Module):
                 "cctv_read_only does not combine with causal: the CCTV tokens are no longer "
                 "in the sequence the causal mask orders"
             )
-        return cache.context_kv(n_seq) if cache is not None else [blk.context_kv(cctv_tokens) for blk in self.blocks]
+        if cache is not None:
+            return cache.context_kv(n_seq)
+        k = self.reading_blocks()
+        return [blk.context_kv(cctv_tokens) for blk in self.blocks[:k]] + [None] * (len(self.blocks) - k)
+
+    def reading_blocks(self) -> int:
+        """How many blocks, from the first, read the read-only CCTV tokens: all, except the last when its
+        queries (the action tokens) are not among ``cctv_readers``."""
+        return len(self.blocks) - (self.cfg.cctv_readers == "instruction")
 
     def _blocks(self, x: torch.Tensor, slices: dict, context: list | None = None) -> torch.Tensor:
         readers = None
@@ -415,9 +422,7 @@ class InfraVLAPolicy(nn.Module):
             x = blk(x, None, mask, ctx, readers)
         # Only the action tokens are read out, so the last block computes just their outputs: the same
         # result for a fraction of that block's cost (the CCTV tokens make up most of the sequence).
-        # (with readers that exclude the action tokens, the last block's queries read no context)
-        last = context[-1] if readers is None or readers.stop >= slices["action"].stop else None
-        x = self.blocks[-1](x, slices["action"], mask, last, readers)
+        x = self.blocks[-1](x, slices["action"], mask, context[-1], readers)
         a = self.head(self.ln_f(x)).squeeze(-1)  # (B, 4H)
         return a.view(-1, self.cfg.horizon, 4)
 
@@ -469,8 +474,8 @@ class CCTVTokenCache:
     def _fuse(self) -> tuple[torch.Tensor, torch.Tensor, float] | None:
         """Every block's key and value projections of its normed input as one matrix: LN_b(c) = n(c) * g_b + h_b
         with n the plain standardisation, so K_b = n(c) (W_b * g_b)^T + (W_b h_b + bias_b), one product for
-        all blocks. None for adapted (unmerged LoRA) layers, which then run one by one."""
-        blocks = self.model.blocks
+        all blocks that read them. None for adapted (unmerged LoRA) layers, which then run one by one."""
+        blocks = self.model.blocks[: self.model.reading_blocks()]
         if not all(type(m) is nn.Linear for b in blocks for m in (b.attn.k, b.attn.v)):
             return None
         w, bias = [], []
@@ -525,7 +530,8 @@ class CCTVTokenCache:
         cells, d / heads) buffers whose first ``n_seq`` rows the block fills with the sequence's own keys
         and values (``Attention.forward``): only the changed cells' rows are written each step, and no
         block concatenates the context."""
-        blocks, d = self.model.blocks, self.model.cfg.d_model
+        all_blocks, d = self.model.blocks, self.model.cfg.d_model
+        blocks = all_blocks[: self.model.reading_blocks()]  # a block that reads no context needs none
         h = blocks[0].attn.heads
         m = len(self.tok)
         if self._kv_all is None or self._kv_all.shape[3] != n_seq + m:
@@ -534,6 +540,7 @@ class CCTVTokenCache:
             # One tensor for every block's keys and values, so a step writes the changed rows in one go.
             self._kv_all = torch.empty(2 * len(blocks), 1, h, n_seq + m, d // h)
             self.kv = [(self._kv_all[2 * i], self._kv_all[2 * i + 1]) for i in range(len(blocks))]
+            self.kv += [None] * (len(all_blocks) - len(blocks))
         else:
             rows = self._rows
         if len(rows):
