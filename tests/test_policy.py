@@ -347,6 +347,14 @@ def test_incremental_stem_equals_the_full_computation(batch_views):
         assert not (moved & ~reported).any(), (y0, x0, y1, x1)  # what pooling and the token cache recompute
     assert torch.equal(inc(views), got)  # nothing changed: nothing recomputed
     assert inc.recomputed_share == 0.0
+    # The change is found 8 bytes at a time, then byte by byte: exact even across a view's boundary.
+    edge = views.copy()
+    edge[0, -1, -1, 2] ^= 1  # the last byte of view 0 and the first of view 1
+    edge[1, 0, 0, 0] ^= 1
+    edge[3, 64, 5, 1] ^= 1
+    found = inc._changed_bytes(edge)
+    assert [(v, i.tolist()) for v, i in found] == [(0, [128 * 128 * 3 - 1]), (1, [0]), (3, [(64 * 128 + 5) * 3 + 1])]
+    assert np.array_equal(inc.prev, edge) and inc._changed_bytes(edge) == []
 
 
 def test_cctv_relevance_marks_the_cells_most_like_the_instruction():

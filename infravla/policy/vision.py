@@ -151,13 +151,9 @@ class IncrementalStem:
 
     def _update(self, images: np.ndarray) -> torch.Tensor:
         pads = self.pads
-        n, _, w_px = images.shape[:3]
-        changed = (images != self.prev).reshape(n, -1)
+        w_px = images.shape[2]
         views, boxes = [], []
-        for v in range(n):
-            idx = np.flatnonzero(changed[v])  # few: the robot's pixels (faster than reducing the mask)
-            if not len(idx):
-                continue
+        for v, idx in self._changed_bytes(images):
             rows, cols = idx // (3 * w_px), idx // 3 % w_px
             r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols.min()), int(cols.max()) + 1
             p = pads[0]
@@ -167,12 +163,31 @@ class IncrementalStem:
             ) / np.float32(127.5) - np.float32(1.0)
             views.append(v)
             boxes.append(((r0, r1), (c0, c1)))
-        np.copyto(self.prev, images)
         boxes, done = (self._propagate_batched if self.batch_views else self._propagate)(views, boxes)
         self.changed = [(v, r0, r1, c0, c1) for v, ((r0, r1), (c0, c1)) in zip(views, boxes)]
         out = torch.from_numpy(self.acts[-1])
         self.recomputed_share = done / (out.shape[0] * out.shape[2] * out.shape[3])
         return out
+
+    def _changed_bytes(self, images: np.ndarray) -> list:
+        """[(view, its changed bytes' indices, ascending)] for the views whose pixels changed since the
+        last call, and ``prev`` brought up to date. Compared 8 bytes at a time, then byte by byte within
+        the few words that differ: a robot changes a few hundred of a view's 49152 bytes."""
+        per_view = images[0].size
+        new, old = np.ascontiguousarray(images).reshape(-1), self.prev.reshape(-1)
+        if new.size % 8:
+            at = np.flatnonzero(new != old)
+        else:
+            words = np.flatnonzero(new.view(np.uint64) != old.view(np.uint64))
+            at = (words[:, None] * 8 + np.arange(8)).ravel()
+            at = at[new[at] != old[at]]
+        old[at] = new[at]
+        if not len(at):
+            return []
+        view = at // per_view
+        starts = np.flatnonzero(np.r_[True, view[1:] != view[:-1]])
+        ends = np.r_[starts[1:], len(at)]
+        return [(int(view[a]), at[a:b] - view[a] * per_view) for a, b in zip(starts, ends)]
 
     def _propagate(self, views: list, boxes: list) -> tuple[list, int]:
         """Each changed view's region through every layer; -> its output cells' boxes and their count.
