@@ -87,11 +87,24 @@ BENCHES = (
         "views",
         "Policy step against the number of ceiling cameras",
         "Fresh InfraVLA models reading 4, 8 and 16 ceiling views, in the paper's token layout and with "
-        "read-only CCTV tokens, beside the model without CCTV (0 views), interleaved in one run along the same "
-        "rollout: batch 1 on the CPU, CCTV stems incremental as in closed loop. The 8- and 16-camera halls "
-        "are the paper's with cameras added on its long walls (`infravla.bench.paper_hall_with_cameras`). "
-        "The paper: inference time doubles with four added views and grows with their number.",
-        (Target("latency_ratio_16_views_read_only", "<=", 2.0, "issue 41: 16 views at most 2x the step without CCTV"),),
+        "read-only CCTV tokens (`policy.cctv_read_only`), the latter also with only some tokens reading them "
+        "(`policy.cctv_readers`: `query`, the goal, instruction and action tokens; `instruction`, the goal "
+        "and instruction tokens), beside the model without CCTV (0 views), interleaved in one run along the "
+        "same rollout: batch 1 on the CPU, CCTV stems incremental as in closed loop (`batched_stem`: the "
+        "stem's batched variant, which rounds differently). The 8- and 16-camera halls are the paper's with "
+        "cameras added on its long walls (`infravla.bench.paper_hall_with_cameras`). The paper: inference "
+        "time doubles with four added views and grows with their number.",
+        (
+            Target(
+                "latency_ratio_16_views_read_only", "<=", 2.0, "issue 41: 16 views at most 2x the step without CCTV"
+            ),
+            Target(
+                "latency_ratio_16_views_read_only_instruction_readers",
+                "<=",
+                2.0,
+                "the same target, the goal and instruction tokens reading the views",
+            ),
+        ),
     ),
     Bench(
         "probes",
@@ -197,8 +210,8 @@ def _views_chart(f: dict) -> list[str]:
     top = max(line("paper") + [2 * f["latency_ms_0_views"]])
     return [
         "",
-        "Step time (ms) against the number of ceiling views: the paper's layout, read-only tokens, and the",
-        "target (twice the step without CCTV):",
+        "Step time (ms) against the number of ceiling views: the paper's layout, read-only tokens, read-only",
+        "tokens read by the goal and instruction tokens alone, and the target (twice the step without CCTV):",
         "",
         "```mermaid",
         "xychart-beta",
@@ -206,6 +219,11 @@ def _views_chart(f: dict) -> list[str]:
         f'    y-axis "ms per step" 0 --> {math.ceil(top * 1.1)}',
         "    line [" + ", ".join(str(v) for v in line("paper")) + "]",
         "    line [" + ", ".join(str(v) for v in line("read_only")) + "]",
+        *(
+            ["    line [" + ", ".join(str(v) for v in line("read_only_instruction_readers")) + "]"]
+            if "latency_ms_4_views_read_only_instruction_readers" in f
+            else []
+        ),
         "    line [" + ", ".join(str(round(2 * f["latency_ms_0_views"], 2)) for _ in counts) + "]",
         "```",
     ]
