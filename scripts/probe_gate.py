@@ -4,8 +4,9 @@ Copy it, with your own verdicts file, into your CI.
 
     python scripts/probe_gate.py .ci/expected_verdicts.json [--only NAME ...]
 
-The file: {"checkpoints": {NAME_OR_DIR: {"task": "semantic|spatial", "exit": 0|1}}}; exit 0 means the
-policy uses its cameras, 1 a shortcut (or no CCTV input). Exit 0 when every verdict matches, 1 if one
+The file: {"checkpoints": {NAME_OR_DIR: {"task": "semantic|spatial", "exit": 0|1}}}, and optionally
+"facility" (the probe set's hall, default paper) in an entry; exit 0 means the policy uses its cameras,
+1 a shortcut (or no CCTV input). Exit 0 when every verdict matches, 1 if one
 does not, 2 if a probe could not run (bad input).
 """
 
@@ -35,7 +36,8 @@ def main(argv=None) -> int:
         want = expected[name]
         t0 = time.perf_counter()
         r = subprocess.run(
-            [sys.executable, "-m", "infravla.cli", "probe", "--checkpoint", name, "--task", want["task"]],
+            [sys.executable, "-m", "infravla.cli", "probe", "--checkpoint", name, "--task", want["task"]]
+            + (["--facility", want["facility"]] if "facility" in want else []),
             capture_output=True,
             text=True,
         )
