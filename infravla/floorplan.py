@@ -508,6 +508,12 @@ def _load_file(path: str, mtime: int | None) -> Facility:  # mtime: a changed fi
 _EDITED = re.compile(r"-cams-[0-9a-f]{8}$")
 
 
+def base_name(name: str) -> str:
+    """The hall a facility's name was made from: ``large`` for ``large-cams-1a2b3c4d`` (a camera moved in
+    the workbench, ``with_camera_moved``), the name itself otherwise."""
+    return _EDITED.sub("", name)
+
+
 def with_camera_moved(facility: Facility, camera: str, x: float, y: float) -> Facility:
     """``facility`` with ceiling camera ``camera`` hung at (x, y) (its height kept) and looking the same
     way (its target moved with it), checked like a file (FacilityError, naming the field, if it is no
@@ -525,7 +531,7 @@ def with_camera_moved(facility: Facility, camera: str, x: float, y: float) -> Fa
             break
     else:
         raise FacilityError(f"facility {facility.name}: no camera {camera!r} ({', '.join(facility.camera_names)})")
-    base = _EDITED.sub("", facility.name)
+    base = base_name(facility.name)
     geometry = {k: v for k, v in doc.items() if k not in ("name", "about")}
     digest = hashlib.sha256(json.dumps(geometry, sort_keys=True).encode()).hexdigest()[:8]
     doc["name"] = f"{base}-cams-{digest}"

@@ -80,11 +80,28 @@ def show_heard_as(where, name: str, text: str, target: str) -> None:
             where.caption(f"`{name}`: {line}")
 
 
-def default_checkpoint(task: str, names: list[str]) -> int:
-    for d in DEFAULTS[task]:
+def default_checkpoint(task: str, names: list[str], facility: str = "paper") -> int:
+    """The index in ``names`` of the policy a selector starts on: in a hall of its own, a checkpoint
+    trained there (``large-semantic-stage2`` in ``large``), else the task's shipped stage 2."""
+    hall = hall_name(facility)
+    trained_there = [f"{hall}-{task}-stage2", f"{hall}-{task}-stage1"] if hall != "paper" else []
+    for d in (*trained_there, *DEFAULTS[task]):
         if d in names:
             return names.index(d)
     return 0
+
+
+def hall_name(facility: str) -> str:
+    """A scenario's facility as the hall it was made from: a bundled hall's name, or a facility file's
+    stem without the suffix a camera moved in the workbench adds (the policies are the hall's)."""
+    return fp.base_name(Path(facility).stem)
+
+
+def checkpoint_key(task: str, facility: str) -> str:
+    """The Rollout page's checkpoint box, one per task and hall, so that choosing another hall starts
+    on the policy trained for it (the paper's hall keeps the key it always had)."""
+    hall = hall_name(facility)
+    return f"ckpt_{task}" if hall == "paper" else f"ckpt_{task}_{hall}"
 
 
 @st.cache_resource(show_spinner="loading the policy ...")

@@ -87,12 +87,19 @@ def render() -> None:
         return
     c1, c2, c3, c4 = st.columns([1.3, 1.3, 1.8, 3.2])  # the output's labels are long: a narrower box cuts them off
     if use_rollout:
-        ckpt = ckpt if ckpt in names else names[common.default_checkpoint(rec.scenario.task, names)]
+        ckpt = (
+            ckpt if ckpt in names else names[common.default_checkpoint(rec.scenario.task, names, rec.scenario.facility)]
+        )
         c1.markdown(f"Policy: **{ckpt}**")
         t = c2.slider("Step of the rollout", 0, max(rec.steps - 1, 0), 0, key="attr_step")
         scenario, pose = rec.scenario, rec.poses[t]
     else:
-        ckpt = c1.selectbox("Policy", names, common.default_checkpoint(sc.task, names), key=f"attr_ckpt_{sc.task}")
+        ckpt = c1.selectbox(
+            "Policy",
+            names,
+            common.default_checkpoint(sc.task, names, sc.facility),
+            key=f"attr_ckpt_{sc.task}_{common.hall_name(sc.facility)}",
+        )
         t, scenario, pose = 0, sc, (sc.start.x, sc.start.y, sc.start.yaw)
     d = common.policy(ckpt)
     method = c3.selectbox("Attribute over", methods_for(d), format_func=METHODS.get, key="attr_method")

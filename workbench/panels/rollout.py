@@ -228,14 +228,15 @@ def render() -> None:
         st.error(f"no shipped checkpoint for the {sc.task} task")
         return
     c1, c2, c3, c4 = st.columns([2, 2, 1.5, 1.5])
+    key = common.checkpoint_key(sc.task, sc.facility)
     ckpt = c1.selectbox(
         "Checkpoint",
         names,
-        common.remembered(f"ckpt_{sc.task}", names, common.default_checkpoint(sc.task, names)),
-        key=f"ckpt_{sc.task}",
+        common.remembered(key, names, common.default_checkpoint(sc.task, names, sc.facility)),
+        key=key,
         help="`infravla checkpoints` says what each one is",
         on_change=common.remember,
-        args=(f"ckpt_{sc.task}",),
+        args=(key,),
     )
     if sc.task == "semantic":
         common.show_heard_as(c1, ckpt, sc.instruction or "", sc.target)
