@@ -700,15 +700,20 @@ TABLES = TABLES + (
 )
 
 NB_FAC = "2026-12-20-facility-as-data.md"
+NB_LARGE = "2026-12-21-large-hall-policies.md"
+LARGE_TASKS = ("semantic",)  # the tasks with policies trained in large (spatial: issue 41, still to train)
 TABLES = TABLES + (
     Table(
         "facilities",
         "Facilities: the shipped policies in the larger hall (not in the paper)",
         "The shipped stage-2 checkpoints on their test split in the paper's hall (the torch rows of the ONNX "
         "table) and in `large` (three rows of shelves, six aisles, eight ceiling cameras; docs/facility.md), "
-        "shown only the four corner cameras they were trained with. One pass, one seed.",
-        "infravla eval --checkpoint CKPT --facility large --cameras NW NE SW SE --split test --out FILE "
-        "(--max-steps 150 semantic, 300 spatial); docs/results/facilities.json holds the metrics",
+        "shown only the four corner cameras they were trained with, one pass; then the policies trained in "
+        "`large` by the same recipe on its own data, all eight cameras, read-only CCTV tokens "
+        "(`scripts/large_facility.sh`), four passes. One seed.",
+        "infravla eval --checkpoint CKPT --facility large [--cameras NW NE SW SE] --split test --out FILE "
+        "(--max-steps 150 semantic, 300 spatial; --repeats 4 for the policies trained in large); "
+        "docs/results/facilities.json holds the metrics",
         "paper",
         (
             SR,
@@ -729,6 +734,31 @@ TABLES = TABLES + (
             )
             for ckpt in ("semantic-stage2", "spatial-stage2")
             for hall in ("paper", "large")
+        )
+        + tuple(
+            Row(
+                f"large-{task}-{stage}",
+                f"`large-{task}-{stage}`, `large`, eight cameras",
+                "facilities.json",
+                (f"large-{task}-{stage}/large",),
+                "-",
+                f"TASK={task} bash scripts/large_facility.sh",
+                NB_LARGE,
+            )
+            for task in LARGE_TASKS
+            for stage in ("stage1", "stage2")
+        )
+        + tuple(
+            Row(
+                f"large-{task}-stage2-paper",
+                f"`large-{task}-stage2`, the paper's hall (one pass)",
+                "facilities.json",
+                (f"large-{task}-stage2/paper",),
+                "-",
+                f"TASK={task} bash scripts/large_facility.sh",
+                NB_LARGE,
+            )
+            for task in LARGE_TASKS
         ),
     ),
 )

@@ -495,6 +495,19 @@ def test_a_users_own_policy_runs_in_the_workbench(tmp_path):
         sys.path.remove(root)
 
 
+def test_a_hall_with_policies_of_its_own_starts_the_rollout_page_on_them(at):
+    """issue 41: in `large` the Rollout page offers and starts on the checkpoint trained there, and the
+    paper's hall keeps its own choice."""
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    assert at.selectbox(key="ckpt_semantic").value == "semantic-stage2"
+    at.sidebar.radio(key="page").set_value("Scenario").run()
+    at.selectbox(key=_key(at, "facility")).set_value("large").run()
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    assert not at.exception, at.exception
+    box = at.selectbox(key="ckpt_semantic_large")
+    assert box.value == "large-semantic-stage2" and "semantic-stage2" in box.options
+
+
 def test_a_facility_is_chosen_edited_and_driven_in_with_its_cameras(at, tmp_path):
     """issue 41: the Scenario page's facility selector, a form that follows the facility, a camera
     dragged in the 3D scene making a facility file, and a paper policy shown four of its eight cameras."""
