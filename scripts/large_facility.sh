@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Policies for the larger bundled hall `large` (issue 41): the shipped recipe of TASK (semantic or
-# spatial) in that hall, on its own data and all eight ceiling views (CCTV tokens carry their camera's
-# pose): data, stage 1, recovery mined from stage 1 in the same hall, stage 2, REPEATS evaluation passes
+# spatial) in that hall, on its own data and all eight ceiling views (read-only CCTV tokens that carry
+# their camera's pose): data, stage 1, recovery mined from stage 1 in the same hall, stage 2, REPEATS evaluation passes
 # of the hall's test split for both stages, and the shortcut probe. Every step is skipped when its
 # output exists and training resumes, so a killed run, rerun with the same command, picks up where it
 # stopped.

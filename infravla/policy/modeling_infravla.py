@@ -91,7 +91,7 @@ class Block(nn.Module):
         readers: slice | None = None,
     ) -> torch.Tensor:
         """``context``: this block's (keys, values) of read-only tokens (``context_kv``), attended to by
-        ``x`` (its tokens from ``readers`` on, if given) but not updated, so every block reads the same tokens."""
+        ``x`` (only its ``readers`` slice of tokens, if given) but not updated, so every block reads the same tokens."""
         h = self.attn(self.ln1(x), queries, mask, context, readers)
         x = (x if queries is None else x[:, queries]) + h
         return x + self.fc2(F.gelu(self.fc1(self.ln2(x))))
