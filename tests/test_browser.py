@@ -10,9 +10,10 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from infravla.viz.browser import Browser, chromium, colour_share, start_workbench, wait_http
+from infravla.viz.browser import Browser, chromium, colour_share, crop, start_workbench, wait_http
 from infravla.viz.recording import recording_entities, verify_recording
 from infravla.viz.viewer import free_port
 
@@ -48,20 +49,32 @@ def test_workbench_in_a_real_browser(tmp_path):
             "a sampled scenario",
         )
         browser.click("label", "Rollout", prefix=True)
-        browser.click("button", "Run", timeout=90, enabled=True)
         rect, deadline = None, time.monotonic() + 60
         while rect is None and time.monotonic() < deadline:
             rect = browser.viewer_rect()
             time.sleep(0.5)
         assert rect is not None, "the embedded Rerun viewer never appeared"
-        browser.wait_js("document.body.innerText.includes('step ')", 60, "the rollout to start")
-        bright, png = 0.0, b""
-        deadline = time.monotonic() + 150  # software WebGL: the JPEG panels can take 10-25 s to appear
+        # before Run the viewer already shows the scenario (the preview: plan view, views from the start)
+        below_bar = {"x": 0, "y": 32, "width": rect["width"], "height": rect["height"] - 32}
+        preview, deadline = b"", time.monotonic() + 150  # software WebGL: the viewer loads in 10-20 s
         while time.monotonic() < deadline:
+            preview = browser.screenshot(clip=browser.viewer_rect() or rect)
+            if colour_share(preview) > 0.01:
+                break
+            time.sleep(1.0)
+        (tmp_path / "preview.png").write_bytes(preview)
+        assert colour_share(preview) > 0.01, f"the viewer showed no preview of the scenario before Run; see {tmp_path}"
+        browser.click("button", "Run", timeout=90, enabled=True)
+        browser.wait_js("document.body.innerText.includes('step ')", 60, "the rollout to start")
+        bright, png, moved = 0.0, b"", 0.0
+        deadline = time.monotonic() + 150
+        while time.monotonic() < deadline:  # the rollout's frames: coloured, and not the preview's picture
             rect = browser.viewer_rect() or rect
             png = browser.screenshot(clip=rect)
             bright = colour_share(png)
-            if bright > 0.01:
+            a, b = crop(png, below_bar), crop(preview, below_bar)
+            moved = float(np.abs(a.astype(np.int16) - b).mean()) if a.shape == b.shape else 255.0
+            if bright > 0.01 and moved > 1.0:
                 break
             time.sleep(1.0)
         (tmp_path / "viewer.png").write_bytes(png)
@@ -71,8 +84,9 @@ def test_workbench_in_a_real_browser(tmp_path):
         if out:
             Path(out).mkdir(parents=True, exist_ok=True)
             (Path(out) / "workbench.png").write_bytes(shot)
-        assert bright > 0.01, (
-            f"the viewer never showed the rollout's frames (colour share {bright:.4f}); see {tmp_path}"
+        assert bright > 0.01 and moved > 1.0, (
+            f"the viewer never showed the rollout's frames (colour share {bright:.4f}, change from the preview "
+            f"{moved:.2f}); see {tmp_path}"
         )
         # A hang guard, not a speed check: beside a training run the rollout took over 240 s here.
         browser.wait_js("document.body.innerText.includes('saved:')", 480, "the rollout to finish and be saved")

@@ -7,7 +7,14 @@ import pytest
 
 from infravla.policy.checkpoint import load_policy
 from infravla.tasks import generators as gen
-from infravla.viz.recording import RecordingError, record_rollout, recording_entities, verify_recording, waypoints_world
+from infravla.viz.recording import (
+    RecordingError,
+    record_rollout,
+    recording_columns,
+    recording_entities,
+    verify_recording,
+    waypoints_world,
+)
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +50,11 @@ def test_a_saved_rollout_holds_the_views_waypoints_and_plan(semantic_policy, tmp
     ]:
         assert e in ents, e
     assert rec.steps == 6 and sorted(recorder.attributions) == [0, 3]
+    # camera frames as raw pixels: the web viewer fades a panel until it has decoded an encoded image,
+    # which at the rollout's frame rate kept the ceiling panels faded for the whole run
+    cols = recording_columns(saved.latest)
+    for e in ["/cctv/NW", "/cctv/SE", "/robot/onboard"]:
+        assert "Image:buffer" in cols[e] and not any(c.startswith("EncodedImage") for c in cols[e]), cols[e]
     for att in recorder.attributions.values():
         assert sum(att.shares.values()) == pytest.approx(1.0, abs=1e-6)
 

@@ -37,6 +37,13 @@ def options() -> argparse.Namespace:
         help="also offer this policy in every selector: package.module:factory or a checkpoint folder "
         "(installed plugins of the group infravla.policies are offered anyway)",
     )
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch threads for the rollouts (1: a browser on this machine that draws the viewer with the CPU "
+        "keeps a core; `infravla bench workbench-browser` measured the first image 2.6 s with 1, 3.7 s with 2)",
+    )
     return p.parse_known_args(sys.argv[1:])[0]
 
 
@@ -137,6 +144,30 @@ def viewer(slot: int):
     return LiveViewer(host=options().host, public_host=options().public_host)
 
 
+def preview(slot: int, name: str, sc: Scenario) -> None:
+    """Show ``sc`` in viewer ``slot`` before Run (``recording.preview_scenario``): once per scenario and
+    checkpoint, so a finished rollout stays on show until either changes (``start_job`` marks it)."""
+    v = viewer(slot)
+    key = shown_key(sc, name)
+    if getattr(v, "shown", None) == key:
+        return
+    from infravla.viz.recording import preview_scenario
+
+    spec = policy(name).policy.spec
+    pool = env_pool()
+    k, env = pool.acquire(sc.task, spec.cctv_size, spec.onboard_size)
+    try:
+        preview_scenario(sc, v.uri, env, title=f"{name} on {display_name(sc)}, before Run", tag=name)
+    finally:
+        pool.release(k, env)
+    v.shown = key
+
+
+def shown_key(sc: Scenario, name: str, swap_with: Scenario | None = None) -> tuple:
+    """What a viewer shows: a scenario, a checkpoint and the scenario whose cameras it saw (a swap)."""
+    return (sc.to_json(), name, swap_with.to_json() if swap_with is not None else None)
+
+
 @st.cache_resource
 def env_pool():
     from infravla.viz.jobs import EnvPool
@@ -151,6 +182,11 @@ def warm_up() -> threading.Thread:
     pool = env_pool()
 
     def work():
+        import rerun  # noqa: F401  a few seconds on first import, else paid inside the first rollout
+        import torch
+
+        torch.set_num_threads(options().torch_threads)
+
         from infravla.policy import language
         from infravla.policy.configuration_infravla import InfraVLAConfig
 

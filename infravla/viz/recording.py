@@ -35,7 +35,7 @@ from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.errors import UserError
 from infravla.eval.outcome import describe_instruction, describe_outcome
-from infravla.eval.rollout import EXECUTED_WAYPOINT, rollout
+from infravla.eval.rollout import EXECUTED_WAYPOINT, Step, rollout
 from infravla.files import AtomicFile, atomic_path
 from infravla.plotting import figure_rgb
 from infravla.policy.inputs import policy_inputs
@@ -281,9 +281,12 @@ class RolloutRecorder:
     def _log_frame(self, t: int, obs: dict, pose, info: dict) -> None:
         rr, rec = self.rr, self.rec
         self._time(t)
+        # Raw pixels, not JPEG: the web viewer decodes an encoded image asynchronously and fades the panel
+        # (loading dots) until it has, so at 3+ frames a second on two cores the camera panels stayed faded
+        # for the whole rollout. The file's own compression keeps it small (about 30 KB a step at 128 px).
         for name, img in zip(self.scenario.floorplan.camera_names, obs["cctv"]):
-            rec.log(f"cctv/{name}", rr.EncodedImage(contents=_jpeg(img), media_type="image/jpeg"))
-        rec.log("robot/onboard", rr.EncodedImage(contents=_jpeg(obs["onboard"]), media_type="image/jpeg"))
+            rec.log(f"cctv/{name}", rr.Image(img))
+        rec.log("robot/onboard", rr.Image(obs["onboard"]))
         x, y, yaw = pose
         self._executed.append((x, y))
         rec.log("plan/robot", rr.Points2D(_plan([[x, y]]), radii=fp.ROBOT_RADIUS, colors=[[20, 20, 20]]))
@@ -567,6 +570,21 @@ def record_rollout(
     return rec, recorder.close(), recorder
 
 
+def preview_scenario(scenario: Scenario, live_uri: str, env, title: str | None = None, tag: str | None = None) -> None:
+    """``scenario`` as it stands before a rollout, streamed to a live viewer as a recording of its own: the
+    plan view and every view from the start pose (step 0), laid out as a rollout will be. The workbench
+    shows it before Run, so the viewer has drawn this layout once (in software WebGL, its first recording
+    costs seconds) and the rollout's first image follows the click at once."""
+    obs, info = env.reset(options={"scenario": scenario})
+    recorder = RolloutRecorder(scenario, live_uri=live_uri, title=title, tag=tag, sim=env.config)
+    try:
+        recorder.on_step(Step(0, obs, None, None, tuple(env.pose), info))
+    except BaseException:
+        recorder.abort()
+        raise
+    recorder.close()
+
+
 class RecordingError(UserError, RuntimeError):
     """A recording that cannot be written or read back (a UserError; still a RuntimeError for old callers)."""
 
@@ -588,3 +606,14 @@ def recording_entities(path: str | Path) -> set[str]:
     if r.returncode != 0:
         raise RecordingError(f"cannot read {path}: {r.stderr.strip()[-500:]}")
     return set(re.findall(r"(?<![\w/])(/(?:cctv|robot|plan|metrics|attribution|outcome|scenario)[\w/]*)", r.stdout))
+
+
+def recording_columns(path: str | Path) -> dict[str, set[str]]:
+    """Per entity path of a ``.rrd``, the component columns its chunks hold (``Image:buffer``, ...)."""
+    r = _rerun("rrd", "print", str(path))
+    if r.returncode != 0:
+        raise RecordingError(f"cannot read {path}: {r.stderr.strip()[-500:]}")
+    out: dict[str, set[str]] = {}
+    for entity, cols in re.findall(r" - (/\S*) - data columns: \[([^\]]*)\]", r.stdout):
+        out.setdefault(entity, set()).update(cols.split())
+    return out

@@ -43,6 +43,7 @@ def start_job(
                 checkpoint=name,
             )
         )
+        common.viewer(i).shown = common.shown_key(sc, name, swap_with)  # no preview over it (``common.preview``)
     job = RolloutJob(
         runs,
         max_steps=max_steps,
@@ -288,4 +289,7 @@ def render() -> None:
     for i, col in enumerate(cols):
         with col:
             st.iframe(common.viewer(i).url, height=720)
+    if not running and not blocked:  # the scenario before Run, in the layout the rollout will use
+        for i, name in enumerate(chosen):
+            common.preview(i, name, sc)
     st.fragment(progress, run_every=0.5 if running else None)()
