@@ -709,23 +709,33 @@ def bench_workbench(rollouts: int = 20, steps: int = 60, checkpoint: str | None 
 BENCHES["workbench"] = bench_workbench
 
 
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Two JPEG frames of one picture: equal but for the codec's noise."""
+    return float(np.abs(a.astype(np.int16) - b).mean()) < 1.0
+
+
 def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s: float = 240.0) -> dict:
     """The workbench as a user meets it, in headless Chromium on this machine (software WebGL): the app
-    started as the README says, the Rollout page's Run pressed ``rollouts`` times (the first one cold:
-    it loads the checkpoint and builds the simulator). Per run, from the click:
+    started as the README says, the Rollout page opened and, once its embedded viewer has drawn the
+    scenario's preview (``viewer_ready_s`` after the page was opened), Run pressed ``rollouts`` times; the
+    first one is cold: the app has not run a rollout yet. Per run, from the click:
 
-    - ``first_image_s``: until the embedded viewer first draws the rollout's camera frames (a screenshot of
-      its frame that differs from the one before the click and shows the scene's colours);
+    - ``first_image_s``: until the embedded viewer first draws the rollout's camera frames (a frame of the
+      viewer that differs from the one before the click and shows the scene's colours);
     - ``done_s``: until the page lists the finished rollout (its outcome is shown at the same rerun);
     - ``viewer_lag_s``: how long after that the viewer's picture keeps changing, i.e. how far behind the
-      rollout the viewer has fallen by its end (its latency at the last step, within the screenshot
-      interval);
+      rollout the viewer has fallen by its end (its latency at the last step);
     - requests that left the machine (none expected).
+
+    The frames are the browser's screencast, stamped with the time each was drawn: taking screenshots
+    instead makes a page that draws with the CPU draw extra frames, which slowed it by seconds.
     """
     import subprocess
 
+    import cv2
+
     from infravla.errors import UserError
-    from infravla.viz.browser import APP, Browser, chromium, colour_share, start_workbench, wait_http
+    from infravla.viz.browser import APP, Browser, chromium, colour_share, crop, drawn, start_workbench, wait_http
     from infravla.viz.processes import free_port
 
     if not APP.exists():
@@ -737,6 +747,11 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
     proc = start_workbench(port, tmp / "recordings", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     browser = None
     runs = []
+    toolbar = 32  # the viewer's top bar: its latency counter changes without any new data
+
+    def view(image: bytes, rect: dict, scale: float = 1.0):
+        return crop(image, rect, scale)[int(toolbar * scale) :]
+
     try:
         wait_http(f"http://127.0.0.1:{port}/_stcore/health", 90, "the workbench")
         browser = Browser(cdp)
@@ -748,31 +763,57 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
         page_s = time.perf_counter() - t_open
         browser.click("label", "Rollout", prefix=True)
         run_button = browser.find_js("button", "Run", enabled=True)
+        browser.wait_js("Boolean(document.querySelector('iframe'))", 60, "the embedded viewer")
+        deadline = time.perf_counter() + 120
+        while True:  # until the viewer draws the scenario's preview, as a user sees it before pressing Run
+            shot = view(browser.screenshot(), browser.viewer_rect() or {"x": 0, "y": 0, "width": 0, "height": 0})
+            if drawn(shot) and colour_share(shot) > 0.01:
+                break
+            if time.perf_counter() > deadline:
+                raise TimeoutError("the embedded viewer drew no preview of the scenario within 120 s")
+            time.sleep(0.3)
+        ready_s = time.perf_counter() - t_open
+        if os.environ.get("INFRAVLA_BENCH_SHOTS"):  # what the viewer showed before the first Run
+            cv2.imwrite(os.path.join(os.environ["INFRAVLA_BENCH_SHOTS"], "preview.png"), shot)
+        runs_js = "Number((document.body.innerText.match(/Earlier rollouts \\((\\d+)\\)/) || [0, 0])[1])"
         for i in range(rollouts):
             browser.wait_js(f"Boolean({run_button})", 120, "Run")
-            browser.wait_js("Boolean(document.querySelector('iframe'))", 60, "the embedded viewer")
-            time.sleep(2.0)  # let the viewer settle on whatever it shows before the click
             rect = browser.viewer_rect()
-            before = browser.screenshot(clip=rect)
-            runs_js = "Number((document.body.innerText.match(/Earlier rollouts \\((\\d+)\\)/) || [0, 0])[1])"
+            # the viewer idle on what it shows (the preview, or the last run), as before a user's click: its
+            # picture unchanged for 2 s (at most 30 s of waiting)
+            still, last_shot, t_end = time.perf_counter(), None, time.perf_counter() + 30
+            while time.perf_counter() - still < 2.0 and time.perf_counter() < t_end:
+                shot = view(browser.screenshot(), rect)
+                if last_shot is None or shot.shape != last_shot.shape or not _same(shot, last_shot):
+                    still, last_shot = time.perf_counter(), shot
+                time.sleep(0.5)
             n_before = browser.js(runs_js)
+            browser.start_screencast()
+            time.sleep(1.0)
+            shots = browser.frames()  # the frame on show before the click, at the screencast's scale
+            if not shots:
+                raise RuntimeError("the browser sent no screencast frame")
+            before = view(shots[-1][1], rect, shots[-1][2])
             browser.js(f"{run_button}.click()")
-            t0 = time.perf_counter()
+            t0 = time.time()  # screencast frames are stamped in wall-clock seconds
             first = done = None
-            last_png, last_change = before, None
-            deadline = t0 + timeout_s
-            while time.perf_counter() < deadline:
-                png = browser.screenshot(clip=browser.viewer_rect() or rect)
-                now = time.perf_counter() - t0
-                if png != last_png:
-                    last_png, last_change = png, now
-                if first is None and png != before and colour_share(png) > 0.01:
-                    first = now
+            last, last_change = before, None
+            while time.time() < t0 + timeout_s:
+                for stamp, image, scale in browser.frames():
+                    img = view(image, rect, scale)
+                    if img.shape == last.shape and _same(img, last):
+                        continue
+                    last, last_change = img, stamp - t0
+                    if first is None and not (img.shape == before.shape and _same(img, before)):
+                        if colour_share(img) > 0.01:
+                            first = stamp - t0
+                now = time.time() - t0
                 if done is None and browser.js(runs_js) > n_before:  # the history lists the finished run
                     done = now
-                if done is not None and last_change is not None and now - max(last_change, done) > settle_s:
+                if done is not None and now - max(last_change or 0.0, done) > settle_s:
                     break
                 time.sleep(0.2)
+            browser.stop_screencast()
             steps = browser.js("((document.body.innerText.match(/after (\\d+) steps/) || [])[1]) || null")
             runs.append(
                 {
@@ -798,11 +839,13 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
     return {
         "renderer": "headless Chromium with software WebGL (SwiftShader)",
         "page_load_s": round(page_s, 2),
+        "viewer_ready_s": round(ready_s, 2),
         "runs": runs,
+        "first_image_s_cold": runs[0]["first_image_s"],
         "first_image_s_warm": warm[-1]["first_image_s"],
         "viewer_lag_s_warm": warm[-1]["viewer_lag_s"],
         "requests_off_machine": away,
-        "targets": "first image <= 3 s, viewer latency <= 2 s, no request off the machine",
+        "targets": "first image <= 3 s (cold and warm), viewer latency <= 2 s, no request off the machine",
     }
 
 

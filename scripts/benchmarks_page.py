@@ -133,12 +133,15 @@ BENCHES = (
     Bench(
         "workbench-browser",
         "The workbench in a browser",
-        "Headless Chromium with software WebGL: the app started as the README says, its Rollout page's "
-        "Run pressed twice (the first time cold). From the click to the embedded viewer's first camera "
-        "image, to the listed outcome, how long the viewer's picture keeps changing after that (its lag "
-        "at the rollout's end), and every request that left the machine. The viewer draws with the CPU "
-        "here, so it competes with the rollout for the two cores.",
+        "Headless Chromium with software WebGL: the app started as the README says, its Rollout page "
+        "opened, and once the viewer has drawn the scenario's preview and gone idle, Run pressed twice (the "
+        "first time cold: the app's first rollout). From the click to the embedded viewer's first camera "
+        "image (the browser's own screencast frames, stamped when drawn), to the listed outcome, how long "
+        "the viewer's picture keeps changing after that (its lag at the rollout's end), and every request "
+        "that left the machine. The viewer draws with the CPU here, so it competes with the rollout for "
+        "the two cores.",
         (
+            Target("first_image_s_cold", "<=", 3.0, "issue 37"),
             Target("first_image_s_warm", "<=", 3.0, "issue 37"),
             Target("viewer_lag_s_warm", "<=", 2.0, "issue 37"),
             Target("requests_off_machine", "==", [], "the workbench sends no traffic off the machine"),

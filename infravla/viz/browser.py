@@ -23,6 +23,7 @@ import numpy as np
 
 APP = Path(__file__).resolve().parents[2] / "workbench" / "app.py"  # in a repository clone
 # Where a page's requests may go without leaving this machine.
+SCREENCAST_WIDTH = 800  # px: the frames ``Browser.frames`` returns
 LOCAL = ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:", "about:", "chrome-extension:")
 
 FLAGS = [
@@ -69,10 +70,26 @@ def start_workbench(port: int, recordings: str | Path, **popen) -> subprocess.Po
     )  # fmt: skip
 
 
-def colour_share(png: bytes) -> float:
-    """Share of a screenshot's pixels in saturated colour. The viewer's own screens (welcome, waiting) are
+def crop(image: bytes, rect: dict, scale: float = 1.0) -> np.ndarray:
+    """The BGR pixels of a viewport image (PNG or JPEG) inside ``rect`` (CSS pixels, as ``viewer_rect``);
+    ``scale``: the image's pixels per CSS pixel."""
+    img = cv2.imdecode(np.frombuffer(image, np.uint8), cv2.IMREAD_COLOR)
+    x0, y0 = max(0, int(rect["x"] * scale)), max(0, int(rect["y"] * scale))
+    return img[y0 : int((rect["y"] + rect["height"]) * scale), x0 : int((rect["x"] + rect["width"]) * scale)]
+
+
+def drawn(img: np.ndarray) -> bool:
+    """Whether a frame region shows a drawn page (text, panels) rather than a blank, still-loading one."""
+    if img.size == 0:
+        return False
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return float((np.abs(grey.astype(np.int16) - int(np.median(grey))) > 24).mean()) > 0.01
+
+
+def colour_share(png) -> float:
+    """Share of a screenshot's pixels (PNG bytes or a BGR array) in saturated colour. The viewer's own screens (welcome, waiting) are
     grey; the rollout's ceiling views and plan view carry the coloured objects, paths and waypoints."""
-    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    img = png if isinstance(png, np.ndarray) else cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
     return float(((hsv[..., 1] > 80) & (hsv[..., 2] > 60)).mean())
 
@@ -152,6 +169,32 @@ class Browser:
         if clip:
             params["clip"] = {**clip, "scale": 1}
         return base64.b64decode(self.send("Page.captureScreenshot", **params)["data"])
+
+    def start_screencast(self) -> None:
+        """Frames as the page's compositor draws them (``frames``), each with the time it was drawn: unlike
+        ``screenshot``, watching this way forces no extra frame on a page that draws with the CPU."""
+        self.events = [e for e in self.events if e.get("method") != "Page.screencastFrame"]
+        # small JPEG frames: encoding full-size PNGs cost the CPU-drawn page time of its own
+        self.send("Page.startScreencast", format="jpeg", quality=80, maxWidth=SCREENCAST_WIDTH, everyNthFrame=1)
+
+    def frames(self) -> list[tuple[float, bytes, float]]:
+        """The screencast frames drawn since the last call, as (wall-clock time drawn, JPEG of the viewport,
+        its scale: frame pixels per CSS pixel), each acknowledged so the browser sends the next."""
+        self.send("Runtime.evaluate", expression="0")  # collects the events that arrived meanwhile
+        got = [e for e in self.events if e.get("method") == "Page.screencastFrame"]
+        self.events = [e for e in self.events if e.get("method") != "Page.screencastFrame"]
+        out = []
+        for e in got:
+            p = e["params"]
+            self.send("Page.screencastFrameAck", sessionId=p["sessionId"])
+            m = p["metadata"]
+            img = base64.b64decode(p["data"])
+            width = cv2.imdecode(np.frombuffer(img, np.uint8), cv2.IMREAD_GRAYSCALE).shape[1]
+            out.append((float(m["timestamp"]), img, width / float(m["deviceWidth"])))
+        return out
+
+    def stop_screencast(self) -> None:
+        self.send("Page.stopScreencast")
 
     def requested_urls(self) -> list[str]:
         """Every URL the page (and its same-process iframes) asked for since ``Network.enable``."""
