@@ -5,6 +5,7 @@ Skipped when no chromium is installed (``apt-get install -y chromium``), unless
 INFRAVLA_REQUIRE_BROWSER=1 (CI sets it), where a missing browser is a failure.
 """
 
+import json
 import os
 import subprocess
 import time
@@ -125,6 +126,17 @@ def test_workbench_in_a_real_browser(tmp_path):
         browser.click("label", "Scenario", prefix=True)
         browser.wait_js("document.body.innerText.includes('Target object')", 60, "the Scenario page")
         assert f"Current scenario: {name}" in browser.js("document.body.innerText")
+        # the embedded viewer's usage analytics are off (its own setting, in its origin's localStorage), so it
+        # sends nothing and shows no first-visit notice; a small file of that origin reads the setting
+        browser.click("label", "Rollout", prefix=True)
+        src = browser.wait_js(
+            "([...document.querySelectorAll('iframe')].find(e => e.src.includes('url=rerun')) || {}).src",
+            60,
+            "the viewer",
+        )
+        browser.send("Page.navigate", url=browser.js(f"new URL({src!r}).origin") + "/favicon.ico")
+        config = browser.wait_js("localStorage.getItem('rerun_config')", 30, "the viewer's settings")
+        assert json.loads(config)["analytics_enabled"] is False, config
     finally:
         if browser is not None:
             browser.close()

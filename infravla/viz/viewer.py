@@ -86,9 +86,26 @@ _EXTERNAL_TAGS = re.compile(
 _HOP_HEADERS = {"connection", "keep-alive", "transfer-encoding", "content-length"}
 
 
+# Run first on the viewer's page: its usage analytics off (the setting the viewer itself keeps in
+# localStorage under "rerun_config", written as its Settings would), so it never sends any and shows no
+# first-visit notice over the panels.
+_ANALYTICS_OFF = """<script>
+      try {
+        const c = JSON.parse(localStorage.getItem("rerun_config") || "null") || {
+          analytics_id: Array.from({ length: 32 }, () => Math.floor(Math.random() * 16).toString(16)).join(""),
+          metadata: {},
+        };
+        c.analytics_enabled = false;
+        localStorage.setItem("rerun_config", JSON.stringify(c));
+      } catch (e) {}
+    </script>"""
+
+
 def local_page(html: str) -> str:
-    """The web viewer's index page without the tags that load anything from another host."""
-    return _EXTERNAL_TAGS.sub("", html)
+    """The web viewer's index page without the tags that load anything from another host, and with its
+    analytics turned off before it starts."""
+    html = _EXTERNAL_TAGS.sub("", html)
+    return html.replace("<head>", "<head>\n    " + _ANALYTICS_OFF, 1)
 
 
 class _LocalPage(ThreadingHTTPServer):
