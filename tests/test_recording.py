@@ -159,9 +159,16 @@ def test_every_viewer_panel_names_its_checkpoint():
     def views(c):  # every view in the blueprint's container tree
         return [c] if hasattr(c, "origin") else [v for k in c.contents for v in views(k)]
 
-    root = blueprint("semantic-stage2 on semantic-test-000-barrel", tag="semantic-stage2").root_container
-    panels = [str(v.name) for v in views(root)]
-    assert len(panels) >= 7 and all(n.startswith("semantic-stage2 · ") for n in panels), panels
+    for attribution in (None, "tokens", "pixels"):
+        bp = blueprint("semantic-stage2 on semantic-test-000-barrel", tag="semantic-stage2", attribution=attribution)
+        panels = [str(v.name) for v in views(bp.root_container)]
+        assert len(panels) >= 7 and all(n.startswith("semantic-stage2 · ") for n in panels), panels
+        origins = {str(v.origin) for v in views(bp.root_container)}
+        # no panel that would say "No data available" all along: attribution panels only where it is logged
+        want = {None: set(), "tokens": {"attribution/heatmaps", "attribution/shares"}}.get(
+            attribution, {"attribution/pixel_heatmaps", "attribution/pixel_shares"}
+        )
+        assert {o for o in origins if "attribution" in o} == want, origins
 
 
 def test_the_viewer_serves_saved_recordings_by_file_name_only(tmp_path):

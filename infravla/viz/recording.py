@@ -87,36 +87,35 @@ def waypoints_world(pose, wp: np.ndarray) -> np.ndarray:
     return np.stack([x + c * wp[:, 0] - s * wp[:, 1], y + s * wp[:, 0] + c * wp[:, 1]], 1)
 
 
-def blueprint(title: str = "rollout", tag: str | None = None, cameras: tuple[str, ...] = CAMERAS):
+def blueprint(
+    title: str = "rollout", tag: str | None = None, cameras: tuple[str, ...] = CAMERAS, attribution: str | None = None
+):
     """The ceiling views (the facility's ``cameras``, the paper's four by default) and the on-board view on
     the left; plan view and time series on the right.
 
     ``tag`` (the checkpoint's name) leads every panel's name, so each of two viewers side by side says
-    whose rollout it shows even where a panel is narrow; without one, ``title`` names the plan view."""
+    whose rollout it shows even where a panel is narrow; without one, ``title`` names the plan view.
+    ``attribution`` adds its heat map and shares: ``"tokens"`` (over an InfraVLA model's tokens) or
+    ``"pixels"`` (over any policy's ceiling pixels); without it there is no panel that would stay empty."""
     import rerun.blueprint as rrb
 
+    if attribution not in (None, "tokens", "pixels"):
+        raise ValueError(f"attribution: None, 'tokens' or 'pixels', got {attribution!r}")
     lead = f"{tag} · " if tag else ""
     cams = [rrb.Spatial2DView(origin=f"cctv/{n}", name=f"{lead}ceiling {n}") for n in cameras]
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Grid(*cams),
-                rrb.Horizontal(
-                    rrb.Spatial2DView(origin="robot/onboard", name=f"{lead}on-board"),
-                    rrb.Spatial2DView(origin="attribution/heatmaps", name=f"{lead}attribution over CCTV tokens"),
-                ),
-                row_shares=[2, 1],
-            ),
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="plan", name=f"{tag} · plan view" if tag else f"plan view: {title}"),
-                rrb.TimeSeriesView(origin="metrics", name=f"{lead}speed, distance to goal, clearance"),
-                rrb.TimeSeriesView(origin="attribution/shares", name=f"{lead}attribution shares"),
-                row_shares=[2, 1, 1],
-            ),
-            column_shares=[1, 1],
-        ),
-        collapse_panels=True,
-    )
+    onboard = rrb.Spatial2DView(origin="robot/onboard", name=f"{lead}on-board")
+    plan = rrb.Spatial2DView(origin="plan", name=f"{tag} · plan view" if tag else f"plan view: {title}")
+    metrics = rrb.TimeSeriesView(origin="metrics", name=f"{lead}speed, distance to goal, clearance")
+    if attribution is None:
+        left = rrb.Vertical(rrb.Grid(*cams, onboard))
+        right = rrb.Vertical(plan, metrics, row_shares=[2, 1])
+    else:
+        over, where = ("pixels", "pixel_") if attribution == "pixels" else ("tokens", "")
+        heat = rrb.Spatial2DView(origin=f"attribution/{where}heatmaps", name=f"{lead}attribution over CCTV {over}")
+        shares = rrb.TimeSeriesView(origin=f"attribution/{where}shares", name=f"{lead}attribution shares")
+        left = rrb.Vertical(rrb.Grid(*cams), rrb.Horizontal(onboard, heat), row_shares=[2, 1])
+        right = rrb.Vertical(plan, metrics, shares, row_shares=[2, 1, 1])
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]), collapse_panels=True)
 
 
 @dataclass
@@ -191,9 +190,10 @@ class RolloutRecorder:
                 self.save.parent.mkdir(parents=True, exist_ok=True)
                 self._file = AtomicFile(self.save)
                 sinks.insert(0, rr.FileSink(str(self._file.tmp)))
-            self.rec.set_sinks(
-                *sinks, default_blueprint=blueprint(self.title, self.tag, self.scenario.floorplan.camera_names)
-            )
+            self.rec.set_sinks(*sinks)
+            # active, not only the default: the viewer keeps one layout per application, and this recording's
+            # (its checkpoint in every title, attribution panels or none) must replace the last one's
+            self.rec.send_blueprint(self.layout(self._attribution_kind()), make_active=True, make_default=True)
         except (RuntimeError, OSError) as e:
             self.rec = None
             if self._file is not None:
@@ -202,6 +202,16 @@ class RolloutRecorder:
         self._executed: list[tuple[float, float]] = []
         self.first_frame_logged = False
         self._log_static()
+
+    def layout(self, attribution: str | None = None):
+        """This rollout's viewer layout (``blueprint``), with the attribution panels of that kind."""
+        return blueprint(self.title, self.tag, self.scenario.floorplan.camera_names, attribution)
+
+    def _attribution_kind(self) -> str | None:
+        """What the attribution panels show: None where this rollout logs no attribution."""
+        if not (self.attribution_every and self._attributable()):
+            return None
+        return "tokens" if self.model is not None else "pixels"
 
     # --- static geometry, logged once ---------------------------------------------------------
     def _log_static(self) -> None:
@@ -458,10 +468,12 @@ def append_attribution(
     save: str | Path | None = None,
     live_uri: str | None = None,
     facility: fp.Facility = fp.PAPER,
+    layout=None,
 ) -> Path | None:
     """Log one step's attribution (over the tokens, or a ``PixelAttribution`` over the ceiling pixels) into
     an existing recording (same recording id: the viewer merges it, and ``rerun run.rrd
-    run.attribution.rrd`` shows both); saved atomically to ``save``."""
+    run.attribution.rrd`` shows both); saved atomically to ``save``. ``layout``: a blueprint made active in
+    the live viewer (the recorder's ``layout`` with attribution panels, when the rollout had none)."""
     import rerun as rr
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
@@ -475,6 +487,8 @@ def append_attribution(
     if not sinks:
         return None
     rec.set_sinks(*sinks)
+    if layout is not None and live_uri:
+        rec.send_blueprint(layout, make_active=True, make_default=True)
     rec.set_time("step", sequence=t)
     rec.set_time("sim_time", duration=t / fp.DECISION_HZ)
     write_attribution(rec, att, seen, facility)

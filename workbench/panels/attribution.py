@@ -165,6 +165,7 @@ def render() -> None:
                 save=side,
                 live_uri=common.viewer(0).uri,
                 facility=scenario.floorplan,
+                layout=state.recorder.layout("pixels" if hasattr(att, "patch_maps") else "tokens"),
             )
             st.success(
                 f"logged at step {t} into the live viewer"
