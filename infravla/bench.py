@@ -710,8 +710,9 @@ BENCHES["workbench"] = bench_workbench
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
-    """Two JPEG frames of one picture: equal but for the codec's noise."""
-    return float(np.abs(a.astype(np.int16) - b).mean()) < 1.0
+    """Two JPEG frames of one picture: at most a few pixels apart by more than the codec's noise, so that
+    a robot marker moving a few pixels counts as a change."""
+    return int(np.count_nonzero(np.abs(a.astype(np.int16) - b).max(axis=2) > 32)) <= 4
 
 
 def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s: float = 240.0) -> dict:
@@ -765,8 +766,10 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
         run_button = browser.find_js("button", "Run", enabled=True)
         browser.wait_js("Boolean(document.querySelector('iframe'))", 60, "the embedded viewer")
         deadline = time.perf_counter() + 120
+        rect = {"x": 0, "y": 0, "width": 0, "height": 0}  # until the viewer's frame is laid out
         while True:  # until the viewer draws the scenario's preview, as a user sees it before pressing Run
-            shot = view(browser.screenshot(), browser.viewer_rect() or {"x": 0, "y": 0, "width": 0, "height": 0})
+            rect = browser.viewer_rect() or rect
+            shot = view(browser.screenshot(), rect)
             if drawn(shot) and colour_share(shot) > 0.01:
                 break
             if time.perf_counter() > deadline:
@@ -778,7 +781,7 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
         runs_js = "Number((document.body.innerText.match(/Earlier rollouts \\((\\d+)\\)/) || [0, 0])[1])"
         for i in range(rollouts):
             browser.wait_js(f"Boolean({run_button})", 120, "Run")
-            rect = browser.viewer_rect()
+            rect = browser.viewer_rect() or rect
             # the viewer idle on what it shows (the preview, or the last run), as before a user's click: its
             # picture unchanged for 2 s (at most 30 s of waiting)
             still, last_shot, t_end = time.perf_counter(), None, time.perf_counter() + 30

@@ -143,6 +143,10 @@ def test_the_live_viewer_page_loads_nothing_from_another_host():
         page = urllib.request.urlopen(v.url, timeout=30).read().decode()
         assert "re_viewer" in page  # the viewer itself is there
         assert not re.findall(r"(?:src|href)=\"(https?://[^\"]+)\"", page)
+        # its analytics turned off by the first script on the page, before the viewer's own
+        head = page.index("<head")
+        assert page.index("analytics_enabled = false", head) < page.index("<script", head + 1) + 400
+        assert page.index("analytics_enabled = false") < page.index("re_viewer")
         assert "manifest_url=" in v.url and "127.0.0.1" in v.url.split("manifest_url=")[1].replace("%3A", ":")
         with urllib.request.urlopen(f"http://127.0.0.1:{v.web_port}/examples_manifest.json", timeout=10) as r:
             assert r.read() == b"[]"

@@ -23,6 +23,13 @@ from infravla.viz.session import SESSION_ID, load_session, new_session_id, save_
 DEFAULTS = {"semantic": ("semantic-stage2", "semantic-stage1"), "spatial": ("spatial-stage2", "spatial-stage1")}
 
 
+def _positive(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be 1 or more, got {n}")
+    return n
+
+
 def options() -> argparse.Namespace:
     """``streamlit run workbench/app.py -- --host 0.0.0.0`` exposes the viewers (deliberately)."""
     p = argparse.ArgumentParser(prog="workbench")
@@ -39,10 +46,10 @@ def options() -> argparse.Namespace:
     )
     p.add_argument(
         "--torch-threads",
-        type=int,
+        type=_positive,
         default=1,
-        help="torch threads for the rollouts (1: a browser on this machine that draws the viewer with the CPU "
-        "keeps a core; `infravla bench workbench-browser` measured the first image 2.6 s with 1, 3.7 s with 2)",
+        help="torch threads of the app process (rollouts, attribution): 1 leaves a core to a browser on this "
+        "machine that draws the viewer with the CPU; with the browser elsewhere, 2 runs rollouts faster",
     )
     return p.parse_known_args(sys.argv[1:])[0]
 
@@ -144,28 +151,65 @@ def viewer(slot: int):
     return LiveViewer(host=options().host, public_host=options().public_host)
 
 
-def preview(slot: int, name: str, sc: Scenario) -> None:
-    """Show ``sc`` in viewer ``slot`` before Run (``recording.preview_scenario``): once per scenario and
-    checkpoint, so a finished rollout stays on show until either changes (``start_job`` marks it)."""
+def preview(slot: int, name: str, sc: Scenario, attribution_every: int = 0) -> None:
+    """Show ``sc`` in viewer ``slot`` before Run (``recording.preview_scenario``), in the layout a rollout
+    of ``name`` with that attribution setting will have: once per scenario, checkpoint and layout for this
+    tab, so a rollout this page ran stays on show until one of them changes (``mark_shown``). Never while
+    a rollout of any tab streams into that viewer (the viewers are shared). A preview that fails leaves a
+    line on the page, not an error: it is a convenience."""
     v = viewer(slot)
-    key = shown_key(sc, name)
-    if getattr(v, "shown", None) == key:
+    kind = attribution_kind(name, attribution_every)
+    key = shown_key(sc, name, attribution=kind)
+    if getattr(v, "shown", {}).get(session_id()) == key or viewer_busy(v.uri):
         return
     from infravla.viz.recording import preview_scenario
 
-    spec = policy(name).policy.spec
-    pool = env_pool()
-    k, env = pool.acquire(sc.task, spec.cctv_size, spec.onboard_size)
     try:
-        preview_scenario(sc, v.uri, env, title=f"{name} on {display_name(sc)}, before Run", tag=name)
-    finally:
+        spec = policy(name).policy.spec
+        pool = env_pool()
+        k, env = pool.acquire(sc.task, spec.cctv_size, spec.onboard_size)
+        try:
+            preview_scenario(
+                sc, v.uri, env, title=f"{name} on {display_name(sc)}, before Run", tag=name, attribution=kind
+            )
+        except BaseException:
+            env.close()  # not back into the pool: a reset that failed may have left it half-built
+            raise
         pool.release(k, env)
-    v.shown = key
+    except Exception as e:
+        st.caption(f"The viewer shows no preview of the scenario ({type(e).__name__}: {e}); Run still works.")
+    mark_shown(slot, key)  # also after a failure: not retried at every rerun
 
 
-def shown_key(sc: Scenario, name: str, swap_with: Scenario | None = None) -> tuple:
-    """What a viewer shows: a scenario, a checkpoint and the scenario whose cameras it saw (a swap)."""
-    return (sc.to_json(), name, swap_with.to_json() if swap_with is not None else None)
+def mark_shown(slot: int, key: tuple) -> None:
+    """Note what this tab last put into viewer ``slot`` (``shown_key``)."""
+    v = viewer(slot)
+    v.shown = {**getattr(v, "shown", {}), session_id(): key}
+
+
+def shown_key(sc: Scenario, name: str, swap_with: Scenario | None = None, attribution: str | None = None) -> tuple:
+    """What a viewer shows: a scenario, a checkpoint, the scenario whose cameras it saw (a swap) and the
+    kind of attribution panels. A swap rollout's key differs from the Rollout page's, so that page
+    previews its own scenario over a swap."""
+    return (sc.to_json(), name, swap_with.to_json() if swap_with is not None else None, attribution)
+
+
+def attribution_kind(name: str, every: int) -> str | None:
+    """The attribution panels a rollout of ``name`` with "attribution every N steps" = ``every`` logs:
+    ``"tokens"`` (an InfraVLA model with CCTV), ``"pixels"`` (another policy that reads the ceiling
+    views) or None (``RolloutRecorder``'s own choice)."""
+    if not every:
+        return None
+    d = policy(name)
+    m = model_of(d)
+    if m is not None:
+        return "tokens" if m.cfg.use_cctv else None
+    return "pixels" if d.policy.spec.reads_cctv else None
+
+
+def viewer_busy(uri: str) -> bool:
+    """Whether a running rollout of any tab streams into the viewer at ``uri``."""
+    return any(not j.done and any(r.live_uri == uri for r in j.runs) for j in list(_jobs().values()))
 
 
 @st.cache_resource

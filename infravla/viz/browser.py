@@ -23,8 +23,9 @@ import numpy as np
 
 APP = Path(__file__).resolve().parents[2] / "workbench" / "app.py"  # in a repository clone
 # Where a page's requests may go without leaving this machine.
-SCREENCAST_WIDTH = 800  # px: the frames ``Browser.frames`` returns
 LOCAL = ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:", "about:", "chrome-extension:")
+
+SCREENCAST_WIDTH = 800  # px: the width of the frames ``Browser.frames`` returns
 
 FLAGS = [
     "--headless",

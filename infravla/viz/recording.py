@@ -382,9 +382,9 @@ class RolloutRecorder:
         text = describe_outcome(record) + f"\n\nClosest distance to a shelf: {record.shelf_clearance_m:.2f} m."
         self.rec.log("outcome", self.rr.TextDocument(text, media_type="text/markdown"))
 
-    def close(self) -> Saved:
-        """Flush, finish the file under its real name and copy it to ``latest``."""
-        self._flush(60.0)
+    def close(self, flush_s: float = 60.0) -> Saved:
+        """Flush (waiting at most ``flush_s``), finish the file under its real name and copy it to ``latest``."""
+        self._flush(flush_s)
         self._release()
         if self._file is None:
             return Saved(None, None)
@@ -584,19 +584,29 @@ def record_rollout(
     return rec, recorder.close(), recorder
 
 
-def preview_scenario(scenario: Scenario, live_uri: str, env, title: str | None = None, tag: str | None = None) -> None:
+def preview_scenario(
+    scenario: Scenario,
+    live_uri: str,
+    env,
+    title: str | None = None,
+    tag: str | None = None,
+    attribution: str | None = None,
+) -> None:
     """``scenario`` as it stands before a rollout, streamed to a live viewer as a recording of its own: the
-    plan view and every view from the start pose (step 0), laid out as a rollout will be. The workbench
-    shows it before Run, so the viewer has drawn this layout once (in software WebGL, its first recording
-    costs seconds) and the rollout's first image follows the click at once."""
+    plan view and every view from the start pose (step 0), laid out as a rollout will be (``attribution``:
+    the kind of its attribution panels, see ``blueprint``). The workbench shows it before Run: what the
+    user is about to run, and the viewer has drawn that layout once (in software WebGL, its first
+    recording costs seconds)."""
     obs, info = env.reset(options={"scenario": scenario})
     recorder = RolloutRecorder(scenario, live_uri=live_uri, title=title, tag=tag, sim=env.config)
     try:
+        if attribution is not None:
+            recorder.rec.send_blueprint(recorder.layout(attribution), make_active=True, make_default=True)
         recorder.on_step(Step(0, obs, None, None, tuple(env.pose), info))
     except BaseException:
         recorder.abort()
         raise
-    recorder.close()
+    recorder.close(flush_s=5.0)
 
 
 class RecordingError(UserError, RuntimeError):

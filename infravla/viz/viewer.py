@@ -83,6 +83,7 @@ _EXTERNAL_TAGS = re.compile(
     r"<link[^>]*(?:fonts\.googleapis\.com|fonts\.gstatic\.com)[^>]*>|<script[^>]*src=\"https?://[^>]*>\s*</script>",
     re.IGNORECASE,
 )
+_HEAD = re.compile(r"<head(?:\s[^>]*)?>", re.IGNORECASE)
 _HOP_HEADERS = {"connection", "keep-alive", "transfer-encoding", "content-length"}
 
 
@@ -105,7 +106,10 @@ def local_page(html: str) -> str:
     """The web viewer's index page without the tags that load anything from another host, and with its
     analytics turned off before it starts."""
     html = _EXTERNAL_TAGS.sub("", html)
-    return html.replace("<head>", "<head>\n    " + _ANALYTICS_OFF, 1)
+    head = _HEAD.search(html)
+    if head is None:  # a page without a head: the script first, before whatever the page runs
+        return _ANALYTICS_OFF + html
+    return html[: head.end()] + "\n    " + _ANALYTICS_OFF + html[head.end() :]
 
 
 class _LocalPage(ThreadingHTTPServer):

@@ -43,7 +43,8 @@ def start_job(
                 checkpoint=name,
             )
         )
-        common.viewer(i).shown = common.shown_key(sc, name, swap_with)  # no preview over it (``common.preview``)
+        # no preview over it (``common.preview``) until the scenario, checkpoint or layout changes
+        common.mark_shown(i, common.shown_key(sc, name, swap_with, common.attribution_kind(name, attribution_every)))
     job = RolloutJob(
         runs,
         max_steps=max_steps,
@@ -291,5 +292,5 @@ def render() -> None:
             st.iframe(common.viewer(i).url, height=720)
     if not running and not blocked:  # the scenario before Run, in the layout the rollout will use
         for i, name in enumerate(chosen):
-            common.preview(i, name, sc)
+            common.preview(i, name, sc, attr)
     st.fragment(progress, run_every=0.5 if running else None)()
