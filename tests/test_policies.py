@@ -3,6 +3,7 @@ verdicts, and policies that answer wrongly ending in one line and exit 2 with no
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -220,18 +221,44 @@ def test_the_examples_get_the_verdicts_they_deserve(tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["blind"] is True and blind.is_file()
     verdicts = {}
-    for ref, closed_loop in (
+    refs = (
         ("examples.rule_based:make", "1"),
         ("examples.rule_based:make(look=False)", "0"),
         ("examples.tiny_cnn:make", "1"),
         (f"examples.tiny_cnn:make(weights='{blind}')", "0"),
-    ):
-        r = _cli("-m", "infravla.cli", "probe", "--checkpoint", ref, "--task", "spatial", "--data", data,
-                 "--closed-loop", closed_loop, "--quiet", "--json")  # fmt: skip
-        assert r.returncode in (0, 1), r.stderr
+    )
+    # the four probes at once, one torch thread each: they are independent, and mostly start-up and
+    # simulation on one core
+    probe = [
+        sys.executable,
+        "-m",
+        "infravla.cli",
+        "probe",
+        "--task",
+        "spatial",
+        "--data",
+        str(data),
+        "--quiet",
+        "--json",
+    ]
+    one_thread = {**os.environ, "OMP_NUM_THREADS": "1"}
+    procs = [
+        subprocess.Popen(
+            [*probe, "--checkpoint", ref, "--closed-loop", loop],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=one_thread,
+        )
+        for ref, loop in refs
+    ]
+    for (ref, _), proc in zip(refs, procs):
+        out, err = proc.communicate(timeout=900)
+        assert proc.returncode in (0, 1), err
         verdicts[ref.split("(")[0] + ("(blind)" if "look=False" in ref or "blind" in ref else "")] = (
-            r.returncode,
-            json.loads(r.stdout)["verdict"],
+            proc.returncode,
+            json.loads(out)["verdict"],
         )
     assert verdicts == {
         "examples.rule_based:make": (0, "uses_cameras"),
