@@ -750,7 +750,7 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
     runs = []
     toolbar = 32  # the viewer's top bar: its latency counter changes without any new data
 
-    def view(image: bytes, rect: dict, scale: float = 1.0):
+    def view(image, rect: dict, scale: float = 1.0):
         return crop(image, rect, scale)[int(toolbar * scale) :]
 
     try:

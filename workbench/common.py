@@ -197,14 +197,10 @@ def shown_key(sc: Scenario, name: str, swap_with: Scenario | None = None, attrib
 def attribution_kind(name: str, every: int) -> str | None:
     """The attribution panels a rollout of ``name`` with "attribution every N steps" = ``every`` logs:
     ``"tokens"`` (an InfraVLA model with CCTV), ``"pixels"`` (another policy that reads the ceiling
-    views) or None (``RolloutRecorder``'s own choice)."""
-    if not every:
-        return None
-    d = policy(name)
-    m = model_of(d)
-    if m is not None:
-        return "tokens" if m.cfg.use_cctv else None
-    return "pixels" if d.policy.spec.reads_cctv else None
+    views) or None (``recording.attribution_panels``, the recorder's own choice)."""
+    from infravla.viz.recording import attribution_panels
+
+    return attribution_panels(policy(name), every)
 
 
 def viewer_busy(uri: str) -> bool:

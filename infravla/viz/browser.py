@@ -71,10 +71,15 @@ def start_workbench(port: int, recordings: str | Path, **popen) -> subprocess.Po
     )  # fmt: skip
 
 
-def crop(image: bytes, rect: dict, scale: float = 1.0) -> np.ndarray:
-    """The BGR pixels of a viewport image (PNG or JPEG) inside ``rect`` (CSS pixels, as ``viewer_rect``);
-    ``scale``: the image's pixels per CSS pixel."""
-    img = cv2.imdecode(np.frombuffer(image, np.uint8), cv2.IMREAD_COLOR)
+def decode(image) -> np.ndarray:
+    """BGR pixels of a PNG or JPEG (bytes); an array is returned as it is."""
+    return image if isinstance(image, np.ndarray) else cv2.imdecode(np.frombuffer(image, np.uint8), cv2.IMREAD_COLOR)
+
+
+def crop(image, rect: dict, scale: float = 1.0) -> np.ndarray:
+    """The BGR pixels of a viewport image (PNG or JPEG bytes, or decoded) inside ``rect`` (CSS pixels, as
+    ``viewer_rect``); ``scale``: the image's pixels per CSS pixel."""
+    img = decode(image)
     x0, y0 = max(0, int(rect["x"] * scale)), max(0, int(rect["y"] * scale))
     return img[y0 : int((rect["y"] + rect["height"]) * scale), x0 : int((rect["x"] + rect["width"]) * scale)]
 
@@ -90,8 +95,7 @@ def drawn(img: np.ndarray) -> bool:
 def colour_share(png) -> float:
     """Share of a screenshot's pixels (PNG bytes or a BGR array) in saturated colour. The viewer's own screens (welcome, waiting) are
     grey; the rollout's ceiling views and plan view carry the coloured objects, paths and waypoints."""
-    img = png if isinstance(png, np.ndarray) else cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(decode(png), cv2.COLOR_BGR2HSV)
     return float(((hsv[..., 1] > 80) & (hsv[..., 2] > 60)).mean())
 
 
@@ -178,9 +182,9 @@ class Browser:
         # small JPEG frames: encoding full-size PNGs cost the CPU-drawn page time of its own
         self.send("Page.startScreencast", format="jpeg", quality=80, maxWidth=SCREENCAST_WIDTH, everyNthFrame=1)
 
-    def frames(self) -> list[tuple[float, bytes, float]]:
-        """The screencast frames drawn since the last call, as (wall-clock time drawn, JPEG of the viewport,
-        its scale: frame pixels per CSS pixel), each acknowledged so the browser sends the next."""
+    def frames(self) -> list[tuple[float, np.ndarray, float]]:
+        """The screencast frames drawn since the last call, as (wall-clock time drawn, the viewport's BGR
+        pixels, their scale: frame pixels per CSS pixel), each acknowledged so the browser sends the next."""
         self.send("Runtime.evaluate", expression="0")  # collects the events that arrived meanwhile
         got = [e for e in self.events if e.get("method") == "Page.screencastFrame"]
         self.events = [e for e in self.events if e.get("method") != "Page.screencastFrame"]
@@ -189,9 +193,8 @@ class Browser:
             p = e["params"]
             self.send("Page.screencastFrameAck", sessionId=p["sessionId"])
             m = p["metadata"]
-            img = base64.b64decode(p["data"])
-            width = cv2.imdecode(np.frombuffer(img, np.uint8), cv2.IMREAD_GRAYSCALE).shape[1]
-            out.append((float(m["timestamp"]), img, width / float(m["deviceWidth"])))
+            img = decode(base64.b64decode(p["data"]))
+            out.append((float(m["timestamp"]), img, img.shape[1] / float(m["deviceWidth"])))
         return out
 
     def stop_screencast(self) -> None:

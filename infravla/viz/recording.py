@@ -87,6 +87,25 @@ def waypoints_world(pose, wp: np.ndarray) -> np.ndarray:
     return np.stack([x + c * wp[:, 0] - s * wp[:, 1], y + s * wp[:, 0] + c * wp[:, 1]], 1)
 
 
+def _attribution_over(model, policy) -> str | None:
+    """What attribution covers for a rollout of an InfraVLA ``model`` (its tokens, when it reads CCTV) or of
+    another ``policy`` (a loaded one: its ceiling pixels, when it reads them); None: nothing."""
+    if model is not None:
+        return "tokens" if model.cfg.use_cctv else None
+    return "pixels" if policy is not None and policy.policy.spec.reads_cctv else None
+
+
+def attribution_panels(policy, attribution_every: int) -> str | None:
+    """The attribution panels (``blueprint``'s ``attribution``) of a rollout of ``policy`` (as
+    ``record_rollout`` takes it) that logs attribution every ``attribution_every`` steps: None when it
+    logs none."""
+    if not attribution_every:
+        return None
+    policy = as_policy(policy)
+    model = getattr(policy.policy, "model", None)
+    return _attribution_over(model, None if model is not None else policy)
+
+
 def blueprint(
     title: str = "rollout", tag: str | None = None, cameras: tuple[str, ...] = CAMERAS, attribution: str | None = None
 ):
@@ -155,7 +174,10 @@ class RolloutRecorder:
         tag: str | None = None,
         policy=None,
         sim: SimConfig | None = None,
+        panels: str | None = "logged",
     ):
+        """``panels``: the attribution panels of the viewer layout (``blueprint``'s ``attribution``);
+        ``"logged"``: those of the attribution this recorder logs, if any."""
         import rerun as rr
 
         self.rr = rr
@@ -193,7 +215,9 @@ class RolloutRecorder:
             self.rec.set_sinks(*sinks)
             # active, not only the default: the viewer keeps one layout per application, and this recording's
             # (its checkpoint in every title, attribution panels or none) must replace the last one's
-            self.rec.send_blueprint(self.layout(self._attribution_kind()), make_active=True, make_default=True)
+            if panels == "logged":
+                panels = _attribution_over(self.model, self.policy) if self.attribution_every else None
+            self.rec.send_blueprint(self.layout(panels), make_active=True, make_default=True)
         except (RuntimeError, OSError) as e:
             self.rec = None
             if self._file is not None:
@@ -206,12 +230,6 @@ class RolloutRecorder:
     def layout(self, attribution: str | None = None):
         """This rollout's viewer layout (``blueprint``), with the attribution panels of that kind."""
         return blueprint(self.title, self.tag, self.scenario.floorplan.camera_names, attribution)
-
-    def _attribution_kind(self) -> str | None:
-        """What the attribution panels show: None where this rollout logs no attribution."""
-        if not (self.attribution_every and self._attributable()):
-            return None
-        return "tokens" if self.model is not None else "pixels"
 
     # --- static geometry, logged once ---------------------------------------------------------
     def _log_static(self) -> None:
@@ -324,9 +342,7 @@ class RolloutRecorder:
             self.log_attribution(t, seen)
 
     def _attributable(self) -> bool:
-        if self.model is not None:
-            return bool(self.model.cfg.use_cctv)
-        return self.policy is not None and bool(self.policy.policy.spec.reads_cctv)
+        return _attribution_over(self.model, self.policy) is not None
 
     def _attribution_twin(self):
         """A policy of its own for attribution: occlusion calls ``act`` many times on one frame, which must
@@ -598,10 +614,8 @@ def preview_scenario(
     user is about to run, and the viewer has drawn that layout once (in software WebGL, its first
     recording costs seconds)."""
     obs, info = env.reset(options={"scenario": scenario})
-    recorder = RolloutRecorder(scenario, live_uri=live_uri, title=title, tag=tag, sim=env.config)
+    recorder = RolloutRecorder(scenario, live_uri=live_uri, title=title, tag=tag, sim=env.config, panels=attribution)
     try:
-        if attribution is not None:
-            recorder.rec.send_blueprint(recorder.layout(attribution), make_active=True, make_default=True)
         recorder.on_step(Step(0, obs, None, None, tuple(env.pose), info))
     except BaseException:
         recorder.abort()
@@ -624,20 +638,24 @@ def verify_recording(path: str | Path) -> None:
         raise RecordingError(f"{path} does not verify: {(r.stderr or r.stdout).strip()[-500:]}")
 
 
-def recording_entities(path: str | Path) -> set[str]:
-    """The entity paths a ``.rrd`` holds (read back with ``rerun rrd print``, as a user would)."""
+def _rrd_print(path: str | Path) -> str:
+    """``rerun rrd print`` of a ``.rrd``, as a user would read it back."""
     r = _rerun("rrd", "print", str(path))
     if r.returncode != 0:
         raise RecordingError(f"cannot read {path}: {r.stderr.strip()[-500:]}")
-    return set(re.findall(r"(?<![\w/])(/(?:cctv|robot|plan|metrics|attribution|outcome|scenario)[\w/]*)", r.stdout))
+    return r.stdout
+
+
+def recording_entities(path: str | Path) -> set[str]:
+    """The entity paths a ``.rrd`` holds."""
+    return set(
+        re.findall(r"(?<![\w/])(/(?:cctv|robot|plan|metrics|attribution|outcome|scenario)[\w/]*)", _rrd_print(path))
+    )
 
 
 def recording_columns(path: str | Path) -> dict[str, set[str]]:
     """Per entity path of a ``.rrd``, the component columns its chunks hold (``Image:buffer``, ...)."""
-    r = _rerun("rrd", "print", str(path))
-    if r.returncode != 0:
-        raise RecordingError(f"cannot read {path}: {r.stderr.strip()[-500:]}")
     out: dict[str, set[str]] = {}
-    for entity, cols in re.findall(r" - (/\S*) - data columns: \[([^\]]*)\]", r.stdout):
+    for entity, cols in re.findall(r" - (/\S*) - data columns: \[([^\]]*)\]", _rrd_print(path)):
         out.setdefault(entity, set()).update(cols.split())
     return out
