@@ -757,7 +757,7 @@ def bench_workbench_browser(rollouts: int = 2, settle_s: float = 6.0, timeout_s:
         wait_http(f"http://127.0.0.1:{port}/_stcore/health", 90, "the workbench")
         browser = Browser(cdp)
         browser.send("Page.enable")
-        browser.send("Network.enable")
+        browser.watch_network()
         t_open = time.perf_counter()
         browser.send("Page.navigate", url=f"http://127.0.0.1:{port}/")
         browser.wait_js("document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app")

@@ -1,6 +1,7 @@
 """Rollouts as Rerun recordings: what a saved .rrd holds, live streaming, and no half-written files."""
 
 import re
+from urllib.parse import quote
 
 import numpy as np
 import pytest
@@ -152,8 +153,25 @@ def test_the_live_viewer_page_loads_nothing_from_another_host():
             assert r.read() == b"[]"
         with urllib.request.urlopen(f"http://127.0.0.1:{v.web_port}/re_viewer.js", timeout=30) as r:
             assert r.status == 200 and len(r.read()) > 10_000  # the viewer's files pass through
+        # embedded in a page at one loopback name, the viewer's page is on the other (its own renderer
+        # process); the stream it opens stays where it is
+        for page_host, host in (("127.0.0.1", "localhost"), ("localhost", "127.0.0.1"), (None, "127.0.0.1")):
+            url = v.url_for(page_host)
+            assert url.startswith(f"http://{host}:{v.web_port}/?url=") and quote(v.uri, safe="") in url
+        assert v.url_for("workbench.example.org") == v.url
     finally:
         v.close()
+
+
+def test_embedded_pages_are_served_on_the_other_loopback_name_only_where_both_are_this_machine():
+    from infravla.viz.processes import embed_host
+
+    assert embed_host("127.0.0.1", "127.0.0.1") == "localhost"
+    assert embed_host("127.0.0.1", "localhost") == "127.0.0.1"
+    assert embed_host("localhost", "localhost") == "127.0.0.1"
+    assert embed_host("127.0.0.1", None) == "127.0.0.1"  # no page known: as configured
+    assert embed_host("127.0.0.1", "lab-server") == "127.0.0.1"
+    assert embed_host("lab-server", "lab-server") == "lab-server"  # a --public-host is the user's choice
 
 
 def test_every_viewer_panel_names_its_checkpoint():
@@ -187,6 +205,10 @@ def test_the_viewer_serves_saved_recordings_by_file_name_only(tmp_path):
     try:
         v.serve_recordings(tmp_path)
         assert "recordings%2Fa.rrd" in v.replay_url(tmp_path / "a.rrd")
+        # in a page at 127.0.0.1 the viewer and the file it opens are both on localhost: one origin
+        url = v.replay_url(tmp_path / "a.rrd", "127.0.0.1")
+        assert url.startswith(f"http://localhost:{v.web_port}/?url=")
+        assert quote(f"http://localhost:{v.web_port}/recordings/a.rrd", safe="") in url
         base = f"http://127.0.0.1:{v.web_port}/recordings/"
         assert urllib.request.urlopen(base + "a.rrd", timeout=10).read() == b"RRF2 a recording"
         for bad in ("notes.txt", "..%2F" + tmp_path.name + "%2Fa.rrd", ".a.rrd", "missing.rrd"):

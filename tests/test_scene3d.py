@@ -25,6 +25,7 @@ def test_the_editor_takes_valid_drags_and_snaps_back_from_invalid_ones():
     ed = SceneEditor(sc)
     try:
         assert ed.url.startswith("http://127.0.0.1:")
+        assert ed.url_for("127.0.0.1") == ed.url.replace("127.0.0.1", "localhost")  # a process of its own
         assert ed.apply("goal", sc.goal.x, sc.goal.y - 1.0) and ed.version == 1 and ed.error is None
         assert ed.scenario.goal.y == pytest.approx(sc.goal.y - 1.0)
         before = ed.scenario

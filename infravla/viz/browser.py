@@ -21,9 +21,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from infravla.viz.processes import LOOPBACK_NAMES
+
 APP = Path(__file__).resolve().parents[2] / "workbench" / "app.py"  # in a repository clone
-# Where a page's requests may go without leaving this machine.
-LOCAL = ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:", "about:", "chrome-extension:")
+# URL schemes that stay inside the browser; hosts in processes.LOOPBACK_NAMES are this machine.
+IN_BROWSER = ("data", "blob", "about", "chrome-extension")
 
 SCREENCAST_WIDTH = 800  # px: the width of the frames ``Browser.frames`` returns
 
@@ -40,6 +42,14 @@ FLAGS = [
     "--enable-unsafe-swiftshader",
     "--window-size=1600,1300",
 ]
+
+
+def on_machine(url: str) -> bool:
+    """Whether a request to ``url`` stays on this machine: in the browser, or to a loopback name."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url)
+    return parts.scheme in IN_BROWSER or parts.hostname in LOOPBACK_NAMES
 
 
 def chromium() -> str | None:
@@ -115,22 +125,60 @@ class Browser:
         self.ws = connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=20)
         self._ids = itertools.count(1)
         self.events: list[dict] = []  # CDP events seen while waiting for replies (Network.* once enabled)
+        self.frame_sessions: dict[str, str] = {}  # CDP session -> URL of each out-of-process frame (``watch_network``)
 
-    def send(self, method: str, **params):
+    def _post(self, method: str, session: str | None = None, **params) -> int:
         i = next(self._ids)
-        self.ws.send(json.dumps({"id": i, "method": method, "params": params}))
+        self.ws.send(
+            json.dumps({"id": i, "method": method, "params": params, **({"sessionId": session} if session else {})})
+        )
+        return i
+
+    def watch_network(self) -> None:
+        """Record every request of the page and of its frames in processes of their own (the embedded
+        viewers are on another site, so out of the page's process): each such frame is held at its start
+        until its requests are watched too."""
+        self.send("Network.enable")
+        self.send("Target.setAutoAttach", autoAttach=True, waitForDebuggerOnStart=True, flatten=True)
+
+    def _attached(self, msg: dict) -> None:
+        """A frame of another process has started (``watch_network``): watch it and its own frames, then let it run."""
+        session = msg["params"]["sessionId"]
+        self.frame_sessions[session] = msg["params"]["targetInfo"]["url"]
+        self._post("Network.enable", session)
+        self._post("Target.setAutoAttach", session, autoAttach=True, waitForDebuggerOnStart=True, flatten=True)
+        self._post("Runtime.runIfWaitingForDebugger", session)
+
+    def send(self, method: str, session: str | None = None, **params):
+        """Send a command (to the page, or to an out-of-process frame's ``session``) and wait for its reply."""
+        i = self._post(method, session, **params)
         while True:
             msg = json.loads(self.ws.recv(timeout=60))
             if "method" in msg:
                 self.events.append(msg)
-            if msg.get("id") == i:
+                if msg["method"] == "Target.attachedToTarget":
+                    self._attached(msg)
+                elif msg["method"] == "Target.detachedFromTarget":
+                    self.frame_sessions.pop(msg["params"].get("sessionId"), None)
+            if msg.get("id") == i and msg.get("sessionId") == session:
                 if "error" in msg:
                     raise RuntimeError(f"{method}: {msg['error']}")
                 return msg.get("result", {})
 
-    def js(self, expr: str):
-        r = self.send("Runtime.evaluate", expression=expr, returnByValue=True, awaitPromise=True)
+    def js(self, expr: str, session: str | None = None):
+        r = self.send("Runtime.evaluate", session, expression=expr, returnByValue=True, awaitPromise=True)
         return r.get("result", {}).get("value")
+
+    def frame_js(self, origin: str, expr: str):
+        """``js`` inside the out-of-process frame of ``origin`` (its own storage, which the browser keeps apart
+        from a page of that origin opened on its own); None if no such frame runs."""
+        for session in list(self.frame_sessions):
+            try:
+                if self.js("location.origin", session) == origin:
+                    return self.js(expr, session)
+            except RuntimeError:  # a frame that went away meanwhile
+                self.frame_sessions.pop(session, None)
+        return None
 
     def wait_js(self, expr: str, timeout: float, what: str):
         deadline = time.monotonic() + timeout
@@ -153,6 +201,14 @@ class Browser:
         if enabled:
             test += " && !e.disabled"
         return f"[...document.querySelectorAll({selector!r})].find(e => e.innerText && {test})"
+
+    def reload(self, ready_js: str, timeout: float = 90) -> None:
+        """Reload the page and wait until the new document satisfies ``ready_js``: the old one is marked
+        first, since the reload starts only once every frame has unloaded (a busy viewer takes seconds) and
+        the old document would pass the check meanwhile."""
+        self.js("window.__infravla_old_document = true")
+        self.send("Page.reload")
+        self.wait_js(f"!window.__infravla_old_document && document.body && ({ready_js})", timeout, "the reload")
 
     def click(self, selector: str, text: str, timeout: float = 60, prefix: bool = False, enabled: bool = False):
         """Wait for that element (``find_js``) and click it: a page entry, a button, an expander."""
@@ -201,12 +257,12 @@ class Browser:
         self.send("Page.stopScreencast")
 
     def requested_urls(self) -> list[str]:
-        """Every URL the page (and its same-process iframes) asked for since ``Network.enable``."""
+        """Every URL the page and its frames asked for since ``watch_network``."""
         return [e["params"]["request"]["url"] for e in self.events if e["method"] == "Network.requestWillBeSent"]
 
     def off_machine(self) -> list[str]:
         """The requested URLs (``requested_urls``) that went anywhere but this machine, each once."""
-        return sorted({u for u in self.requested_urls() if not u.startswith(LOCAL)})
+        return sorted({u for u in self.requested_urls() if not on_machine(u)})
 
     def close(self) -> None:
         try:

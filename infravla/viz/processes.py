@@ -9,6 +9,22 @@ import sys
 from pathlib import Path
 
 LOOPBACK = "127.0.0.1"
+# The two names a browser has for this machine's loopback: two *sites* to a browser, one address.
+LOOPBACK_NAMES = (LOOPBACK, "localhost")
+
+
+def embed_host(host: str, page_host: str | None) -> str:
+    """The host name for a page that the workbench embeds (the Rerun viewer, the 3D scene) and that is
+    served from ``host``, in a page opened at ``page_host``: the other loopback name when both are this
+    machine's loopback, else ``host``.
+
+    Why: a browser gives each site (scheme and host, not the port) its own renderer process. On the page's
+    own site the embedded viewer's drawing and the Streamlit page's updates share one main thread; in
+    software WebGL (headless Chromium) the first frames of a rollout then came 2.7-5.2 s after Run, and
+    0.3-0.8 s from the other name (``infravla bench workbench-browser``, 2026-12-21)."""
+    if host in LOOPBACK_NAMES and page_host in LOOPBACK_NAMES:
+        return LOOPBACK_NAMES[1 - LOOPBACK_NAMES.index(page_host)]
+    return host
 
 
 def free_port(host: str = LOOPBACK) -> int:

@@ -25,7 +25,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from infravla.errors import UserError
-from infravla.viz.processes import free_port, port_in_use, rss_mb
+from infravla.viz.processes import embed_host, free_port, port_in_use, rss_mb
 from infravla.viz.processes import rerun_cli as _rerun_cli
 
 DEFAULT_HOST = "127.0.0.1"
@@ -234,12 +234,17 @@ class LiveViewer:
     @property
     def url(self) -> str:
         """The web viewer page, already connected to this server."""
-        return self._page_url(self.uri)
+        return self.url_for(None)
 
-    def _page_url(self, data_url: str) -> str:
-        """The web viewer's page opening ``data_url`` (a live stream or a file), with the local, empty
-        examples manifest."""
-        base = f"http://{self.public_host}:{self.web_port}"
+    def url_for(self, page_host: str | None) -> str:
+        """``url`` for embedding in a page opened at ``page_host``: on the other loopback name where that
+        is this machine's (``processes.embed_host``), so the browser draws the viewer in a process of its own."""
+        return self._page_url(self.uri, embed_host(self.public_host, page_host))
+
+    def _page_url(self, data_url: str, host: str | None = None) -> str:
+        """The web viewer's page (on ``host``, default ``public_host``) opening ``data_url`` (a live stream
+        or a file), with the local, empty examples manifest."""
+        base = f"http://{host or self.public_host}:{self.web_port}"
         manifest = f"{base}/examples_manifest.json"
         return f"{base}/?url={quote(data_url, safe='')}&manifest_url={quote(manifest, safe='')}"
 
@@ -247,9 +252,12 @@ class LiveViewer:
         """Let ``replay_url`` open the ``.rrd`` files of ``folder`` (file names only, nothing below it)."""
         self._page.recordings = Path(folder).resolve()
 
-    def replay_url(self, recording: str | Path) -> str:
-        """A web viewer page that opens the saved recording (in the folder given to ``serve_recordings``)."""
-        return self._page_url(f"http://{self.public_host}:{self.web_port}/recordings/{quote(Path(recording).name)}")
+    def replay_url(self, recording: str | Path, page_host: str | None = None) -> str:
+        """A web viewer page that opens the saved recording (in the folder given to ``serve_recordings``),
+        for embedding in a page opened at ``page_host`` (see ``url_for``). The file comes from the viewer
+        page's own origin, so no cross-origin request is needed."""
+        host = embed_host(self.public_host, page_host)
+        return self._page_url(f"http://{host}:{self.web_port}/recordings/{quote(Path(recording).name)}", host)
 
     def alive(self) -> bool:
         return self.proc.poll() is None
