@@ -139,7 +139,10 @@ BENCHES = (
         "image (the browser's own screencast frames, stamped when drawn), to the listed outcome, how long "
         "the viewer's picture keeps changing after that (its lag at the rollout's end), and every request "
         "that left the machine. The viewer draws with the CPU here, so it competes with the rollout for "
-        "the two cores.",
+        "the two cores. What limits the lag is that software rendering: the browser composites every "
+        "frame of the viewer and of the page on those cores, and the viewer's own frames come about 0.5 s "
+        "apart during a run; from one run of the benchmark to the next the lag spreads over 0.8-3.5 s "
+        "(docs/notebook/2026-12-21-viewer-own-process.md).",
         (
             Target("first_image_s_cold", "<=", 3.0, "issue 37"),
             Target("first_image_s_warm", "<=", 3.0, "issue 37"),

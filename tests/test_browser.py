@@ -33,7 +33,7 @@ def test_workbench_in_a_real_browser(tmp_path):
         wait_http(f"http://127.0.0.1:{port}/_stcore/health", 60, "the workbench")
         browser = Browser(cdp)
         browser.send("Page.enable")
-        browser.send("Network.enable")
+        browser.watch_network()
         browser.send("Page.navigate", url=f"http://127.0.0.1:{port}/")
         browser.wait_js(
             "document.body && document.body.innerText.includes('InfraVLA Workbench')", 90, "the app to load"
@@ -102,13 +102,16 @@ def test_workbench_in_a_real_browser(tmp_path):
         url = browser.js("location.href")
         assert "session=" in url, url
         name = browser.js("document.body.innerText.match(/Current scenario: (\\S+)/)[1]")
-        browser.send("Page.reload")
-        browser.wait_js("document.body && document.body.innerText.includes('Current scenario')", 90, "the reload")
+        browser.reload("document.body.innerText.includes('Current scenario')")
         assert browser.js("location.href") == url
         browser.wait_js(f"document.body.innerText.includes('Current scenario: {name}')", 60, f"{name} after the reload")
-        browser.click("label", "Rollout", prefix=True)
+        # ... and its page (in the URL too): the Rollout page, not the first one
+        browser.wait_js(
+            "document.body.innerText.includes('The policy drives')", 30, "the Rollout page after the reload"
+        )
         browser.wait_js("document.body.innerText.includes('Earlier rollouts (1)')", 60, "the run history")
         # Run pressed twice in a row starts one rollout; Stop ends it, and the page says so
+        browser.wait_js(f"!!{browser.find_js('button', 'Run', enabled=True)}", 60, "the Run button")
         browser.js(
             f"(() => {{ const b = {browser.find_js('button', 'Run', enabled=True)}; b.click(); b.click(); return true; }})()"
         )
@@ -127,15 +130,26 @@ def test_workbench_in_a_real_browser(tmp_path):
         browser.wait_js("document.body.innerText.includes('Target object')", 60, "the Scenario page")
         assert f"Current scenario: {name}" in browser.js("document.body.innerText")
         # the embedded viewer's usage analytics are off (its own setting, in its origin's localStorage), so it
-        # sends nothing and shows no first-visit notice; a small file of that origin reads the setting
+        # sends nothing and shows no first-visit notice
         browser.click("label", "Rollout", prefix=True)
         src = browser.wait_js(
             "([...document.querySelectorAll('iframe')].find(e => e.src.includes('url=rerun')) || {}).src",
             60,
             "the viewer",
         )
-        browser.send("Page.navigate", url=browser.js(f"new URL({src!r}).origin") + "/favicon.ico")
-        config = browser.wait_js("localStorage.getItem('rerun_config')", 30, "the viewer's settings")
+        # on the other loopback name than the page, so the browser draws it in a process of its own
+        # (processes.embed_host): on the page's own site the page's updates held up its first frames
+        origin = browser.js(f"new URL({src!r}).origin")
+        assert origin.startswith("http://localhost:"), src
+        # the browser runs that frame in a process of its own, so gives it a debugging session of its own; its
+        # storage is partitioned by the page's site, so the setting is read inside it
+        config, deadline = None, time.monotonic() + 60
+        while config is None and time.monotonic() < deadline:
+            config = browser.frame_js(origin, "localStorage.getItem('rerun_config')")
+            time.sleep(0.5)
+        assert config is not None, (
+            f"no out-of-process frame of {origin} with the viewer's settings: {browser.frame_sessions}"
+        )
         assert json.loads(config)["analytics_enabled"] is False, config
     finally:
         if browser is not None:

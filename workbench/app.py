@@ -33,7 +33,11 @@ with st.sidebar:
         "Navigation policies that see a warehouse through the robot's own camera and the building's four "
         "ceiling (CCTV) cameras. Find out whether a policy really looks at the cameras."
     )
+    if "page" not in st.session_state:  # a reload is a new session: the page it showed is in the URL
+        asked = st.query_params.get("page", "")
+        st.session_state["page"] = asked if asked in PAGES else next(iter(PAGES))
     page = st.radio("View", list(PAGES), key="page", captions=[d for _, d in PAGES.values()])
+    st.query_params["page"] = page
     common.warm_up()
     sc = common.scenario()
     if page == "Scenario" and st.session_state.get("last_page", "Scenario") != "Scenario":

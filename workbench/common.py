@@ -144,6 +144,26 @@ def model_of(d):
     return getattr(d.policy, "model", None)
 
 
+def page_host() -> str | None:
+    """The host name this tab opened the app at (``127.0.0.1`` as the README starts it), or None: the
+    embedded viewers are served on the other loopback name (``url_for``), a process of their own."""
+    from urllib.parse import urlsplit
+
+    try:
+        return urlsplit(st.context.url).hostname
+    except Exception:  # no browser context (a script run by the tests' AppTest)
+        return None
+
+
+def page_still() -> None:
+    """While a rollout streams into the viewer, the page's own animations off (progress bars, the running
+    indicator, stale elements fading). Where the browser draws with the CPU, every animated frame of the
+    page is composited with the viewers' on the same cores: with them on, and progress polled twice a
+    second, the viewer ended 5-7 s behind a finished run; without, and polled once a second, 0.8-2.5 s
+    (``infravla bench workbench-browser``, 2026-12-21)."""
+    st.html("<style>*, *::before, *::after { transition: none !important; animation: none !important; }</style>")
+
+
 @st.cache_resource(show_spinner="starting the Rerun viewer ...", validate=lambda v: v.alive())
 def viewer(slot: int):
     from infravla.viz.viewer import LiveViewer

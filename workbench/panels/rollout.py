@@ -152,14 +152,14 @@ def history() -> None:
             if st.toggle("Open it in a viewer here", key="history_open"):
                 v = common.viewer(0)
                 v.serve_recordings(common.recordings())
-                st.iframe(v.replay_url(path), height=640)
+                st.iframe(v.replay_url(path, common.page_host()), height=640)
         else:
             st.caption("its recording is no longer on disk")
 
 
 def progress() -> None:
-    """Polled every half second while a job runs (the worker threads never call Streamlit): the runs'
-    progress and outcomes, and the history, which a finished run has joined by the time it shows done."""
+    """Polled every second while a job runs (the worker threads never call Streamlit): the runs'
+    progress and outcomes; a finished job reruns the whole page (the Run button, the history)."""
     job = common.current_job()
     if job is None:
         st.info("Press **Run** to start a rollout; it streams into the viewer as it runs.")
@@ -172,7 +172,6 @@ def progress() -> None:
                 )
                 if state.done:
                     show_outcome(state, spec)
-    history()  # here, not after the fragment: the list never lags behind the outcome shown above it
     if job is not None and job.done and not st.session_state.get("job_reported"):
         # the whole page: the Run button comes back. Asked again at every tick until a whole page has
         # drawn the finished job (``common.report_finished``), in case a request is lost beside another
@@ -289,8 +288,13 @@ def render() -> None:
     cols = st.columns(n)
     for i, col in enumerate(cols):
         with col:
-            st.iframe(common.viewer(i).url, height=720)
+            st.iframe(common.viewer(i).url_for(common.page_host()), height=720)
     if not running and not blocked:  # the scenario before Run, in the layout the rollout will use
         for i, name in enumerate(chosen):
             common.preview(i, name, sc, attr)
-    st.fragment(progress, run_every=0.5 if running else None)()
+    if running:
+        common.page_still()
+    st.fragment(progress, run_every=1.0 if running else None)()
+    # outside the fragment: redrawn by the whole-page rerun that a finished run triggers, not at every tick
+    # (the table redrawn twice a second held up the viewer drawing beside it: bench workbench-browser)
+    history()

@@ -380,7 +380,7 @@ def render() -> None:
             "set the goal (spatial) or an object to make it the target (semantic)."
         )
         try:
-            st.iframe(common.scene_editor().url, height=460)
+            st.iframe(common.scene_editor().url_for(common.page_host()), height=460)
         except Exception as e:
             st.warning(f"the 3D scene is unavailable: {e}")
         st.fragment(_sync_from_3d, run_every=1.0)()

@@ -160,8 +160,11 @@ def render() -> None:
         st.session_state["swap_letters"] = letters
         start_job([ckpt], own.scenario, 150 if task == "semantic" else 300, 0, swap_with=other.scenario)
     job = common.current_job()
-    st.iframe(common.viewer(0).url, height=640)
-    st.fragment(_closed_loop_progress, run_every=0.5 if job is not None and not job.done else None)()
+    st.iframe(common.viewer(0).url_for(common.page_host()), height=640)
+    streaming = job is not None and not job.done
+    if streaming:
+        common.page_still()
+    st.fragment(_closed_loop_progress, run_every=1.0 if streaming else None)()
     _from_recording()
 
 
