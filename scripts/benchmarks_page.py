@@ -140,8 +140,8 @@ BENCHES = (
         "the viewer's picture keeps changing after that (its lag at the rollout's end), and every request "
         "that left the machine. The viewer draws with the CPU here, so it competes with the rollout for "
         "the two cores. What limits the lag is that software rendering: the browser composites every "
-        "frame of the viewer and of the page on those cores, and the viewer's own frames come about 0.5 s "
-        "apart during a run; from one run of the benchmark to the next the lag spreads over 0.8-3.5 s "
+        "frame of the viewer and of the page on those cores. Over 14 rollouts of this benchmark the warm "
+        "lag spread over 0.8-3.0 s and the cold one over 2.8-4.3 s "
         "(docs/notebook/2026-12-21-viewer-own-process.md).",
         (
             Target("first_image_s_cold", "<=", 3.0, "issue 37"),

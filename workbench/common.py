@@ -155,13 +155,16 @@ def page_host() -> str | None:
         return None
 
 
-def page_still() -> None:
-    """While a rollout streams into the viewer, the page's own animations off (progress bars, the running
+def poll_while_streaming(fragment, streaming: bool) -> None:
+    """Draw ``fragment`` (a page's view of the tab's rollout job), rerun once a second while the rollout
+    streams into a viewer, with the page's own animations off meanwhile (progress bars, the running
     indicator, stale elements fading). Where the browser draws with the CPU, every animated frame of the
-    page is composited with the viewers' on the same cores: with them on, and progress polled twice a
-    second, the viewer ended 5-7 s behind a finished run; without, and polled once a second, 0.8-2.5 s
-    (``infravla bench workbench-browser``, 2026-12-21)."""
-    st.html("<style>*, *::before, *::after { transition: none !important; animation: none !important; }</style>")
+    page is composited with the viewers' on the same cores: with animations on and progress polled twice a
+    second, the viewer ended 6-7.7 s behind a finished run; like this, 0.8-3.0 s warm and 2.8-4.3 s cold
+    (``infravla bench workbench-browser``, docs/notebook/2026-12-21-viewer-own-process.md)."""
+    if streaming:
+        st.html("<style>*, *::before, *::after { transition: none !important; animation: none !important; }</style>")
+    st.fragment(fragment, run_every=1.0 if streaming else None)()
 
 
 @st.cache_resource(show_spinner="starting the Rerun viewer ...", validate=lambda v: v.alive())

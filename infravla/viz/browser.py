@@ -17,6 +17,7 @@ import tempfile
 import time
 import urllib.request
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import cv2
 import numpy as np
@@ -46,8 +47,6 @@ FLAGS = [
 
 def on_machine(url: str) -> bool:
     """Whether a request to ``url`` stays on this machine: in the browser, or to a loopback name."""
-    from urllib.parse import urlsplit
-
     parts = urlsplit(url)
     return parts.scheme in IN_BROWSER or parts.hostname in LOOPBACK_NAMES
 

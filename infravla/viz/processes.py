@@ -13,6 +13,13 @@ LOOPBACK = "127.0.0.1"
 LOOPBACK_NAMES = (LOOPBACK, "localhost")
 
 
+def reachable_host(host: str, public_host: str | None = None) -> str:
+    """The host name by which a client (a browser, or this process) reaches a server bound to ``host``:
+    ``public_host`` if given, else ``host``, with the wildcard 0.0.0.0 (every interface) read as this
+    machine's loopback."""
+    return public_host or (host if host != "0.0.0.0" else LOOPBACK)
+
+
 def embed_host(host: str, page_host: str | None) -> str:
     """The host name for a page that the workbench embeds (the Rerun viewer, the 3D scene) and that is
     served from ``host``, in a page opened at ``page_host``: the other loopback name when both are this
@@ -20,8 +27,8 @@ def embed_host(host: str, page_host: str | None) -> str:
 
     Why: a browser gives each site (scheme and host, not the port) its own renderer process. On the page's
     own site the embedded viewer's drawing and the Streamlit page's updates share one main thread; in
-    software WebGL (headless Chromium) the first frames of a rollout then came 2.7-5.2 s after Run, and
-    0.3-0.8 s from the other name (``infravla bench workbench-browser``, 2026-12-21)."""
+    software WebGL (headless Chromium) the first frames of a rollout then came 3.0-7.2 s after Run, and
+    0.4-0.7 s from the other name (``infravla bench workbench-browser``, 2026-12-21)."""
     if host in LOOPBACK_NAMES and page_host in LOOPBACK_NAMES:
         return LOOPBACK_NAMES[1 - LOOPBACK_NAMES.index(page_host)]
     return host
@@ -36,7 +43,7 @@ def free_port(host: str = LOOPBACK) -> int:
 def port_in_use(host: str, port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.settimeout(0.2)
-        return s.connect_ex((host if host != "0.0.0.0" else LOOPBACK, port)) == 0
+        return s.connect_ex((reachable_host(host), port)) == 0
 
 
 def rerun_cli() -> list[str]:

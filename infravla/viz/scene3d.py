@@ -19,7 +19,7 @@ import numpy as np
 from infravla import floorplan as fp
 from infravla import geometry as geo
 from infravla.tasks.scenario import Scenario, ScenarioError, default_instruction
-from infravla.viz.processes import embed_host, free_port
+from infravla.viz.processes import embed_host, free_port, reachable_host
 
 DEFAULT_HOST = "127.0.0.1"  # exposing the editor is a deliberate choice of the caller
 
@@ -112,8 +112,7 @@ class SceneEditor:
     def url_for(self, page_host: str | None) -> str:
         """``url`` for embedding in a page opened at ``page_host``: on the other loopback name where that is
         this machine's, so the browser draws the 3D scene in a process of its own (``processes.embed_host``)."""
-        host = self.host if self.host != "0.0.0.0" else "127.0.0.1"
-        return f"http://{embed_host(host, page_host)}:{self.port}/"
+        return f"http://{embed_host(reachable_host(self.host), page_host)}:{self.port}/"
 
     # --- edits ------------------------------------------------------------------------------
     def apply(self, item: str, x: float, y: float) -> bool:

@@ -25,7 +25,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from infravla.errors import UserError
-from infravla.viz.processes import embed_host, free_port, port_in_use, rss_mb
+from infravla.viz.processes import embed_host, free_port, port_in_use, reachable_host, rss_mb
 from infravla.viz.processes import rerun_cli as _rerun_cli
 
 DEFAULT_HOST = "127.0.0.1"
@@ -186,7 +186,7 @@ class LiveViewer:
         timeout_s: float = 30.0,
     ):
         self.host = host
-        self.public_host = public_host or (host if host != "0.0.0.0" else "127.0.0.1")
+        self.public_host = reachable_host(host, public_host)
         self.grpc_port = grpc_port or free_port(host)
         self.web_port = web_port or free_port(host)
         self._upstream_port = free_port("127.0.0.1")
@@ -221,9 +221,7 @@ class LiveViewer:
                 self.close()
                 raise ViewerError(f"the Rerun viewer did not start: {Path(self._log.name).read_text()[-800:]}")
             time.sleep(0.1)
-        self._page = _LocalPage(
-            host, self.web_port, f"http://{host if host != '0.0.0.0' else '127.0.0.1'}:{self._upstream_port}"
-        )
+        self._page = _LocalPage(host, self.web_port, f"http://{reachable_host(host)}:{self._upstream_port}")
         threading.Thread(target=self._page.serve_forever, name="infravla-viewer-page", daemon=True).start()
 
     @property
@@ -241,10 +239,10 @@ class LiveViewer:
         is this machine's (``processes.embed_host``), so the browser draws the viewer in a process of its own."""
         return self._page_url(self.uri, embed_host(self.public_host, page_host))
 
-    def _page_url(self, data_url: str, host: str | None = None) -> str:
-        """The web viewer's page (on ``host``, default ``public_host``) opening ``data_url`` (a live stream
-        or a file), with the local, empty examples manifest."""
-        base = f"http://{host or self.public_host}:{self.web_port}"
+    def _page_url(self, data_url: str, host: str) -> str:
+        """The web viewer's page on ``host`` opening ``data_url`` (a live stream or a file), with the local,
+        empty examples manifest."""
+        base = f"http://{host}:{self.web_port}"
         manifest = f"{base}/examples_manifest.json"
         return f"{base}/?url={quote(data_url, safe='')}&manifest_url={quote(manifest, safe='')}"
 

@@ -292,9 +292,7 @@ def render() -> None:
     if not running and not blocked:  # the scenario before Run, in the layout the rollout will use
         for i, name in enumerate(chosen):
             common.preview(i, name, sc, attr)
-    if running:
-        common.page_still()
-    st.fragment(progress, run_every=1.0 if running else None)()
+    common.poll_while_streaming(progress, running)
     # outside the fragment: redrawn by the whole-page rerun that a finished run triggers, not at every tick
     # (the table redrawn twice a second held up the viewer drawing beside it: bench workbench-browser)
     history()

@@ -161,10 +161,7 @@ def render() -> None:
         start_job([ckpt], own.scenario, 150 if task == "semantic" else 300, 0, swap_with=other.scenario)
     job = common.current_job()
     st.iframe(common.viewer(0).url_for(common.page_host()), height=640)
-    streaming = job is not None and not job.done
-    if streaming:
-        common.page_still()
-    st.fragment(_closed_loop_progress, run_every=1.0 if streaming else None)()
+    common.poll_while_streaming(_closed_loop_progress, job is not None and not job.done)
     _from_recording()
 
 
