@@ -26,6 +26,11 @@ def test_the_editor_takes_valid_drags_and_snaps_back_from_invalid_ones():
     try:
         assert ed.url.startswith("http://127.0.0.1:")
         assert ed.url_for("127.0.0.1") == ed.url.replace("127.0.0.1", "localhost")  # a process of its own
+        named = SceneEditor(sc, public_host="lab-server")  # exposed: browsers use the name given, as the viewer's
+        try:
+            assert named.url == named.url_for("lab-server") == f"http://lab-server:{named.port}/"
+        finally:
+            named.close()
         assert ed.apply("goal", sc.goal.x, sc.goal.y - 1.0) and ed.version == 1 and ed.error is None
         assert ed.scenario.goal.y == pytest.approx(sc.goal.y - 1.0)
         before = ed.scenario

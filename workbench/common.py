@@ -268,7 +268,12 @@ def scene_editor():
     from infravla.viz.scene3d import SceneEditor
 
     # a camera dragged in the 3D scene makes a facility file of its own, kept beside the recordings
-    return SceneEditor(default_scenario("semantic"), host=options().host, facility_dir=str(recordings() / "facilities"))
+    return SceneEditor(
+        default_scenario("semantic"),
+        host=options().host,
+        facility_dir=str(recordings() / "facilities"),
+        public_host=options().public_host,
+    )
 
 
 @st.cache_data

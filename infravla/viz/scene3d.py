@@ -70,7 +70,12 @@ class SceneEditor:
     """A viser server that shows one scenario and turns drags and clicks into validated edits."""
 
     def __init__(
-        self, scenario: Scenario, host: str = DEFAULT_HOST, port: int = 0, facility_dir: str | None = "facilities"
+        self,
+        scenario: Scenario,
+        host: str = DEFAULT_HOST,
+        port: int = 0,
+        facility_dir: str | None = "facilities",
+        public_host: str | None = None,
     ):
         import logging
 
@@ -79,6 +84,7 @@ class SceneEditor:
         logging.getLogger("websockets").setLevel(logging.WARNING)  # its per-connection INFO lines are noise here
 
         self.host, self.port = host, port or free_port(host)
+        self.public_host = reachable_host(host, public_host)  # the name browsers use, as the viewer's
         self.server = viser.ViserServer(host=self.host, port=self.port, verbose=False)
         self.server.scene.set_up_direction("+z")
         self._lock = threading.RLock()
@@ -112,7 +118,7 @@ class SceneEditor:
     def url_for(self, page_host: str | None) -> str:
         """``url`` for embedding in a page opened at ``page_host``: on the other loopback name where that is
         this machine's, so the browser draws the 3D scene in a process of its own (``processes.embed_host``)."""
-        return f"http://{embed_host(reachable_host(self.host), page_host)}:{self.port}/"
+        return f"http://{embed_host(self.public_host, page_host)}:{self.port}/"
 
     # --- edits ------------------------------------------------------------------------------
     def apply(self, item: str, x: float, y: float) -> bool:
