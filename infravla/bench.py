@@ -384,6 +384,11 @@ def bench_given_policy(name: str, repeats: int = 30) -> dict:
     }
 
 
+# The fast layout of bench policy and bench views, and the shipped checkpoint trained in it (issue 39).
+FAST_LAYOUT = {"cctv_read_only": True, "cctv_readers": "instruction", "cctv_stem": "patch"}
+FAST_CHECKPOINT = "semantic-stage1-fast"
+
+
 def bench_policy(repeats: int = 30, checkpoint: str | None = None) -> dict:
     """Policy step latency (batch 1, CPU) with four CCTV views and without, interleaved in one run: along a
     real rollout (the closed-loop case, CCTV stem incremental) and with every view re-encoded; one
@@ -393,6 +398,7 @@ def bench_policy(repeats: int = 30, checkpoint: str | None = None) -> dict:
         return bench_given_policy(checkpoint, repeats)
     import torch
 
+    from infravla.policy.checkpoint import SHIPPED, load_policy
     from infravla.policy.configuration_infravla import InfraVLAConfig
     from infravla.policy.inputs import PolicyRunner
     from infravla.policy.modeling_infravla import InfraVLAPolicy
@@ -416,6 +422,11 @@ def bench_policy(repeats: int = 30, checkpoint: str | None = None) -> dict:
     runners["ro16"] = PolicyRunner(ro16)
     runners["ro_batched"] = PolicyRunner(runners["ro"].model, batch_views=True)
     runners["ro16_batched"] = PolicyRunner(ro16, batch_views=True)
+    # The layout that meets the target (issue 39): read-only, the CCTV branch's own patch stem, the goal and
+    # instruction tokens the only readers; fresh, and as the shipped checkpoint trained in it.
+    runners["fast"] = PolicyRunner(InfraVLAPolicy(InfraVLAConfig(**FAST_LAYOUT)).eval())
+    if (SHIPPED / FAST_CHECKPOINT / "config.json").exists():
+        runners["fast_shipped"] = PolicyRunner(load_policy(FAST_CHECKPOINT)[0])
     cl = _closed_loop_latency(runners, stream)
     no_cl, yes_cl, t16_cl, ro_cl = (cl[k] for k in (False, True, "t16", "ro"))
     levers = {
@@ -450,6 +461,12 @@ def bench_policy(repeats: int = 30, checkpoint: str | None = None) -> dict:
         **{
             f"latency_{unit}_cctv_{k}": round(1000 * v, 2) if unit == "ms" else round(v / no_cl, 2)
             for k, v in levers.items()
+            for unit in ("ms", "ratio")
+        },
+        **{
+            f"latency_{unit}_cctv_{name}": round(1000 * cl[k], 2) if unit == "ms" else round(cl[k] / no_cl, 2)
+            for k, name in (("fast", "fast_layout"), ("fast_shipped", FAST_CHECKPOINT.replace("-", "_")))
+            if k in cl
             for unit in ("ms", "ratio")
         },
         "latency_ms_cctv_all_views_reencoded": round(1000 * yes, 2),
@@ -508,6 +525,7 @@ VIEW_LAYOUTS = {
     "read_only_query_readers": {"cctv_read_only": True, "cctv_readers": "query"},
     "read_only_instruction_readers": {"cctv_read_only": True, "cctv_readers": "instruction"},
     "read_only_instruction_readers_batched_stem": "read_only_instruction_readers",
+    "fast": FAST_LAYOUT,  # read-only, instruction readers, the CCTV branch's own patch stem
 }
 
 

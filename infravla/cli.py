@@ -924,7 +924,11 @@ def cmd_checkpoints(a: Checkpoints) -> int:
         if not (d / "config.json").exists() and (d / "vision.json").exists():
             rep = json.loads((d / "vision.json").read_text())
             acc = rep["probe"]["canonical"]["pooled_cctv_tokens"]["accuracy"]
-            about = f"miniature SigLIP (infravla pretrain vision); names held-out pooled CCTV tokens {100 * acc:.1f} %"
+            stem = rep["config"]["vision"].get("stem", "conv")
+            about = (
+                f"miniature SigLIP (infravla pretrain vision), {stem} stem; "
+                f"names held-out pooled CCTV tokens {100 * acc:.1f} %"
+            )
             rows.append({"name": d.name, "kind": "vision encoder", "task": None, "about": about})
     for name, value in registry.plugin_names().items():  # other packages' policies (entry points)
         rows.append({"name": name, "kind": "plugin", "task": None, "about": f"entry point {value}"})

@@ -4,8 +4,11 @@ import dataclasses
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def cli(*args):
@@ -93,13 +96,22 @@ def test_every_shipped_policy_loads_by_name_says_what_it_is_and_fits_the_size_bo
         assert size <= 10 * 2**20, f"{r['name']}: {size} bytes"
 
 
-def test_checkpoints_lists_the_shipped_vision_encoder():
+def test_checkpoints_lists_the_shipped_vision_encoders():
     r = cli("checkpoints", "--json")
     assert r.returncode == 0, r.stderr
-    rows = json.loads(r.stdout)
-    assert {"name": "vision", "kind": "vision encoder"}.items() <= next(
-        x for x in rows if x["name"] == "vision"
-    ).items()
+    rows = {x["name"]: x for x in json.loads(r.stdout)}
+    for name, stem in (("vision", "conv"), ("vision-patch", "patch")):
+        assert rows[name]["kind"] == "vision encoder" and f"{stem} stem" in rows[name]["about"], rows[name]
+
+
+def test_the_probe_gate_covers_every_shipped_policy():
+    """.ci/run gates each checkpoint of .ci/expected_verdicts.json on its probe verdict; a checkpoint shipped
+    without an entry there would escape the gate (the base policy, pretrained on-board only for both
+    tasks, has no task of its own to probe)."""
+    from infravla.policy.checkpoint import shipped_policies
+
+    gate = json.loads((ROOT / ".ci" / "expected_verdicts.json").read_text())["checkpoints"]
+    assert sorted(gate) == sorted(r["name"] for r in shipped_policies() if r["name"] != "base")
 
 
 def _documented_fields(cls) -> dict[str, bool]:

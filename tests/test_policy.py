@@ -233,7 +233,16 @@ def test_cctv_readers_let_only_their_tokens_read_the_cameras(readers):
         InfraVLAConfig(cctv_readers="query")
 
 
-@pytest.mark.parametrize("layout", ["paper", "read_only", "read_only_query", "read_only_instruction"])
+CACHE_LAYOUTS = {
+    "paper": {},
+    "read_only": {"cctv_read_only": True},
+    "read_only_query": {"cctv_read_only": True, "cctv_readers": "query"},
+    "read_only_instruction": {"cctv_read_only": True, "cctv_readers": "instruction"},
+    "read_only_query_patch_stem": {"cctv_read_only": True, "cctv_readers": "query", "cctv_stem": "patch"},
+}
+
+
+@pytest.mark.parametrize("layout", sorted(CACHE_LAYOUTS))
 def test_cctv_token_cache_gives_the_full_computation(layout):
     """Closed loop reuses the tokens (and, read-only, each block's keys and values) of unchanged cells."""
     import numpy as np
@@ -242,8 +251,7 @@ def test_cctv_token_cache_gives_the_full_computation(layout):
     from infravla.policy.modeling_infravla import CCTVTokenCache
 
     torch.manual_seed(0)
-    readers = layout.split("_")[-1] if layout.count("_") == 2 else "all"
-    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, cctv_read_only=layout != "paper", cctv_readers=readers)).eval()
+    m = InfraVLAPolicy(InfraVLAConfig(**SMALL, **CACHE_LAYOUTS[layout])).eval()
     fast, full = PolicyRunner(m), PolicyRunner(m, incremental=False)
     rng = np.random.default_rng(0)
     obs = {
@@ -308,16 +316,17 @@ def test_instruction_out_of_the_backbone_reaches_the_policy_only_as_relevance():
             z(ob, goal, lang, cctv if z.cfg.use_cctv else None)
 
 
+@pytest.mark.parametrize("stem", ["conv", "patch"])
 @pytest.mark.parametrize("batch_views", [False, True])
-def test_incremental_stem_equals_the_full_computation(batch_views):
+def test_incremental_stem_equals_the_full_computation(batch_views, stem):
     """Closed loop re-encodes only the cells near changed pixels; the features must be exactly the full ones
     (up to rounding), and the cells it reports changed must cover every cell that moved."""
     import numpy as np
 
-    from infravla.policy.vision import IncrementalStem, PatchEncoder, images_to_tensor
+    from infravla.policy.vision import IncrementalStem, PatchEncoder, VisionConfig, images_to_tensor
 
     torch.manual_seed(0)
-    enc = PatchEncoder().eval()
+    enc = PatchEncoder(VisionConfig(stem=stem)).eval()
     rng = np.random.default_rng(0)
     views = rng.integers(0, 255, (4, 128, 128, 3), dtype=np.uint8)
     inc = IncrementalStem(enc, batch_views)
@@ -329,7 +338,8 @@ def test_incremental_stem_equals_the_full_computation(batch_views):
         with torch.no_grad():
             full = enc(images_to_tensor(views))
         assert torch.allclose(got, full, atol=1e-5), (y, x, (got - full).abs().max())
-        assert inc.recomputed_share < 0.2
+        # a patch stem recomputes only the cells the change lies in: at most 2 x 2 of them here
+        assert inc.recomputed_share < (0.2 if stem == "conv" else 4 / 256 + 1e-9)
     # Several views at once, with windows of different sizes (one window size serves them all), at borders.
     for (y0, x0), (y1, x1) in (((0, 0), (120, 121)), ((64, 2), (5, 100)), ((127, 127), (40, 40))):
         views = views.copy()

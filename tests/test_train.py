@@ -559,6 +559,28 @@ def test_table_six_switches_apply_on_top_of_an_initial_checkpoint(tmp_path, data
         build_policy(TrainConfig(init=init, policy={"d_model": 64}))
 
 
+def test_a_patch_stem_cctv_branch_gets_its_own_stage_zero_on_the_shipped_base():
+    """cctv_stem "patch" on an initial checkpoint without CCTV: the CCTV encoder is the shipped patch
+    stage 0 (checkpoints/vision-patch), not a copy of the on-board one, which stays the base's; the
+    config must give the CCTV branch an encoder of its own."""
+    from infravla.errors import ConfigError
+    from infravla.policy.configuration_infravla import InfraVLAConfig
+    from infravla.policy.vision import SHIPPED_VISION_PATCH, VisionConfig, load_vision_state
+    from infravla.train.finetune import build_policy
+
+    m = build_policy(TrainConfig(init="base", lora=False, policy={"cctv_stem": "patch", "cctv_read_only": True}))
+    enc, align = load_vision_state(SHIPPED_VISION_PATCH)
+    assert len(m.cctv.encoder.convs) == 3 and m.cctv.encoder.convs[0].kernel_size == (8, 8)
+    assert all(torch.equal(v, enc[k]) for k, v in m.cctv.encoder.state_dict().items())
+    assert all(torch.equal(v, align[k]) for k, v in m.cctv.align.state_dict().items())
+    base, _ = load_policy("base")
+    assert all(torch.equal(v, base.onboard.state_dict()[k]) for k, v in m.onboard.state_dict().items())
+    with pytest.raises(ConfigError, match="cctv_stem: 'patch' needs a CCTV encoder of its own"):
+        InfraVLAConfig(cctv_stem="patch", shared_cctv_encoder=True)
+    with pytest.raises(ConfigError, match="vision.stem: 'patch' must be"):
+        InfraVLAConfig(vision=VisionConfig(stem="patch"))
+
+
 def test_the_robots_pose_is_added_to_an_initial_checkpoint_trained_and_kept(tmp_path, data):
     """robot_pose on top of a checkpoint: the pose MLP is added at zero, trained in full (under LoRA too),
     saved with the policy, and a later stage that does not mention it keeps it."""

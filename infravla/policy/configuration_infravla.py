@@ -99,6 +99,12 @@ class InfraVLAConfig:
     # no-CCTV step, issue 41). No weights of its own: it applies to any read-only checkpoint.
     cctv_readers: Literal["all", "query", "instruction"] = "all"
     """With cctv_read_only: the tokens that attend to the CCTV tokens: "all", "query" (goal, instruction, action) or "instruction" (goal, instruction)."""
+    # Not in the paper, off by default: the CCTV branch's own encoder as a patch embedding
+    # (vision.stem "patch"), aligned in its own stage 0 (checkpoints/vision-patch), instead of a copy of
+    # the on-board encoder. In closed loop only the few cells a moving robot touches are recomputed, in
+    # three small products, so four views cost far less of a step (the latency target, issue 39).
+    cctv_stem: Literal["conv", "patch"] = "conv"
+    """The CCTV encoder's layers: "conv" (a copy of the on-board encoder, paper) or "patch" (its own patch stem)."""
     freeze_onboard_encoder: bool = False
     """Keep the on-board vision encoder frozen during training (Table VI)."""
     freeze_encoder_and_backbone: bool = False
@@ -159,6 +165,12 @@ class InfraVLAConfig:
             self.cctv_readers,
             "needs cctv_read_only (in the paper's layout every token attends to every other)",
         )
+        require(
+            self.cctv_stem == "conv" or not self.shared_cctv_encoder,
+            "cctv_stem",
+            self.cctv_stem,
+            "needs a CCTV encoder of its own (shared_cctv_encoder is on)",
+        )
         require(abs(self.similarity_gain) <= 1e3, "similarity_gain", self.similarity_gain, "must lie in [-1000, 1000]")
         require(0 <= self.lora_dropout < 1, "lora_dropout", self.lora_dropout, "must be a probability in [0, 1)")
         self.instruction_vocabulary = tuple(self.instruction_vocabulary)
@@ -176,6 +188,8 @@ class InfraVLAConfig:
         for name in ("width", "text_dim"):
             v = getattr(self.vision, name)
             require(1 <= v <= 8192, f"vision.{name}", v, "must be an integer in [1, 8192]")
+        # the on-board encoder is the shipped stage 0's; a patch stem is for the CCTV branch (cctv_stem)
+        require(self.vision.stem == "conv", "vision.stem", self.vision.stem, 'must be "conv" (set cctv_stem instead)')
         try:
             self.cctv_pool
         except ValueError as e:

@@ -20,7 +20,14 @@ from torch.nn import functional as F
 
 from infravla import floorplan
 from infravla.policy.configuration_infravla import InfraVLAConfig
-from infravla.policy.vision import AlignmentHead, PatchEncoder, images_to_tensor, load_vision_state
+from infravla.policy.vision import (
+    SHIPPED_VISION_PATCH,
+    AlignmentHead,
+    PatchEncoder,
+    VisionConfig,
+    images_to_tensor,
+    load_vision_state,
+)
 
 
 class Attention(nn.Module):
@@ -117,10 +124,11 @@ def similarity_init(attn, gain: float) -> None:
 class ImageTokenizer(nn.Module):
     """Patch encoder -> (pooled) cells -> alignment head -> token projector (shared with language)."""
 
-    def __init__(self, cfg: InfraVLAConfig):
+    def __init__(self, cfg: InfraVLAConfig, vision: VisionConfig | None = None):
         super().__init__()
-        self.encoder = PatchEncoder(cfg.vision)
-        self.align = AlignmentHead(cfg.vision)
+        vision = vision or cfg.vision
+        self.encoder = PatchEncoder(vision)
+        self.align = AlignmentHead(vision)
 
     def stem(self, images: torch.Tensor, pool: int) -> torch.Tensor:
         """uint8 (N, H, W, 3) images (or float (N, 3, H, W) in [-1, 1]) -> pooled cell features (N, cells, width)."""
@@ -210,7 +218,10 @@ class InfraVLAPolicy(nn.Module):
         """Add the CCTV branch, initialised from the on-board encoder and projector (paper §III-B)."""
         cfg, d = self.cfg, self.cfg.d_model
         cfg.use_cctv = True
-        self.cctv = None if cfg.shared_cctv_encoder else copy.deepcopy(self.onboard)
+        if cfg.cctv_stem == "patch":  # an encoder of its own, aligned by its own stage 0 (load_cctv_vision)
+            self.cctv = ImageTokenizer(cfg, VisionConfig(**{**cfg.vision.to_dict(), "stem": "patch"}))
+        else:
+            self.cctv = None if cfg.shared_cctv_encoder else copy.deepcopy(self.onboard)
         self.cctv_token_proj = None if cfg.shared_cctv_encoder else copy.deepcopy(self.token_proj)
         n = (cfg.cctv_size // 8 // cfg.cctv_pool) ** 2
         self.cctv_pos = nn.Parameter(torch.randn(n, d) * 0.02)
@@ -354,9 +365,23 @@ class InfraVLAPolicy(nn.Module):
         enc_state, align_state = load_vision_state(path)
         self.onboard.encoder.load_state_dict(enc_state)
         self.onboard.align.load_state_dict(align_state)
+        if self.cfg.use_cctv and self.cfg.cctv_stem == "patch":
+            self.load_cctv_vision()  # its own stage 0, relevance head included
+            return
         if self.cfg.use_cctv and self.cctv is not None:
             self.cctv.load_state_dict(self.onboard.state_dict())
         self.load_relevance_head(path)
+
+    def load_cctv_vision(self, path=None) -> None:
+        """Load a patch-stem stage 0 (default: the shipped ``vision-patch``) into the CCTV tokenizer of a
+        policy with ``cctv_stem`` "patch", and its alignment head into the frozen relevance copy if any."""
+        if self.cfg.cctv_stem != "patch" or self.cctv is None:
+            raise ValueError('load_cctv_vision: this policy has no CCTV encoder of its own (cctv_stem "patch")')
+        enc_state, align_state = load_vision_state(path or SHIPPED_VISION_PATCH)
+        self.cctv.encoder.load_state_dict(enc_state)
+        self.cctv.align.load_state_dict(align_state)
+        if getattr(self, "relevance_align", None) is not None:
+            self.relevance_align.load_state_dict(align_state)
 
     def load_relevance_head(self, path) -> None:
         """Put the miniature SigLIP's own alignment head into the frozen relevance copy (if there is one)."""

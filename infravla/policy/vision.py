@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -19,6 +20,9 @@ from torch.nn import functional as F
 PATCH = 8
 # The miniature-SigLIP encoder shipped with the package (infravla pretrain vision).
 SHIPPED_VISION = Path(__file__).resolve().parents[1] / "checkpoints" / "vision" / "vision.safetensors"
+# The same alignment of the patch stem (infravla pretrain vision --vision.stem patch), for the
+# CCTV branch of a policy with cctv_stem "patch".
+SHIPPED_VISION_PATCH = Path(__file__).resolve().parents[1] / "checkpoints" / "vision-patch" / "vision.safetensors"
 
 
 @dataclass
@@ -27,6 +31,12 @@ class VisionConfig:
     """Feature channels per 8x8 px cell."""
     text_dim: int = 384
     """The language encoder's embedding size (output of the alignment head)."""
+    # Not the paper's: "patch" is a ViT-style patch embedding (one 8 x 8 stride-8 layer, then two 1 x 1
+    # layers). In closed loop a robot that moves in a ceiling view changes a few cells, and the patch stem
+    # recomputes just those in three small products, where the five-layer stem's windows grow layer by
+    # layer; that is most of what four ceiling views add to a step (the latency target, issue 39).
+    stem: Literal["conv", "patch"] = "conv"
+    """The encoder's layers: "conv" (five 3x3/1x1 convolutions, 3 of stride 2) or "patch" (8x8 patches, then two 1x1)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -51,15 +61,19 @@ class PatchEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg = cfg or VisionConfig()
         w = cfg.width
-        self.convs = nn.ModuleList(
-            [
+        if cfg.stem == "patch":
+            layers = [nn.Conv2d(5, w, PATCH, PATCH), nn.Conv2d(w, w, 1), nn.Conv2d(w, w, 1)]
+        elif cfg.stem == "conv":
+            layers = [
                 nn.Conv2d(5, 32, 3, 2, 1),
                 nn.Conv2d(32, 64, 3, 2, 1),
                 nn.Conv2d(64, w, 3, 2, 1),
                 nn.Conv2d(w, w, 3, 1, 1),
                 nn.Conv2d(w, w, 1),
             ]
-        )
+        else:
+            raise ValueError(f"vision.stem must be 'conv' or 'patch', got {cfg.stem!r}")
+        self.convs = nn.ModuleList(layers)
 
     def activation(self, i: int, y: torch.Tensor) -> torch.Tensor:
         """What follows convolution ``i``: GELU, except after the last (the cells stay linear)."""
@@ -131,6 +145,15 @@ class IncrementalStem:
         self.recomputed_share = 1.0  # share of the output cells recomputed by the last call
         # Output cells the last call changed, as (view, r0, r1, c0, c1); None: all of them.
         self.changed: list[tuple[int, int, int, int, int]] | None = None
+        # A patch stem (vision.stem "patch"): each cell depends on its own patch alone, so the changed cells
+        # of every view go through the layers as the rows of one matrix (``_propagate_patches``).
+        convs = encoder.convs
+        self._patch = (
+            convs[0].kernel_size == convs[0].stride
+            and convs[0].padding == (0, 0)
+            and all(c.kernel_size == (1, 1) and c.stride == (1, 1) for c in convs[1:])
+        )
+        self._mats = None  # the layers as (in, out) matrices and biases, made on first use
 
     @torch.no_grad()
     def __call__(self, images: np.ndarray) -> torch.Tensor:
@@ -163,7 +186,11 @@ class IncrementalStem:
             ) / np.float32(127.5) - np.float32(1.0)
             views.append(v)
             boxes.append(((r0, r1), (c0, c1)))
-        boxes, done = (self._propagate_batched if self.batch_views else self._propagate)(views, boxes)
+        if self._patch:
+            propagate = self._propagate_patches
+        else:
+            propagate = self._propagate_batched if self.batch_views else self._propagate
+        boxes, done = propagate(views, boxes)
         self.changed = [(v, r0, r1, c0, c1) for v, ((r0, r1), (c0, c1)) in zip(views, boxes)]
         out = torch.from_numpy(self.acts[-1])
         self.recomputed_share = done / (out.shape[0] * out.shape[2] * out.shape[3])
@@ -243,6 +270,36 @@ class IncrementalStem:
         finally:
             torch.backends.mkldnn.enabled = prev
         return boxes, len(views) * size[0] * size[1]
+
+    def _propagate_patches(self, views: list, boxes: list) -> tuple[list, int]:
+        """As ``_propagate``, for a patch stem: the patches of every changed view's cells, flattened in the
+        convolution weight's (channel, row, column) order, as one matrix through every layer (one product
+        each instead of a convolution call per view and layer). Only the output is brought up to date:
+        the next call starts from the input again, so the layers in between are never read."""
+        if not views:
+            return boxes, 0
+        convs = self.encoder.convs
+        if self._mats is None:
+            self._mats = [(c.weight.reshape(c.weight.shape[0], -1).t().contiguous(), c.bias) for c in convs]
+        k = convs[0].kernel_size[0]
+        x, out = self.acts[0], self.acts[-1]
+        cells, rows = [], []
+        for v, ((r0, r1), (c0, c1)) in zip(views, boxes):
+            r0, r1, c0, c1 = r0 // k, -(-r1 // k), c0 // k, -(-c1 // k)
+            win = x[v, :, r0 * k : r1 * k, c0 * k : c1 * k]
+            nc, nr, ncol = win.shape[0], r1 - r0, c1 - c0
+            rows.append(win.reshape(nc, nr, k, ncol, k).transpose(1, 3, 0, 2, 4).reshape(nr * ncol, nc * k * k))
+            cells.append((v, r0, r1, c0, c1))
+        y = torch.from_numpy(np.concatenate(rows) if len(rows) > 1 else np.ascontiguousarray(rows[0]))
+        for i, (w, b) in enumerate(self._mats):
+            y = self.encoder.activation(i, torch.addmm(b, y, w))
+        y, at, done = y.numpy(), 0, 0
+        for j, (v, r0, r1, c0, c1) in enumerate(cells):
+            n = (r1 - r0) * (c1 - c0)
+            out[v, :, r0:r1, c0:c1] = y[at : at + n].reshape(r1 - r0, c1 - c0, -1).transpose(2, 0, 1)
+            boxes[j] = ((r0, r1), (c0, c1))
+            at, done = at + n, done + n
+        return boxes, done
 
 
 def _affected(a0: int, a1: int, k: int, s: int, p: int, n_out: int) -> tuple[int, int, int, int]:

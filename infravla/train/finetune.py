@@ -348,8 +348,16 @@ EXTENSION_FIELDS = {
     "instruction_in_backbone",
     "cctv_read_only",
     "cctv_readers",  # which tokens read the CCTV tokens: no weights
+    "cctv_stem",
 }
-STRUCTURAL = {"cctv_tokens_per_view", "shared_cctv_encoder", "n_cctv", "camera_embedding", "cctv_relevance"}
+STRUCTURAL = {
+    "cctv_tokens_per_view",
+    "shared_cctv_encoder",
+    "n_cctv",
+    "camera_embedding",
+    "cctv_relevance",
+    "cctv_stem",
+}
 
 
 def _apply_extension_switches(model, overrides: dict) -> None:
@@ -383,8 +391,10 @@ def build_policy(cfg: TrainConfig):
         _apply_extension_switches(model, policy_changes(cfg))
         if cfg.policy.use_cctv and not model.cfg.use_cctv:
             model.add_cctv()
-
-            model.load_relevance_head(SHIPPED_VISION)
+            if model.cfg.cctv_stem == "patch":  # its own stage 0 (the copy of the on-board one is not)
+                model.load_cctv_vision()
+            else:
+                model.load_relevance_head(SHIPPED_VISION)
         elif model.cfg.use_cctv and not cfg.policy.use_cctv:
             raise ConfigError(f"policy.use_cctv: false, but the initial checkpoint {cfg.init} reads CCTV views")
     else:
