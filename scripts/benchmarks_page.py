@@ -72,13 +72,27 @@ BENCHES = (
         "Batch 1 on the CPU, with four ceiling views and without, interleaved in one run along the "
         "observations of a real rollout (the closed-loop case: the CCTV stem recomputes only what the "
         "moving robot's pixels reach). Beside the paper's layout: 16 tokens per view (Table VI), the "
-        "read-only CCTV tokens (`policy.cctv_read_only`), two further levers, every view re-encoded, and "
+        "read-only CCTV tokens (`policy.cctv_read_only`), two further levers, the fast layout (read-only, "
+        "the goal and instruction tokens the only readers, the CCTV branch's own patch stem "
+        "`policy.cctv_stem`; fresh, and the shipped `semantic-stage1-fast`), every view re-encoded, and "
         "the exported ONNX file run by onnxruntime. Also one closed-loop decision step (render, policy, "
         "control) and training steps per second at batch 30. `python scripts/latency_breakdown.py` splits "
         "the step into its parts.",
         (
             Target("latency_ratio_cctv", "<=", 1.5, "issue 39: four views cost at most 1.5x the step without"),
             Target("latency_ratio_cctv_read_only", "<=", 1.5, "the same target for the read-only layout"),
+            Target(
+                "latency_ratio_cctv_fast_layout",
+                "<=",
+                1.5,
+                "the same target: read-only, instruction readers, the CCTV branch's own patch stem",
+            ),
+            Target(
+                "latency_ratio_cctv_semantic_stage1_fast",
+                "<=",
+                1.5,
+                "the same target: the shipped checkpoint trained in that layout",
+            ),
             Target("onnx_latency_ratio_cctv", "<=", 1.5, "the same target within ONNX"),
             Target("realtime_factor", ">=", 10, "a decision step at least 10x faster than real time"),
         ),
@@ -89,7 +103,8 @@ BENCHES = (
         "Fresh InfraVLA models reading 4, 8 and 16 ceiling views, in the paper's token layout and with "
         "read-only CCTV tokens (`policy.cctv_read_only`), the latter also with only some tokens reading them "
         "(`policy.cctv_readers`: `query`, the goal, instruction and action tokens; `instruction`, the goal "
-        "and instruction tokens), beside the model without CCTV (0 views), interleaved in one run along the "
+        "and instruction tokens; `fast`, instruction readers and the CCTV branch's own patch stem), beside "
+        "the model without CCTV (0 views), interleaved in one run along the "
         "same rollout: batch 1 on the CPU, CCTV stems incremental as in closed loop (`batched_stem`: the "
         "stem's batched variant, which rounds differently). The 8- and 16-camera halls are the paper's with "
         "cameras added on its long walls (`infravla.bench.paper_hall_with_cameras`). The paper: inference "
@@ -103,6 +118,12 @@ BENCHES = (
                 "<=",
                 2.0,
                 "the same target, the goal and instruction tokens reading the views",
+            ),
+            Target(
+                "latency_ratio_16_views_fast",
+                "<=",
+                2.0,
+                "the same target, the fast layout (instruction readers and the CCTV branch's own patch stem)",
             ),
         ),
     ),
@@ -217,7 +238,8 @@ def _views_chart(f: dict) -> list[str]:
     return [
         "",
         "Step time (ms) against the number of ceiling views: the paper's layout, read-only tokens, read-only",
-        "tokens read by the goal and instruction tokens alone, and the target (twice the step without CCTV):",
+        "tokens read by the goal and instruction tokens alone, the same with the CCTV branch's own patch stem",
+        "(`fast`), and the target (twice the step without CCTV):",
         "",
         "```mermaid",
         "xychart-beta",
@@ -230,6 +252,7 @@ def _views_chart(f: dict) -> list[str]:
             if "latency_ms_4_views_read_only_instruction_readers" in f
             else []
         ),
+        *(["    line [" + ", ".join(str(v) for v in line("fast")) + "]"] if "latency_ms_4_views_fast" in f else []),
         "    line [" + ", ".join(str(round(2 * f["latency_ms_0_views"], 2)) for _ in counts) + "]",
         "```",
     ]

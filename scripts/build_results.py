@@ -435,6 +435,31 @@ TABLES: tuple[Table, ...] = (
                 "--init semantic-stage1-readonly",
                 "2026-12-15-read-only-cctv-latency.md",
             ),
+            Row(
+                "fast1",
+                "read-only, instruction readers, the CCTV branch's own patch stem, stage 1 (`semantic-stage1-fast`; "
+                "four views at 1.3x the no-CCTV step)",
+                SEM,
+                ("stage1_fast",),
+                "-",
+                "infravla train --config semantic-stage1-fast --out runs/semantic-stage1-fast",
+                "2026-12-21-patch-stem-latency.md",
+            ),
+            *(
+                Row(
+                    f"fast2s{seed}",
+                    f"the same, stage 2, seed {seed} (not shipped)",
+                    SEM,
+                    (f"stage2_fast_seed{seed}",),
+                    "-",
+                    "infravla mine-recovery --checkpoint semantic-stage1-fast --data data/semantic-dart --out "
+                    f"data/semantic-dart-recovery-fast{suffix} --k 48 --seed {seed}, then infravla train --config "
+                    f"semantic-stage2-fast --init semantic-stage1-fast --recovery data/semantic-dart-recovery-fast{suffix} "
+                    f"--seed {seed} --out runs/semantic-stage2-fast{suffix}",
+                    "2026-12-21-patch-stem-latency.md",
+                )
+                for seed, suffix in ((0, ""), (1, "-seed1"))
+            ),
         ),
     ),
     Table(
@@ -673,7 +698,7 @@ TABLES = TABLES + (
         "`infravla export` writes the merged policy; onnxruntime runs its whole forward pass each step, while "
         "torch updates the ceiling tokens incrementally, so the two agree to float rounding (waypoints within "
         "1e-4). One pass over the test split and `infravla probe` on each path.",
-        "python scripts/onnx_parity.py semantic-stage2 spatial-stage2 --out docs/results/onnx_parity.json "
+        "python scripts/onnx_parity.py semantic-stage2 spatial-stage2 semantic-stage1-fast --out docs/results/onnx_parity.json "
         "(infravla eval --split test, one pass, and infravla probe, on the checkpoint and on its export)",
         "paper",
         (
@@ -691,9 +716,9 @@ TABLES = TABLES + (
                 (f"{ckpt}/{path}",),
                 "-",
                 "infravla export --checkpoint CKPT --onnx CKPT.onnx" if path == "onnx" else "shipped",
-                NB_ONNX,
+                "2026-12-21-patch-stem-latency.md" if ckpt.endswith("-fast") else NB_ONNX,
             )
-            for ckpt in ("semantic-stage2", "spatial-stage2")
+            for ckpt in ("semantic-stage2", "spatial-stage2", "semantic-stage1-fast")
             for path in ("torch", "onnx")
         ),
     ),

@@ -342,6 +342,7 @@ def test_pixel_attribution_finds_the_patch_a_policy_reads(differentiable, method
 def test_an_exported_onnx_file_is_a_policy_within_1e4_of_torch(capsys, tmp_path):
     """infravla export writes the checkpoint as ONNX with its spec; the file is a policy wherever one is
     taken, and its waypoints match torch's within 1e-4 on recorded probe frames."""
+    from infravla.eval.rollout import policy_command
     from infravla.policy.agent import InfraVLAAgent
     from infravla.policy.onnx import OnnxPolicy
     from infravla.sim.env import WarehouseEnv, to_observation
@@ -373,6 +374,22 @@ def test_an_exported_onnx_file_is_a_policy_within_1e4_of_torch(capsys, tmp_path)
     obs, _ = env.reset(options={"scenario": sc})
     o = to_observation(obs, 0, sc, env.config)
     assert np.abs(onnx_policy.act(o) - torch_agent.act_batch([o])[0]).max() < 1e-4
+    env.close()
+    # the fast layout (the CCTV branch's own patch stem, instruction readers): along a rollout torch's
+    # incremental closed-loop path and the exported full forward pass agree as well
+    path = tmp_path / "semantic-stage1-fast.onnx"
+    code, io = run(capsys, "export", "--checkpoint", "semantic-stage1-fast", "--onnx", path)
+    assert code == 0, io.err
+    onnx_policy, torch_agent = registry.load(str(path)).policy, registry.load("semantic-stage1-fast").policy
+    env = WarehouseEnv("semantic")
+    sc = gen.semantic_testset()[1]
+    obs, _ = env.reset(options={"scenario": sc})
+    torch_agent.reset(sc)
+    for t in range(12):
+        o = to_observation(obs, t, sc, env.config)
+        a = torch_agent.act(o)
+        assert np.abs(onnx_policy.act(o) - a).max() < 1e-4, t
+        obs, *_ = env.step(list(policy_command(a)))
     env.close()
     (tmp_path / "bad.onnx").write_bytes(b"not onnx")
     code, io = run(capsys, "eval", "--checkpoint", tmp_path / "bad.onnx", "--task", "spatial", "--quiet")
