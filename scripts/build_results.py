@@ -458,7 +458,7 @@ TABLES: tuple[Table, ...] = (
                     f"--seed {seed} --out runs/semantic-stage2-fast{suffix}",
                     "2026-12-21-patch-stem-latency.md",
                 )
-                for seed, suffix in ((0, ""), (1, "-seed1"))
+                for seed, suffix in ((0, ""), (1, "-seed1"), (2, "-seed2"))
             ),
         ),
     ),
