@@ -460,6 +460,20 @@ TABLES: tuple[Table, ...] = (
                 )
                 for seed, suffix in ((0, ""), (1, "-seed1"), (2, "-seed2"))
             ),
+            *(
+                Row(
+                    f"fast2half{seed}",
+                    f"the same, stage 2 at half the learning rate, seed {seed} (not shipped)",
+                    SEM,
+                    (f"stage2_fast_lr_half_seed{seed}",),
+                    "-",
+                    f"infravla train --config semantic-stage2-fast --lr 0.00025 --seed {seed} --recovery "
+                    f"data/semantic-dart-recovery-fast{suffix} --out runs/semantic-stage2-fast-lr-half-seed{seed} "
+                    "(the recovery sets of the rows above)",
+                    "2026-12-21-patch-stem-latency.md",
+                )
+                for seed, suffix in ((0, ""), (1, "-seed1"), (2, "-seed2"))
+            ),
         ),
     ),
     Table(
