@@ -365,12 +365,17 @@ class InfraVLAPolicy(nn.Module):
         enc_state, align_state = load_vision_state(path)
         self.onboard.encoder.load_state_dict(enc_state)
         self.onboard.align.load_state_dict(align_state)
-        if self.cfg.use_cctv and self.cfg.cctv_stem == "patch":
-            self.load_cctv_vision()  # its own stage 0, relevance head included
-            return
-        if self.cfg.use_cctv and self.cctv is not None:
+        if self.cfg.use_cctv and self.cctv is not None and self.cfg.cctv_stem == "conv":
             self.cctv.load_state_dict(self.onboard.state_dict())
-        self.load_relevance_head(path)
+        self.load_cctv_stage0(path)
+
+    def load_cctv_stage0(self, path) -> None:
+        """What the CCTV branch takes from a stage 0 once it exists: with ``cctv_stem`` "patch" its own
+        (``load_cctv_vision``), else only the relevance head of ``path`` (its encoder is the on-board one's)."""
+        if self.cfg.use_cctv and self.cfg.cctv_stem == "patch":
+            self.load_cctv_vision()
+        else:
+            self.load_relevance_head(path)
 
     def load_cctv_vision(self, path=None) -> None:
         """Load a patch-stem stage 0 (default: the shipped ``vision-patch``) into the CCTV tokenizer of a

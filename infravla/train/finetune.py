@@ -391,10 +391,7 @@ def build_policy(cfg: TrainConfig):
         _apply_extension_switches(model, policy_changes(cfg))
         if cfg.policy.use_cctv and not model.cfg.use_cctv:
             model.add_cctv()
-            if model.cfg.cctv_stem == "patch":  # its own stage 0 (the copy of the on-board one is not)
-                model.load_cctv_vision()
-            else:
-                model.load_relevance_head(SHIPPED_VISION)
+            model.load_cctv_stage0(SHIPPED_VISION)
         elif model.cfg.use_cctv and not cfg.policy.use_cctv:
             raise ConfigError(f"policy.use_cctv: false, but the initial checkpoint {cfg.init} reads CCTV views")
     else:
