@@ -7,19 +7,28 @@
 # stopped.
 #
 #     TASK=semantic bash scripts/large_facility.sh   # from the repository root; about 2 h on 2 cores
-#     TASK=spatial bash scripts/large_facility.sh    # the 528-scene, 10000-step recipe; many hours
+#     TASK=spatial bash scripts/large_facility.sh    # the 528-scene, 10000-step recipe; see below
+#     TASK=spatial SCENES=264 STEPS=5000 REPEATS=2 bash scripts/large_facility.sh   # the paper-size set
 #
-# Outputs: data/large-TASK-dart[-528], runs/large-TASK-stage{1,2}, evals/large-TASK-stage{1,2}-test.json
+# The spatial recipe in `large` does not fit a 2-core, 24 GB machine: 528 scenes are about 234,000
+# frames, whose frozen stem features (eight ceiling views) take about 26 GB, and data, stem encoding
+# and 10000 steps take about 5 h (docs/notebook/2026-12-21-large-hall-policies.md). SCENES and STEPS
+# set the paper-size set instead (264 scenes, 5000 steps; Table V's last rows in the paper's hall).
+#
+# Outputs: data/large-TASK-dart[-SCENES], runs/large-TASK-stage{1,2}, evals/large-TASK-stage{1,2}-test.json
 # and evals/large-TASK-stage2-probe.json. `infravla checkpoints` lists them once copied to
 # infravla/checkpoints/large-TASK-stage{1,2}.
 set -euo pipefail
 TASK=${TASK:-semantic}
 REPEATS=${REPEATS:-4}
 case "$TASK" in
-    semantic) D=data/large-semantic-dart; SCENES=150; K=48; MAXSTEPS=150 ;;
-    spatial) D=data/large-spatial-dart-528; SCENES=528; K=24; MAXSTEPS=300 ;;
+    semantic) SCENES=${SCENES:-150}; D=data/large-semantic-dart; K=48; MAXSTEPS=150 ;;
+    spatial) SCENES=${SCENES:-528}; D=data/large-spatial-dart-$SCENES; K=24; MAXSTEPS=300 ;;
     *) echo "TASK must be semantic or spatial, got '$TASK'" >&2; exit 2 ;;
 esac
+if [ "$TASK" = semantic ] && [ "$SCENES" != 150 ]; then D=data/large-semantic-dart-$SCENES; fi
+STEPS_ARG=()
+if [ -n "${STEPS:-}" ]; then STEPS_ARG=(--steps "$STEPS"); fi
 R=runs/large-$TASK
 mkdir -p evals
 # `if` rather than `[ -f ] || cmd`: set -e does not stop at a failure on the left of || or &&.
@@ -31,7 +40,7 @@ if [ ! -f "$D/.complete" ]; then
 fi
 if [ ! -f "$R-stage1/done" ]; then
     echo "== stage 1 ($(date))"
-    infravla train --config "large-$TASK-stage1" --out "$R-stage1" --data "$D"
+    infravla train --config "large-$TASK-stage1" --out "$R-stage1" --data "$D" "${STEPS_ARG[@]}"
     touch "$R-stage1/done"
 fi
 if [ ! -f "$D-recovery/.complete" ]; then
