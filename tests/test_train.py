@@ -787,6 +787,37 @@ def test_seed_summary_gives_the_mean_and_sample_std_and_names_a_missing_run():
     assert ss.fmt(0.3646, 100, 1) == "36.5" and ss.fmt(1.0, 100, 1) == "100.0" and ss.fmt(1.172, 1, 2) == "1.17"
 
 
+def test_anystart_breakdown_groups_each_scenario_by_the_start_it_was_drawn_with():
+    """The breakdown reads a scenario's start kind and heading from its index; the split itself says what
+    each start is, so the two must agree for every scenario of both tasks."""
+    from infravla.tasks.generators import anystart_scenarios, facing_away
+
+    ab = _script("anystart_breakdown")
+    for task in ("semantic", "spatial"):
+        split = anystart_scenarios(task)
+        for i, (sc, kind) in enumerate(split):
+            goal = (
+                next((o.x, o.y) for o in sc.objects if o.kind == sc.target)
+                if task == "semantic"
+                else (sc.goal.x, sc.goal.y)
+            )
+            record = {"scenario": sc.name, "success": True, "collision": False, "steps": 40}
+            rows, _ = ab.breakdown([record])
+            assert rows[kind][0] == 1, (sc.name, kind)
+            if rows["facing away"][0]:  # an "any heading" start may face away by chance, not the other way
+                assert facing_away(sc.start, goal), sc.name
+        records = [
+            {"scenario": sc.name, "success": i % 4 == 0, "collision": i % 4 == 1, "steps": 5 + i}
+            for i, (sc, _) in enumerate(split)
+        ]
+        rows, early = ab.breakdown(records)
+        assert rows["all"] == [12, 12, 48] and sum(rows[k][2] for k in ("free", "shelf_end", "wall")) == 48
+        assert rows["facing away"][2] == rows["any heading"][2] == 24
+        assert early == sum(1 for i in range(48) if i % 4 == 1 and 5 + i <= 8)
+    with pytest.raises(ValueError, match="not an anystart scenario"):
+        ab.breakdown([{"scenario": "semantic-test-000-barrel", "success": True, "collision": False, "steps": 1}])
+
+
 def test_configs_that_extend_another_resolve_to_the_recipes_they_always_were():
     """``extends`` took the repeated fields out of the shipped configs; each resolves to the fields it had
     before (tests/data/resolved_configs.json; only the inference-only instruction_vocabulary was added to
