@@ -11,7 +11,7 @@ import json
 import re
 import sys
 
-from infravla.tasks.generators import START_KINDS
+from infravla.tasks.generators import START_KINDS, anystart_start
 
 NAME = re.compile(r"anystart-(\d{3})")
 GROUPS = (*START_KINDS, "facing away", "any heading", "all")
@@ -19,17 +19,16 @@ EARLY_STEPS = 8
 
 
 def breakdown(records: list[dict]) -> tuple[dict[str, list[int]], int]:
-    """{group: [successes, collisions, rollouts]} and the number of collisions within EARLY_STEPS steps.
-    Scenario j's start kind is START_KINDS[j % 3], and it faces away from its goal when j is even, as
-    ``anystart_scenarios`` draws them."""
+    """{group: [successes, collisions, rollouts]} and the number of collisions within EARLY_STEPS steps,
+    each scenario grouped by the start ``anystart_start`` gave it (its index is in its name)."""
     rows = {g: [0, 0, 0] for g in GROUPS}
     early = 0
     for r in records:
         m = NAME.search(r["scenario"])
         if m is None:
             raise ValueError(f"{r['scenario']} is not an anystart scenario")
-        j = int(m.group(1))
-        for g in (START_KINDS[j % 3], "facing away" if j % 2 == 0 else "any heading", "all"):
+        kind, away = anystart_start(int(m.group(1)))
+        for g in (kind, "facing away" if away else "any heading", "all"):
             rows[g][0] += bool(r["success"])
             rows[g][1] += bool(r["collision"])
             rows[g][2] += 1

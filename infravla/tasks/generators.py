@@ -388,6 +388,12 @@ def spatial_testset(split: str = "test", facility: fp.Facility = fp.PAPER) -> li
 N_ANYSTART = 48  # scenarios per task
 
 
+def anystart_start(j: int) -> tuple[str, bool]:
+    """Scenario ``j`` of the ``anystart`` split: its start kind (cycling through ``START_KINDS``) and whether
+    it faces away from its goal (every other one; the rest take any heading)."""
+    return START_KINDS[j % 3], j % 2 == 0
+
+
 def anystart_scenarios(task: str, facility: fp.Facility = fp.PAPER) -> list[tuple[Scenario, str]]:
     """The ``anystart`` split with each scenario's start kind: 48 scenarios whose starts cycle through
     ``START_KINDS`` (a third beside a shelf end, a third beside a wall), every other one facing away from
@@ -405,9 +411,9 @@ def anystart_scenarios(task: str, facility: fp.Facility = fp.PAPER) -> list[tupl
                 j % n
             ]
             target = next(o for o in objs if o.kind == base.target)
-            kind = START_KINDS[j % 3]
+            kind, away = anystart_start(j)
             rng = rng_for(TEST_SEED, j, stream=10)
-            toward = (target.x, target.y) if j % 2 == 0 else None
+            toward = (target.x, target.y) if away else None
             start = any_start(rng, base.obstacles(), kind, toward, facility)
             out.append((base.with_start(start), kind))
         return out
@@ -419,10 +425,10 @@ def anystart_scenarios(task: str, facility: fp.Facility = fp.PAPER) -> list[tupl
         for j in range(N_ANYSTART):
             pattern = lay.patterns[1 + j % m]
             goal = Pose2D(east.center[0], lay.test_ys[j // m % 3], 0.0)
-            kind = START_KINDS[j % 3]
+            kind, away = anystart_start(j)
             rng = rng_for(TEST_SEED, j, stream=11)
             # clear of every aisle's blocker, so the start is free whatever the pattern
-            start = any_start(rng, every, kind, (goal.x, goal.y) if j % 2 == 0 else None, facility)
+            start = any_start(rng, every, kind, (goal.x, goal.y) if away else None, facility)
             name = f"{lay.prefix}spatial-anystart-{j:03d}-{pattern_name(pattern)}"
             out.append((spatial_scenario(start, goal, pattern, xs, name, TEST_SEED, facility), kind))
         return out
