@@ -85,6 +85,9 @@ NB_SEM_SEEDS = "2026-12-14-semantic-three-seeds-disturbed.md"
 NB_SPA_528 = "2026-12-18-spatial-shipped-recipe-528-scenes.md"
 NB_SPA_264 = "2026-12-14-spatial-disturbed-data.md"
 NB_SPA_NOUP = "2026-12-20-spatial-shortcut-example.md"
+NB_PATCH = "2026-12-21-patch-stem-latency.md"
+# (training seed, suffix of its recovery set) of the fast layout's stage-2 rows
+FAST_SEEDS = ((0, ""), (1, "-seed1"), (2, "-seed2"))
 
 
 def seeds(prefix: str) -> tuple[str, ...]:
@@ -443,7 +446,7 @@ TABLES: tuple[Table, ...] = (
                 ("stage1_fast",),
                 "-",
                 "infravla train --config semantic-stage1-fast --out runs/semantic-stage1-fast",
-                "2026-12-21-patch-stem-latency.md",
+                NB_PATCH,
             ),
             *(
                 Row(
@@ -456,9 +459,9 @@ TABLES: tuple[Table, ...] = (
                     f"data/semantic-dart-recovery-fast{suffix} --k 48 --seed {seed}, then infravla train --config "
                     f"semantic-stage2-fast --init semantic-stage1-fast --recovery data/semantic-dart-recovery-fast{suffix} "
                     f"--seed {seed} --out runs/semantic-stage2-fast{suffix}",
-                    "2026-12-21-patch-stem-latency.md",
+                    NB_PATCH,
                 )
-                for seed, suffix in ((0, ""), (1, "-seed1"), (2, "-seed2"))
+                for seed, suffix in FAST_SEEDS
             ),
             *(
                 Row(
@@ -470,9 +473,9 @@ TABLES: tuple[Table, ...] = (
                     f"infravla train --config semantic-stage2-fast --lr 0.00025 --seed {seed} --recovery "
                     f"data/semantic-dart-recovery-fast{suffix} --out runs/semantic-stage2-fast-lr-half-seed{seed} "
                     "(the recovery sets of the rows above)",
-                    "2026-12-21-patch-stem-latency.md",
+                    NB_PATCH,
                 )
-                for seed, suffix in ((0, ""), (1, "-seed1"), (2, "-seed2"))
+                for seed, suffix in FAST_SEEDS
             ),
         ),
     ),
@@ -748,7 +751,7 @@ TABLES = TABLES + (
                 (f"{ckpt}/{path}",),
                 "-",
                 "infravla export --checkpoint CKPT --onnx CKPT.onnx" if path == "onnx" else "shipped",
-                "2026-12-21-patch-stem-latency.md" if ckpt.endswith("-fast") else NB_ONNX,
+                NB_PATCH if ckpt.endswith("-fast") else NB_ONNX,
             )
             for ckpt in ("semantic-stage2", "spatial-stage2", "semantic-stage1-fast")
             for path in ("torch", "onnx")

@@ -14,6 +14,8 @@ right object.
     python scripts/minilm_readout.py     # about 2 min on 2 cores
 """
 
+import functools
+
 import numpy as np
 import torch
 from sklearn.linear_model import LogisticRegression
@@ -69,6 +71,7 @@ def sentence_readouts() -> None:
             )
 
 
+@functools.cache  # each unseen word's vector serves both reference banks
 def word_vector(sentence: str, word: str) -> np.ndarray:
     """The unit mean of ``word``'s contextual token vectors in ``sentence`` (MiniLM's last layer)."""
     model = language._load()

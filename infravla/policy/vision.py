@@ -293,13 +293,13 @@ class IncrementalStem:
         y = torch.from_numpy(np.concatenate(rows) if len(rows) > 1 else np.ascontiguousarray(rows[0]))
         for i, (w, b) in enumerate(self._mats):
             y = self.encoder.activation(i, torch.addmm(b, y, w))
-        y, at, done = y.numpy(), 0, 0
+        y, at = y.numpy(), 0
         for j, (v, r0, r1, c0, c1) in enumerate(cells):
             n = (r1 - r0) * (c1 - c0)
             out[v, :, r0:r1, c0:c1] = y[at : at + n].reshape(r1 - r0, c1 - c0, -1).transpose(2, 0, 1)
             boxes[j] = ((r0, r1), (c0, c1))
-            at, done = at + n, done + n
-        return boxes, done
+            at += n
+        return boxes, at  # every row of y was one recomputed cell
 
 
 def _affected(a0: int, a1: int, k: int, s: int, p: int, n_out: int) -> tuple[int, int, int, int]:
