@@ -9,13 +9,25 @@
 #
 # CONFIG: semantic-anystart (the paper's inputs; 2500 steps reached anystart 16.7 %) or
 # semantic-anystart-pose (the goal token also carries the robot's own pose, policy.robot_pose).
-# Outputs: data/semantic-dart-mixed, runs/CONFIG-STEPS, runs/CONFIG-STEPS-stage2,
-# evals/CONFIG-STEPS-{anystart,test}.json and evals/CONFIG-STEPS-stage2-{anystart,test}.json.
+# AROUND: where stage 2's recovery data is mined, "snippets" (the paper's rule, the default) or
+# "any-start" (only the scenes that start anywhere, each rolled out from its own start); any-start adds
+# "-any-start" to the recovery, stage-2 and evaluation names, so both stage 2s sit side by side:
+#
+#     STEPS=6000 CONFIG=semantic-anystart-pose AROUND=any-start bash scripts/semantic_anystart.sh
+#
+# Outputs: data/semantic-dart-mixed, runs/CONFIG-STEPS, runs/CONFIG-STEPS[-any-start]-stage2,
+# evals/CONFIG-STEPS-{anystart,test}.json and evals/CONFIG-STEPS[-any-start]-stage2-{anystart,test}.json.
 set -euo pipefail
 STEPS=${STEPS:-8000}
 CONFIG=${CONFIG:-semantic-anystart}
 D=data/semantic-dart-mixed
 R=runs/$CONFIG-$STEPS
+AROUND=${AROUND:-snippets}
+case "$AROUND" in
+    snippets) M=$R ;;
+    any-start) M=$R-any-start ;;
+    *) echo "AROUND must be snippets or any-start, got '$AROUND'" >&2; exit 2 ;;
+esac
 mkdir -p evals
 ev() {  # ev CHECKPOINT NAME SPLIT [EXTRA ARGS]: one evaluation, written whole or not at all
     [ -f "evals/$2.json" ] && return 0
@@ -33,15 +45,16 @@ if [ ! -f "$R/done" ]; then
     touch "$R/done"
 fi
 ev "$R/policy" "$CONFIG-$STEPS-anystart" anystart
-if [ ! -f "$R-recovery/.complete" ]; then
-    infravla mine-recovery --checkpoint "$R/policy" --data "$D" --out "$R-recovery" --k 48 --seed 0
-    touch "$R-recovery/.complete"
+if [ ! -f "$M-recovery/.complete" ]; then
+    infravla mine-recovery --checkpoint "$R/policy" --data "$D" --out "$M-recovery" --k 48 --seed 0 --around "$AROUND"
+    touch "$M-recovery/.complete"
 fi
-if [ ! -f "$R-stage2/done" ]; then
-    infravla train --config semantic-stage2-anystart --out "$R-stage2" --init "$R/policy" --recovery "$R-recovery"
-    touch "$R-stage2/done"
+if [ ! -f "$M-stage2/done" ]; then
+    infravla train --config semantic-stage2-anystart --out "$M-stage2" --init "$R/policy" --recovery "$M-recovery"
+    touch "$M-stage2/done"
 fi
-ev "$R-stage2/policy" "$CONFIG-$STEPS-stage2-anystart" anystart
-ev "$R-stage2/policy" "$CONFIG-$STEPS-stage2-test" test "--max-steps 150 --repeats 2"
+E=${M#runs/}
+ev "$M-stage2/policy" "$E-stage2-anystart" anystart
+ev "$M-stage2/policy" "$E-stage2-test" test "--max-steps 150 --repeats 2"
 ev "$R/policy" "$CONFIG-$STEPS-test" test "--max-steps 150 --repeats 2"
 echo "== done ($(date))"

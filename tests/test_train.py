@@ -205,6 +205,47 @@ class _StaysOnPath:
         return self._sup({"pose": obs.pose})
 
 
+class _StraightAhead:
+    """A policy that always drives straight on: it derails from any demonstration that turns."""
+
+    def __init__(self):
+        from infravla import PolicySpec
+
+        self.spec = PolicySpec(onboard_size=16, cctv_size=16)
+
+    def reset(self, scenario):
+        pass
+
+    def act(self, obs):
+        return np.stack([0.3 * np.arange(1, 9), np.zeros(8), np.ones(8), np.zeros(8)], 1)  # (x, y, cos, sin)
+
+
+def test_recovery_around_any_start_mines_only_scenes_that_start_anywhere_from_their_start(tmp_path, data):
+    """``around: any-start`` draws from the odd scenes of a mixed-start dataset only and rolls each out
+    from its own start; a dataset with the paper's starts has none and says so before mining."""
+    from infravla.data.recovery import RecoveryConfig, candidates, mine
+    from infravla.data.store import Dataset, DatasetError
+
+    mixed = tmp_path / "mixed"
+    generate(DatagenConfig("semantic", 6, seed=3, sim=SIM, start="mixed"), mixed, progress=False)
+    ds = Dataset(mixed, split="train")
+    cfg = RecoveryConfig(k=2, seed=0, around="any-start", max_extra_steps=4)
+    pool = candidates(ds, cfg)
+    assert pool and {ds.trajectories[i]["scene"] % 2 for i in pool} == {1}
+    assert len(pool) == sum(t["scene"] % 2 for t in ds.trajectories)  # every odd scene's trajectories
+    m = mine(_StraightAhead(), mixed, tmp_path / "rec", cfg, progress=False)
+    meta = json.loads((tmp_path / "rec" / "dataset.json").read_text())
+    assert m["mined"] == 2 and meta["recovery"]["around"] == "any-start"
+    assert all(t["trajectory"] in pool and t["spawn_step"] == 0 for t in meta["trajectories"])
+    with pytest.raises(DatasetError, match="scenes that start anywhere"):
+        mine(_StraightAhead(), data, tmp_path / "none", cfg, progress=False)
+    assert not (tmp_path / "none").exists()
+    r = cli(
+        "mine-recovery", "--checkpoint", "x", "--data", str(mixed), "--out", str(tmp_path / "y"), "--around", "near"
+    )
+    assert r.returncode == 2 and "around" in r.stderr and not (tmp_path / "y").exists()
+
+
 def test_base_then_infravla_then_eval(tmp_path, data):
     base = train(
         TrainConfig(

@@ -111,7 +111,7 @@ class DatagenConfig:
 
     def any_start(self, index: int) -> bool:
         """Whether scene ``index`` starts anywhere (``start`` "any", or "mixed" and an odd index)."""
-        return self.start == "any" or (self.start == "mixed" and index % 2 == 1)
+        return starts_anywhere(self.start, index)
 
     @property
     def val_scenes(self) -> int:
@@ -216,6 +216,12 @@ def _distinct_routes(cfg: DatagenConfig, start, goal, xs, order, name: str):
             if len(scenarios) == cfg.spatial_routes:
                 break
     return scenarios, plans, routes
+
+
+def starts_anywhere(start: str, index: int) -> bool:
+    """Whether scene ``index`` of a dataset generated with ``start`` starts anywhere (also read by the
+    recovery miner from a dataset's recorded ``start``)."""
+    return start == "any" or (start == "mixed" and index % 2 == 1)
 
 
 def _start_kind(cfg: DatagenConfig, index: int) -> str:

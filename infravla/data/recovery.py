@@ -16,6 +16,11 @@ an aisle the demonstration never uses: the wrong-route decisions. The paper's ru
 policy derails, mostly small driving errors, so a decision the policy gets wrong in a few scene types
 (a blocked aisle next to the start) gets a few of its K trajectories at best.
 
+``around: any-start`` (not the paper's rule either) mines on the trajectories whose scene starts anywhere
+(datagen ``--start any`` or ``mixed``), each rolled out from its own start over its whole length: stage 2
+then learns to come back from the derailments an unfamiliar start causes (turning clear of a wall the
+robot starts beside), not only from those inside a snippet.
+
 The result is a dataset folder in the usual format (``kind: recovery`` in dataset.json), so the
 trainer mixes it with the demonstrations at the Table I stage-2 shares.
 """
@@ -33,6 +38,7 @@ from tqdm import tqdm
 
 from infravla import floorplan as fp
 from infravla.data import store
+from infravla.data.datagen import starts_anywhere
 from infravla.data.demos import Demonstration, run_supervisor, waypoint_labels
 from infravla.data.store import Dataset
 from infravla.errors import check_types, require
@@ -59,6 +65,9 @@ class RecoveryConfig:
     """Cap on a return segment that never comes back within eps_on (frames)."""
     route_errors_only: bool = False
     """Keep only derailments into an aisle the demonstration does not use (not the paper's rule)."""
+    around: Literal["snippets", "any-start"] = "snippets"
+    """"snippets": spawn inside each counterfactual snippet, else at the trajectory's start (the paper);
+    "any-start": only trajectories whose scene starts anywhere, each from its own start (not the paper's)"""
     rng: Literal["sequential", "per-snippet"] = "sequential"
     """"sequential": one generator for the whole run (the shipped recovery sets); "per-snippet": each
     snippet its own, so the set is the same mined locally or on Ray (--ray needs it)"""
@@ -131,12 +140,16 @@ def _candidate(policy, ds: Dataset, ti: int, cfg: RecoveryConfig, env, rng) -> t
     scenario = Scenario.from_json(g.attrs["scenario"])
     demo = g["pose"][()].astype(np.float64)
     inside = np.flatnonzero(g["snippet"][()])
+    if cfg.around == "any-start":  # the whole demonstration from its own start (no draw: same stream use)
+        spawns, end = (0,), len(demo) - 1
+    else:
+        spawns, end = (int(rng.choice(inside)), 0), int(inside[-1])
     found = None
-    for spawn in (int(rng.choice(inside)), 0):
+    for spawn in spawns:
         sc = scenario if spawn == 0 else _respawn(scenario, demo[spawn])
         if sc is None:
             continue
-        steps = int(inside[-1] - spawn + 1 + cfg.max_extra_steps)
+        steps = int(end - spawn + 1 + cfg.max_extra_steps)
         rec = rollout(env, sc, policy, max_steps=steps)
         der = derailment(rec.poses, demo, cfg.d_r, cfg.eps_on)
         if der is not None and cfg.route_errors_only and not foreign_aisles(rec.poses, demo, scenario.floorplan):
@@ -257,9 +270,10 @@ def mine(
     from infravla.sim.env import WarehouseEnv
 
     ds = Dataset(data, split="train")
-    snippets = [i for i, t in enumerate(ds.trajectories) if t["snippet_frames"] > 0]
+    snippets = candidates(ds, cfg)
     if not snippets:
-        raise store.DatasetError(f"{data}: no counterfactual snippets in the training split to mine recovery data from")
+        what = "scenes that start anywhere" if cfg.around == "any-start" else "counterfactual snippets"
+        raise store.DatasetError(f"{data}: no {what} in the training split to mine recovery data from")
     out = Path(out)
     env = env or WarehouseEnv(ds.task, config=_sim_config(ds))
     # a recovery set is a pure function of (policy, data, config): rebuilt whole, replacing the old one only
@@ -283,6 +297,15 @@ def mine(
         (tmp / store.PARTIAL).mkdir(exist_ok=True)
         shutil.rmtree(tmp / store.PARTIAL)
     return {"out": str(out), "mined": kept, "snippets_tried": tried, "frames": int(sum(s["frames"] for s in stats))}
+
+
+def candidates(ds: Dataset, cfg: RecoveryConfig) -> list[int]:
+    """The training trajectories mining draws from: those with a snippet (``around: snippets``), or those
+    whose scene datagen started anywhere (``around: any-start``, by the dataset's own start rule)."""
+    if cfg.around == "snippets":
+        return [i for i, t in enumerate(ds.trajectories) if t["snippet_frames"] > 0]
+    start = ds.meta.get("start", "default")
+    return [i for i, t in enumerate(ds.trajectories) if starts_anywhere(start, int(t["scene"]))]
 
 
 def _respawn(scenario: Scenario, pose) -> Scenario | None:
