@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Any start pose, semantic task (issue 36): the shipped semantic-stage2 continued on the mixed-start
+# Any start pose, semantic task (issue 36): the shipped semantic-stage2 continued on START's
 # data for STEPS steps with config CONFIG, then the paper's stage 2 on top of it (recovery mined from
 # it on the same data, K = 48), each evaluated on the anystart and test splits. Every step is skipped
 # when its output exists and training resumes, so a killed run, rerun with the same command, picks up
@@ -15,13 +15,21 @@
 #
 #     STEPS=6000 CONFIG=semantic-anystart-pose AROUND=any-start bash scripts/semantic_anystart.sh
 #
-# Outputs: data/semantic-dart-mixed, runs/CONFIG-STEPS, runs/CONFIG-STEPS[-any-start]-stage2,
-# evals/CONFIG-STEPS-{anystart,test}.json and evals/CONFIG-STEPS[-any-start]-stage2-{anystart,test}.json.
+# START: the continuation's data, "mixed" (the default: odd scenes start anywhere, even ones at the
+# paper's start, jittered) or "any" (every scene starts anywhere, so twice the wall and shelf-end starts;
+# no jitter, as datagen requires); "any" adds "-any" to the run names.
+#
+# Outputs, RUN being CONFIG-STEPS (START=any: CONFIG-any-STEPS): data/semantic-dart-START, runs/RUN,
+# runs/RUN[-any-start]-stage2, evals/RUN-{anystart,test}.json, evals/RUN[-any-start]-stage2-{anystart,test}.json.
 set -euo pipefail
 STEPS=${STEPS:-8000}
 CONFIG=${CONFIG:-semantic-anystart}
-D=data/semantic-dart-mixed
-R=runs/$CONFIG-$STEPS
+START=${START:-mixed}
+case "$START" in
+    mixed) D=data/semantic-dart-mixed; R=runs/$CONFIG-$STEPS; JITTER=(--start-jitter-m 0.3 --start-jitter-deg 20) ;;
+    any) D=data/semantic-dart-any; R=runs/$CONFIG-any-$STEPS; JITTER=() ;;
+    *) echo "START must be mixed or any, got '$START'" >&2; exit 2 ;;
+esac
 AROUND=${AROUND:-snippets}
 case "$AROUND" in
     snippets) M=$R ;;
@@ -36,15 +44,15 @@ ev() {  # ev CHECKPOINT NAME SPLIT [EXTRA ARGS]: one evaluation, written whole o
 }
 # `if` rather than `[ -f ] || cmd`: set -e does not stop at a failure on the left of || or &&.
 if [ ! -f "$D/.complete" ]; then
-    infravla datagen --task semantic --scenes 300 --seed 0 --workers 2 --out "$D" --start mixed \
-        --start-jitter-m 0.3 --start-jitter-deg 20 --disturbance 0.5
+    infravla datagen --task semantic --scenes 300 --seed 0 --workers 2 --out "$D" --start "$START" \
+        "${JITTER[@]}" --disturbance 0.5
     touch "$D/.complete"
 fi
 if [ ! -f "$R/done" ]; then
     infravla train --config "$CONFIG" --out "$R" --data "$D" --steps "$STEPS"
     touch "$R/done"
 fi
-ev "$R/policy" "$CONFIG-$STEPS-anystart" anystart
+ev "$R/policy" "${R#runs/}-anystart" anystart
 if [ ! -f "$M-recovery/.complete" ]; then
     infravla mine-recovery --checkpoint "$R/policy" --data "$D" --out "$M-recovery" --k 48 --seed 0 --around "$AROUND"
     touch "$M-recovery/.complete"
@@ -56,5 +64,5 @@ fi
 E=${M#runs/}
 ev "$M-stage2/policy" "$E-stage2-anystart" anystart
 ev "$M-stage2/policy" "$E-stage2-test" test "--max-steps 150 --repeats 2"
-ev "$R/policy" "$CONFIG-$STEPS-test" test "--max-steps 150 --repeats 2"
+ev "$R/policy" "${R#runs/}-test" test "--max-steps 150 --repeats 2"
 echo "== done ($(date))"
