@@ -761,7 +761,10 @@ TABLES = TABLES + (
 
 NB_FAC = "2026-12-20-facility-as-data.md"
 NB_LARGE = "2026-12-21-large-hall-policies.md"
-LARGE_TASKS = ("semantic",)  # the tasks with policies trained in large (spatial: issue 41, still to train)
+# The tasks with policies trained in large, each with its command. Spatial (issue 41, in training) is to be the
+# paper-size set, "TASK=spatial SCENES=264 STEPS=5000 REPEATS=2 bash scripts/large_facility.sh": the 528-scene
+# recipe's stem features do not fit a 24 GB machine (NB_LARGE).
+LARGE_RECIPES = {"semantic": "TASK=semantic bash scripts/large_facility.sh"}
 TABLES = TABLES + (
     Table(
         "facilities",
@@ -802,10 +805,10 @@ TABLES = TABLES + (
                 "facilities.json",
                 (f"large-{task}-{stage}/large",),
                 "-",
-                f"TASK={task} bash scripts/large_facility.sh",
+                command,
                 NB_LARGE,
             )
-            for task in LARGE_TASKS
+            for task, command in LARGE_RECIPES.items()
             for stage in ("stage1", "stage2")
         )
         + tuple(
@@ -815,10 +818,10 @@ TABLES = TABLES + (
                 "facilities.json",
                 (f"large-{task}-stage2/paper",),
                 "-",
-                f"TASK={task} bash scripts/large_facility.sh",
+                command,
                 NB_LARGE,
             )
-            for task in LARGE_TASKS
+            for task, command in LARGE_RECIPES.items()
         ),
     ),
 )
