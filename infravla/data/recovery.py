@@ -140,7 +140,7 @@ def _candidate(policy, ds: Dataset, ti: int, cfg: RecoveryConfig, env, rng) -> t
     scenario = Scenario.from_json(g.attrs["scenario"])
     demo = g["pose"][()].astype(np.float64)
     inside = np.flatnonzero(g["snippet"][()])
-    if cfg.around == "any-start":  # the whole demonstration from its own start (no draw: same stream use)
+    if cfg.around == "any-start":  # the whole demonstration from its own start: no spawn pose is drawn
         spawns, end = (0,), len(demo) - 1
     else:
         spawns, end = (int(rng.choice(inside)), 0), int(inside[-1])
