@@ -26,16 +26,17 @@ STEPS=${STEPS:-8000}
 CONFIG=${CONFIG:-semantic-anystart}
 START=${START:-mixed}
 case "$START" in
-    mixed) D=data/semantic-dart-mixed; R=runs/$CONFIG-$STEPS; JITTER=(--start-jitter-m 0.3 --start-jitter-deg 20) ;;
-    any) D=data/semantic-dart-any; R=runs/$CONFIG-any-$STEPS; JITTER=() ;;
+    mixed) D=data/semantic-dart-mixed; RUN=$CONFIG-$STEPS; JITTER=(--start-jitter-m 0.3 --start-jitter-deg 20) ;;
+    any) D=data/semantic-dart-any; RUN=$CONFIG-any-$STEPS; JITTER=() ;;
     *) echo "START must be mixed or any, got '$START'" >&2; exit 2 ;;
 esac
 AROUND=${AROUND:-snippets}
 case "$AROUND" in
-    snippets) M=$R ;;
-    any-start) M=$R-any-start ;;
+    snippets) S2=$RUN ;;
+    any-start) S2=$RUN-any-start ;;
     *) echo "AROUND must be snippets or any-start, got '$AROUND'" >&2; exit 2 ;;
 esac
+R=runs/$RUN M=runs/$S2  # the stage-1 run, and the prefix of its recovery set and stage 2
 mkdir -p evals
 ev() {  # ev CHECKPOINT NAME SPLIT [EXTRA ARGS]: one evaluation, written whole or not at all
     [ -f "evals/$2.json" ] && return 0
@@ -52,7 +53,7 @@ if [ ! -f "$R/done" ]; then
     infravla train --config "$CONFIG" --out "$R" --data "$D" --steps "$STEPS"
     touch "$R/done"
 fi
-ev "$R/policy" "${R#runs/}-anystart" anystart
+ev "$R/policy" "$RUN-anystart" anystart
 if [ ! -f "$M-recovery/.complete" ]; then
     infravla mine-recovery --checkpoint "$R/policy" --data "$D" --out "$M-recovery" --k 48 --seed 0 --around "$AROUND"
     touch "$M-recovery/.complete"
@@ -61,8 +62,7 @@ if [ ! -f "$M-stage2/done" ]; then
     infravla train --config semantic-stage2-anystart --out "$M-stage2" --init "$R/policy" --recovery "$M-recovery"
     touch "$M-stage2/done"
 fi
-E=${M#runs/}
-ev "$M-stage2/policy" "$E-stage2-anystart" anystart
-ev "$M-stage2/policy" "$E-stage2-test" test "--max-steps 150 --repeats 2"
-ev "$R/policy" "${R#runs/}-test" test "--max-steps 150 --repeats 2"
+ev "$M-stage2/policy" "$S2-stage2-anystart" anystart
+ev "$M-stage2/policy" "$S2-stage2-test" test "--max-steps 150 --repeats 2"
+ev "$R/policy" "$RUN-test" test "--max-steps 150 --repeats 2"
 echo "== done ($(date))"

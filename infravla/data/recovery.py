@@ -139,10 +139,10 @@ def _candidate(policy, ds: Dataset, ti: int, cfg: RecoveryConfig, env, rng) -> t
     g = ds.trajectory(int(ti))
     scenario = Scenario.from_json(g.attrs["scenario"])
     demo = g["pose"][()].astype(np.float64)
-    inside = np.flatnonzero(g["snippet"][()])
     if cfg.around == "any-start":  # the whole demonstration from its own start: no spawn pose is drawn
         spawns, end = (0,), len(demo) - 1
     else:
+        inside = np.flatnonzero(g["snippet"][()])
         spawns, end = (int(rng.choice(inside)), 0), int(inside[-1])
     found = None
     for spawn in spawns:
