@@ -761,10 +761,12 @@ TABLES = TABLES + (
 
 NB_FAC = "2026-12-20-facility-as-data.md"
 NB_LARGE = "2026-12-21-large-hall-policies.md"
-# The tasks with policies trained in large, each with its command. Spatial (issue 41, in training) is to be the
-# paper-size set, "TASK=spatial SCENES=264 STEPS=5000 REPEATS=2 bash scripts/large_facility.sh": the 528-scene
+# The tasks with policies trained in large, each with its command. Spatial is the paper-size set: the 528-scene
 # recipe's stem features do not fit a 24 GB machine (NB_LARGE).
-LARGE_RECIPES = {"semantic": "TASK=semantic bash scripts/large_facility.sh"}
+LARGE_RECIPES = {
+    "semantic": "TASK=semantic bash scripts/large_facility.sh",
+    "spatial": "TASK=spatial SCENES=264 STEPS=5000 REPEATS=2 bash scripts/large_facility.sh",
+}
 TABLES = TABLES + (
     Table(
         "facilities",
@@ -773,9 +775,11 @@ TABLES = TABLES + (
         "table) and in `large` (three rows of shelves, six aisles, eight ceiling cameras; docs/facility.md), "
         "shown only the four corner cameras they were trained with, one pass; then the policies trained in "
         "`large` by the same recipe on its own data, all eight cameras, read-only CCTV tokens "
-        "(`scripts/large_facility.sh`), four passes. One seed.",
+        "(`scripts/large_facility.sh`; spatial on the paper-size set, 264 scenes and 5000 stage-1 steps), "
+        "four passes (spatial: two). One seed.",
         "infravla eval --checkpoint CKPT --facility large [--cameras NW NE SW SE] --split test --out FILE "
-        "(--max-steps 150 semantic, 300 spatial; --repeats 4 for the policies trained in large); "
+        "(--max-steps 150 semantic, 300 spatial; for the policies trained in large --repeats 4 semantic, "
+        "2 spatial); "
         "docs/results/facilities.json holds the metrics",
         "paper",
         (

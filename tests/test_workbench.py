@@ -496,8 +496,8 @@ def test_a_users_own_policy_runs_in_the_workbench(tmp_path):
 
 
 def test_a_hall_with_policies_of_its_own_starts_the_rollout_page_on_them(at):
-    """issue 41: in `large` the Rollout page offers and starts on the checkpoint trained there, and the
-    paper's hall keeps its own choice."""
+    """issue 41: in `large` the Rollout page offers and starts on the checkpoint trained there, for both
+    tasks, and the paper's hall keeps its own choice."""
     at.sidebar.radio(key="page").set_value("Rollout").run()
     assert at.selectbox(key="ckpt_semantic").value == "semantic-stage2"
     at.sidebar.radio(key="page").set_value("Scenario").run()
@@ -506,6 +506,12 @@ def test_a_hall_with_policies_of_its_own_starts_the_rollout_page_on_them(at):
     assert not at.exception, at.exception
     box = at.selectbox(key="ckpt_semantic_large")
     assert box.value == "large-semantic-stage2" and "semantic-stage2" in box.options
+    at.sidebar.radio(key="page").set_value("Scenario").run()
+    at.segmented_control(key=_key(at, "task")).set_value("spatial").run()  # the hall stays `large`
+    at.sidebar.radio(key="page").set_value("Rollout").run()
+    assert not at.exception, at.exception
+    box = at.selectbox(key="ckpt_spatial_large")
+    assert box.value == "large-spatial-stage2" and "spatial-stage2" in box.options
 
 
 def test_a_facility_is_chosen_edited_and_driven_in_with_its_cameras(at, tmp_path):
