@@ -59,7 +59,7 @@ if [ ! -f "$M-recovery/.complete" ]; then
     touch "$M-recovery/.complete"
 fi
 if [ ! -f "$M-stage2/done" ]; then
-    infravla train --config semantic-stage2-anystart --out "$M-stage2" --init "$R/policy" --recovery "$M-recovery"
+    infravla train --config semantic-stage2-anystart --out "$M-stage2" --data "$D" --init "$R/policy" --recovery "$M-recovery"
     touch "$M-stage2/done"
 fi
 ev "$M-stage2/policy" "$S2-stage2-anystart" anystart
