@@ -712,6 +712,16 @@ TABLES = TABLES + (
                 NB_POSE,
             ),
             Row(
+                "anystart-pose6000-stage2-any-start",
+                "the same 6000-step run, then stage 2 on recovery mined from its any-start scenes only, each rolled "
+                "out from its own start (`mine-recovery --around any-start`, K = 48, 500 steps; not shipped)",
+                GEN,
+                ("anystart_pose6000_stage2_anystart_s0",),
+                "-",
+                "STEPS=6000 CONFIG=semantic-anystart-pose AROUND=any-start bash scripts/semantic_anystart.sh",
+                NB_POSE,
+            ),
+            Row(
                 "continued-stage1",
                 "the same data, the shipped stage 1 continued 2000 steps (`semantic-stage1-general`, not shipped)",
                 GEN,
