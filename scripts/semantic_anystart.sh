@@ -1,68 +1,7 @@
 #!/usr/bin/env bash
-# Any start pose, semantic task (issue 36): the shipped semantic-stage2 continued on START's
-# data for STEPS steps with config CONFIG, then the paper's stage 2 on top of it (recovery mined from
-# it on the same data, K = 48), each evaluated on the anystart and test splits. Every step is skipped
-# when its output exists and training resumes, so a killed run, rerun with the same command, picks up
-# where it stopped.
-#
-#     STEPS=2500 CONFIG=semantic-anystart-pose bash scripts/semantic_anystart.sh   # from the repository root
-#
-# CONFIG: semantic-anystart (the paper's inputs; 2500 steps reached anystart 16.7 %) or
-# semantic-anystart-pose (the goal token also carries the robot's own pose, policy.robot_pose).
-# AROUND: where stage 2's recovery data is mined, "snippets" (the paper's rule, the default) or
-# "any-start" (only the scenes that start anywhere, each rolled out from its own start); any-start adds
-# "-any-start" to the recovery, stage-2 and evaluation names, so both stage 2s sit side by side:
+# Any start pose, semantic task (issue 36): scripts/anystart.sh with TASK=semantic, which documents
+# CONFIG, STEPS, START and AROUND. Kept so the commands in docs/ run as they did:
 #
 #     STEPS=6000 CONFIG=semantic-anystart-pose AROUND=any-start bash scripts/semantic_anystart.sh
-#
-# START: the continuation's data, "mixed" (the default: odd scenes start anywhere, even ones at the
-# paper's start, jittered) or "any" (every scene starts anywhere, so twice the wall and shelf-end starts;
-# no jitter, as datagen requires); "any" adds "-any" to the run names.
-#
-# Outputs, RUN being CONFIG-STEPS (START=any: CONFIG-any-STEPS): data/semantic-dart-START, runs/RUN,
-# runs/RUN[-any-start]-stage2, evals/RUN-{anystart,test}.json, evals/RUN[-any-start]-stage2-{anystart,test}.json.
 set -euo pipefail
-STEPS=${STEPS:-8000}
-CONFIG=${CONFIG:-semantic-anystart}
-START=${START:-mixed}
-case "$START" in
-    mixed) D=data/semantic-dart-mixed; RUN=$CONFIG-$STEPS; JITTER=(--start-jitter-m 0.3 --start-jitter-deg 20) ;;
-    any) D=data/semantic-dart-any; RUN=$CONFIG-any-$STEPS; JITTER=() ;;
-    *) echo "START must be mixed or any, got '$START'" >&2; exit 2 ;;
-esac
-AROUND=${AROUND:-snippets}
-case "$AROUND" in
-    snippets) S2=$RUN ;;
-    any-start) S2=$RUN-any-start ;;
-    *) echo "AROUND must be snippets or any-start, got '$AROUND'" >&2; exit 2 ;;
-esac
-R=runs/$RUN M=runs/$S2  # the stage-1 run, and the prefix of its recovery set and stage 2
-mkdir -p evals
-ev() {  # ev CHECKPOINT NAME SPLIT [EXTRA ARGS]: one evaluation, written whole or not at all
-    [ -f "evals/$2.json" ] && return 0
-    echo "== eval $1 on $3 ($(date))"
-    infravla eval --checkpoint "$1" --split "$3" ${4:-} --out "evals/$2.json"
-}
-# `if` rather than `[ -f ] || cmd`: set -e does not stop at a failure on the left of || or &&.
-if [ ! -f "$D/.complete" ]; then
-    infravla datagen --task semantic --scenes 300 --seed 0 --workers 2 --out "$D" --start "$START" \
-        "${JITTER[@]}" --disturbance 0.5
-    touch "$D/.complete"
-fi
-if [ ! -f "$R/done" ]; then
-    infravla train --config "$CONFIG" --out "$R" --data "$D" --steps "$STEPS"
-    touch "$R/done"
-fi
-ev "$R/policy" "$RUN-anystart" anystart
-if [ ! -f "$M-recovery/.complete" ]; then
-    infravla mine-recovery --checkpoint "$R/policy" --data "$D" --out "$M-recovery" --k 48 --seed 0 --around "$AROUND"
-    touch "$M-recovery/.complete"
-fi
-if [ ! -f "$M-stage2/done" ]; then
-    infravla train --config semantic-stage2-anystart --out "$M-stage2" --data "$D" --init "$R/policy" --recovery "$M-recovery"
-    touch "$M-stage2/done"
-fi
-ev "$M-stage2/policy" "$S2-stage2-anystart" anystart
-ev "$M-stage2/policy" "$S2-stage2-test" test "--max-steps 150 --repeats 2"
-ev "$R/policy" "$RUN-test" test "--max-steps 150 --repeats 2"
-echo "== done ($(date))"
+TASK=semantic exec bash "$(dirname "$0")/anystart.sh"

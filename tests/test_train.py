@@ -870,7 +870,8 @@ def test_configs_that_extend_another_resolve_to_the_recipes_they_always_were():
     assert sorted(want) == sorted(p.stem for p in SHIPPED.glob("*.json"))
     for name, doc in want.items():
         assert resolve(name) == doc, name
-    assert sum(len(json.loads(p.read_text())) for p in SHIPPED.glob("*.json")) < 200  # from 384 fields
+    # from 384 fields before extends; new configs add only their own (spatial-anystart-pose: 6)
+    assert sum(len(json.loads(p.read_text())) for p in SHIPPED.glob("*.json")) < 210
 
 
 def test_extends_merges_objects_rejects_cycles_and_names_the_file(tmp_path):
