@@ -712,6 +712,15 @@ TABLES = TABLES + (
                 NB_POSE,
             ),
             Row(
+                "anystart-pose10000-continued",
+                "mixed starts with the robot's pose as above, 10,000 steps (not shipped)",
+                GEN,
+                ("anystart_pose10000_stage1_s0",),
+                "-",
+                "STEPS=10000 CONFIG=semantic-anystart-pose bash scripts/semantic_anystart.sh",
+                NB_POSE,
+            ),
+            Row(
                 "anystart-pose6000-stage2-any-start",
                 "the same 6000-step run, then stage 2 on recovery mined from its any-start scenes only, each rolled "
                 "out from its own start (`mine-recovery --around any-start`, K = 48, 500 steps; not shipped)",
