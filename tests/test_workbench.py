@@ -541,6 +541,9 @@ def test_a_facility_is_chosen_edited_and_driven_in_with_its_cameras(at, tmp_path
     assert sc.floorplan.cameras[0].eye[0] == pytest.approx(cam.eye[0] + 1.0)
     assert at.selectbox(key=_key(at, "facility")).value == sc.facility  # offered as the current facility
     at.sidebar.radio(key="page").set_value("Rollout").run()
+    box = at.selectbox(key="ckpt_spatial_large")
+    assert box.value == "large-spatial-stage2"  # a camera moved: still the hall's own policy first
+    box.set_value("spatial-stage2").run()  # a paper policy, shown four of the hall's eight cameras
     picker = at.multiselect(key=f"cams_spatial-stage2_{sc.floorplan.name}")
     assert picker.value == ["NW", "NE", "SW", "SE"] and len(picker.options) == 8
     picker.set_value(["NW", "NE"]).run()  # two views for a four-view policy: explained, Run disabled
