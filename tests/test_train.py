@@ -870,8 +870,17 @@ def test_configs_that_extend_another_resolve_to_the_recipes_they_always_were():
     assert sorted(want) == sorted(p.stem for p in SHIPPED.glob("*.json"))
     for name, doc in want.items():
         assert resolve(name) == doc, name
-    # from 384 fields before extends; new configs add only their own (spatial-anystart-pose: 6)
+    # from 384 fields before extends; new configs add only their own (spatial-anystart-pose: 6) ...
     assert sum(len(json.loads(p.read_text())) for p in SHIPPED.glob("*.json")) < 210
+    for p in SHIPPED.glob("*.json"):  # ... and none repeats a value of the config it extends
+        doc = json.loads(p.read_text())
+        if "extends" in doc:
+            parent = resolve(doc["extends"])
+            for k, v in doc.items():
+                if k != "about" and isinstance(v, dict) and isinstance(parent.get(k), dict):
+                    assert not {kk: vv for kk, vv in v.items() if parent[k].get(kk) == vv}, (p.stem, k)
+                elif k != "about":
+                    assert parent.get(k, object()) != v, (p.stem, k)
 
 
 def test_extends_merges_objects_rejects_cycles_and_names_the_file(tmp_path):
